@@ -1,0 +1,3 @@
+from skytool.cli.main import main
+
+main()

@@ -1,0 +1,1 @@
+"""Benchmarks behind ``make bench``: time against baselines measured in the same run."""

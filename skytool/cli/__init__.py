@@ -1,0 +1,1 @@
+"""The ``skytool`` command line (click). Commands parse options and call library functions."""

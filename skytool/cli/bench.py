@@ -1,0 +1,20 @@
+"""``skytool bench``: benchmarks that print ratios against baselines measured in the same run."""
+
+from __future__ import annotations
+
+import click
+
+
+@click.group("bench")
+def bench() -> None:
+    """Benchmarks (what accuracy costs in time)."""
+
+
+@bench.command("envmap")
+@click.option("--repeats", type=click.IntRange(min=1), default=5, show_default=True)
+@click.option("--width", type=int, default=2048, show_default=True)
+def bench_envmap(repeats: int, width: int) -> None:
+    """Clear-sky envmap: evaluation, EXR write, CLI start-up; against naive numpy and Mitsuba 3."""
+    from skytool.bench.envmap import run
+
+    run(repeats=repeats, width=width)

@@ -1,0 +1,60 @@
+"""``skytool info``: an artefact's metadata as JSON, for pipelines."""
+
+from __future__ import annotations
+
+import json
+from pathlib import Path
+from typing import Any
+
+import click
+
+
+def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
+    """Metadata of an EXR/HDR image or an NPZ artefact as a JSON-ready dict."""
+    import numpy as np
+
+    from skytool.errors import ArtefactError
+
+    p = Path(path)
+    ext = p.suffix.lower()
+    if ext == ".npz":
+        from skytool.io.artefacts import read_any
+
+        header, arrays = read_any(p)
+        out: dict[str, Any] = {"path": str(p), "format": "npz", "skytool": header}
+        out["arrays"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
+        return out
+    if ext in (".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
+        from skytool.io.exr import read_image
+
+        img = read_image(p, allow_nonfinite=True)
+        out = {
+            "path": str(p),
+            "format": img.file_format,
+            "width": img.width,
+            "height": img.height,
+            "channels": img.channels,
+            "low_dynamic_range": img.low_dynamic_range,
+            "skytool": img.metadata,
+        }
+        if stats:
+            px = img.pixels
+            finite = np.isfinite(px)
+            safe = np.where(finite, px, np.nan)
+            out["stats"] = {
+                "nonfinite_values": int(np.count_nonzero(~finite)),
+                "negative_values": int(np.count_nonzero(np.where(finite, px, 0) < 0)),
+                "min": [float(v) for v in np.nanmin(safe, axis=(0, 1))],
+                "max": [float(v) for v in np.nanmax(safe, axis=(0, 1))],
+                "mean": [float(v) for v in np.nanmean(safe, axis=(0, 1))],
+            }
+        return out
+    raise ArtefactError(f"{p}: unknown artefact type {ext or '(none)'}; expected .exr, .hdr or .npz")
+
+
+@click.command("info")
+@click.argument("file", type=click.Path(dir_okay=False))
+@click.option("--stats", is_flag=True, help="Also report pixel statistics (min, max, mean, NaN/Inf count).")
+def info(file: str, stats: bool) -> None:
+    """Print FILE's metadata (an EXR, HDR or NPZ artefact) as JSON."""
+    click.echo(json.dumps(describe_file(file, stats), indent=2, sort_keys=True, default=str))

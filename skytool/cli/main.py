@@ -1,0 +1,91 @@
+"""Entry point: the ``skytool`` command group and its error policy.
+
+Usage errors exit 2, failed work exits 1; neither prints a traceback unless ``--debug`` is given.
+"""
+
+from __future__ import annotations
+
+import sys
+from typing import Any
+
+import click
+
+from skytool import __version__
+from skytool.errors import ParameterError, SkytoolError
+from skytool.io.metadata import set_command
+
+#: Library parameter names whose option is not simply ``--`` + name with dashes.
+OPTION_NAMES = {"half": "--half", "output": "--output", "preview": "--preview"}
+
+_COMMANDS = {
+    "render-envmap": ("skytool.cli.render_envmap", "render_envmap"),
+    "info": ("skytool.cli.info", "info"),
+    "bench": ("skytool.cli.bench", "bench"),
+}
+
+
+def option_name(param: str) -> str:
+    return OPTION_NAMES.get(param, "--" + param.replace("_", "-"))
+
+
+class SkytoolGroup(click.Group):
+    """Loads subcommands lazily and turns library errors into one-line click errors."""
+
+    def list_commands(self, ctx: click.Context) -> list[str]:
+        return sorted(_COMMANDS)
+
+    def get_command(self, ctx: click.Context, cmd_name: str) -> click.Command | None:
+        if cmd_name not in _COMMANDS:
+            return None
+        import importlib
+
+        module, attr = _COMMANDS[cmd_name]
+        command: click.Command = getattr(importlib.import_module(module), attr)
+        return command
+
+    def invoke(self, ctx: click.Context) -> Any:
+        try:
+            return super().invoke(ctx)
+        except click.ClickException:
+            raise
+        except (click.exceptions.Exit, click.exceptions.Abort):
+            raise
+        except ParameterError as exc:
+            if ctx.meta.get("skytool.debug"):
+                raise
+            raise click.BadParameter(exc.message, param_hint=f"'{option_name(exc.param)}'") from None
+        except SkytoolError as exc:
+            if ctx.meta.get("skytool.debug"):
+                raise
+            raise click.ClickException(str(exc)) from None
+        except KeyboardInterrupt:
+            raise click.exceptions.Abort() from None
+        except Exception as exc:
+            if ctx.meta.get("skytool.debug"):
+                raise
+            text = " ".join(str(exc).split()) or type(exc).__name__
+            raise click.ClickException(f"{type(exc).__name__}: {text} (run with --debug for a traceback)") from None
+
+
+@click.group(cls=SkytoolGroup, context_settings={"help_option_names": ["-h", "--help"]})
+@click.version_option(__version__, prog_name="skytool")
+@click.option("--debug", is_flag=True, help="Show tracebacks instead of one-line errors.")
+@click.pass_context
+def cli(ctx: click.Context, debug: bool) -> None:
+    """skytool: high-fidelity sky illumination, as batch commands that chain through EXR and NPZ files.
+
+    Conventions: world frame ENU (+x east, +y north, +z up), azimuth clockwise from north, lat-long maps
+    with W = 2H, row 0 at the zenith and the left edge looking north.
+    """
+    ctx.meta["skytool.debug"] = debug
+
+
+def main(argv: list[str] | None = None) -> None:
+    """Console-script entry point."""
+    args = sys.argv[1:] if argv is None else argv
+    set_command(["skytool", *args])
+    cli.main(args=args, prog_name="skytool")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,103 @@
+"""``skytool render-envmap``: clear-sky environment maps from the analytic models."""
+
+from __future__ import annotations
+
+import click
+
+from skytool.cli.options import frame_path, resolve_suns, sun_options
+
+COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
+
+
+@click.command("render-envmap")
+@click.option("--model", default="hosek", show_default=True, help="Sky model: hosek or preetham.")
+@click.option("--turbidity", type=float, default=3.0, show_default=True, help="Atmospheric turbidity.")
+@click.option("--albedo", type=float, default=0.3, show_default=True, help="Ground albedo [0, 1].")
+@sun_options
+@click.option("--width", type=int, default=1024, show_default=True, help="Width [px]; lat-long height is width/2.")
+@click.option("--projection", type=click.Choice(["latlong", "fisheye"]), default="latlong", show_default=True)
+@click.option(
+    "--fisheye-mapping", type=click.Choice(["equidistant", "equisolid"]), default="equidistant", show_default=True
+)
+@click.option("--fisheye-rotation", type=float, default=0.0, help="Image angle of north, clockwise from up [deg].")
+@click.option("--fisheye-flip", is_flag=True, help="East on the right (map view) instead of the left (sky view).")
+@click.option("--sun-disk/--no-sun-disk", default=True, show_default=True, help="Draw the solar disc.")
+@click.option("--ground", type=click.Choice(["black", "lambert"]), default="black", show_default=True)
+@click.option("--samples", type=click.IntRange(min=1), default=1, show_default=True, help="Directions per pixel.")
+@click.option("-o", "--output", required=True, help="Output .exr (a # run numbers the frames of a time range).")
+@click.option("--preview", help="Also write a tone-mapped sRGB .png (a # run numbers frames).")
+@click.option("--exposure", type=float, default=None, help="Preview exposure [EV]; automatic by default.")
+@click.option("--half", is_flag=True, help="Store half floats (error if a value exceeds 65504).")
+@click.option("--clamp-half", is_flag=True, help="With --half, clamp values to +-65504 instead of failing.")
+@click.option("--compression", type=click.Choice(COMPRESSIONS), default="zip", show_default=True)
+@click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
+def render_envmap(
+    model: str,
+    turbidity: float,
+    albedo: float,
+    sun_elevation: float | None,
+    sun_azimuth: float | None,
+    time_: str | None,
+    lat: float | None,
+    lon: float | None,
+    width: int,
+    projection: str,
+    fisheye_mapping: str,
+    fisheye_rotation: float,
+    fisheye_flip: bool,
+    sun_disk: bool,
+    ground: str,
+    samples: int,
+    output: str,
+    preview: str | None,
+    exposure: float | None,
+    half: bool,
+    clamp_half: bool,
+    compression: str,
+    verbose: bool,
+) -> None:
+    """Render a clear-sky environment map to a self-describing float32 EXR.
+
+    \b
+    Examples:
+      skytool render-envmap --sun-elevation 30 --sun-azimuth 120 -o sky.exr --preview sky.png
+      skytool render-envmap --time 2024-06-21T04:00+02:00/2024-06-21T20:00+02:00/PT1H \\
+          --lat 30.04 --lon 31.24 -o day/sky_##.exr
+    """
+    from skytool.errors import ParameterError, SkytoolError
+    from skytool.geometry import Fisheye, LatLong
+    from skytool.render.envmap import render_sky, write_envmap
+    from skytool.sky import make_sky
+
+    if clamp_half and not half:
+        raise click.UsageError("--clamp-half is used with --half")
+    proj = (
+        LatLong(width)
+        if projection == "latlong"
+        else Fisheye(width, width, mapping=fisheye_mapping, rotation_deg=fisheye_rotation, flip_east_west=fisheye_flip)
+    )
+    suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
+    several = len(suns) > 1
+    written = 0
+    for index, sun in enumerate(suns):
+        out = frame_path(output, index, len(suns), "output")
+        prev = frame_path(preview, index, len(suns), "preview") if preview else None
+        if sun.elevation_deg < 0.0 and time_ is not None:
+            if several:
+                click.echo(f"skip {out}: sun below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}", err=True)
+                continue
+            raise ParameterError(
+                "time", f"the sun is below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}; {model} needs it above"
+            )
+        sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
+        result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)
+        write_envmap(
+            result, out, half=half, clamp_half=clamp_half, compression=compression, preview=prev, exposure=exposure
+        )
+        written += 1
+        click.echo(out)
+        if verbose:
+            stages = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in result.timings.items())
+            click.echo(f"{out}: sun {sun.elevation_deg:.2f}/{sun.azimuth_deg:.2f} deg; {stages}", err=True)
+    if written == 0:
+        raise SkytoolError(f"{output}: no frame written, the sun is below the horizon at every time of {time_}")

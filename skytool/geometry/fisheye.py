@@ -1,0 +1,154 @@
+"""Hemispherical fisheye mappings, as whole-sky cameras record them.
+
+A pixel at distance ``rho`` from the image centre ``(cx, cy)`` sees the zenith angle theta with
+
+* equidistant: ``rho / R = theta / (pi/2)``;
+* equisolid (equal area): ``rho / R = sin(theta/2) / sin(pi/4)``;
+
+where ``R`` is the radius of the horizon circle [px]. ``rotation_deg`` is the image angle, clockwise
+from image-up, at which north lies. Without ``flip_east_west`` the image is as seen looking up at the
+sky (north up, east on the left); with it, as on a map (east on the right).
+"""
+
+from __future__ import annotations
+
+import functools
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ParameterError
+
+MAPPINGS = ("equidistant", "equisolid")
+_SUBSAMPLES = 4
+
+
+@functools.lru_cache(maxsize=4)
+def _solid_angles(fisheye: Fisheye) -> np.ndarray:
+    """Centre density x 1 px inside the circle; pixels the horizon circle cuts are integrated 4x4."""
+    x, y = fisheye._offsets(0.5, 0.5)
+    total = fisheye._density(x, y)
+    rim = np.abs(np.hypot(x, y) - fisheye.horizon_radius) < 0.75
+    xr, yr = x[rim], y[rim]
+    n = _SUBSAMPLES
+    acc = np.zeros(xr.size)
+    for i in range(n):
+        for j in range(n):
+            acc += fisheye._density(xr + (i + 0.5) / n - 0.5, yr + (j + 0.5) / n - 0.5)
+    total[rim] = acc / (n * n)
+    total.setflags(write=False)
+    return total
+
+
+@dataclass(frozen=True)
+class Fisheye:
+    """A fisheye image of ``width`` x ``height`` pixels covering the upper hemisphere.
+
+    By default the horizon circle is centred and touches the shorter side.
+    """
+
+    width: int
+    height: int
+    mapping: str = "equidistant"
+    cx: float | None = None
+    cy: float | None = None
+    radius: float | None = None
+    rotation_deg: float = 0.0
+    flip_east_west: bool = False
+    name: str = "fisheye"
+
+    def __post_init__(self) -> None:
+        if self.mapping not in MAPPINGS:
+            raise ParameterError("mapping", f"must be one of {', '.join(MAPPINGS)}, got {self.mapping!r}")
+        if self.width < 1 or self.height < 1:
+            raise ParameterError("width", f"must be at least 1 pixel, got {self.width}x{self.height}")
+        if self.radius is not None and not self.radius > 0:
+            raise ParameterError("radius", f"must be positive, got {self.radius}")
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return self.height, self.width
+
+    @property
+    def centre(self) -> tuple[float, float]:
+        h, w = self.shape
+        return (w / 2.0 if self.cx is None else self.cx), (h / 2.0 if self.cy is None else self.cy)
+
+    @property
+    def horizon_radius(self) -> float:
+        h, w = self.shape
+        return min(h, w) / 2.0 if self.radius is None else float(self.radius)
+
+    # -- the radial mapping ---------------------------------------------------------------------
+    def _rho(self, theta: np.ndarray) -> np.ndarray:
+        if self.mapping == "equidistant":
+            return theta / (np.pi / 2.0)
+        return np.sin(theta / 2.0) / np.sin(np.pi / 4.0)
+
+    def _theta(self, rho: np.ndarray) -> np.ndarray:
+        if self.mapping == "equidistant":
+            return rho * (np.pi / 2.0)
+        return 2.0 * np.arcsin(np.clip(rho * np.sin(np.pi / 4.0), 0.0, 1.0))
+
+    def _offsets(self, dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:
+        h, w = self.shape
+        cx, cy = self.centre
+        x = np.arange(w, dtype=np.float64)[None, :] + dx - cx
+        y = np.arange(h, dtype=np.float64)[:, None] + dy - cy
+        return np.broadcast_arrays(x, y)
+
+    def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        x, y = self._offsets(dx, dy)
+        rho = np.hypot(x, y) / self.horizon_radius
+        valid = rho <= 1.0
+        theta = self._theta(np.minimum(rho, 1.0))
+        alpha = np.arctan2(x, -y)  # clockwise from image-up
+        rot = np.radians(self.rotation_deg)
+        phi = alpha - rot if self.flip_east_west else rot - alpha
+        return theta, np.mod(phi, 2.0 * np.pi), valid
+
+    def pixel_of(self, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        theta = np.asarray(theta, dtype=np.float64)
+        phi = np.asarray(phi, dtype=np.float64)
+        rot = np.radians(self.rotation_deg)
+        alpha = rot + phi if self.flip_east_west else rot - phi
+        r = self._rho(np.clip(theta, 0.0, np.pi / 2.0)) * self.horizon_radius
+        cx, cy = self.centre
+        x = cx + r * np.sin(alpha)
+        y = cy - r * np.cos(alpha)
+        h, w = self.shape
+        inside = (theta <= np.pi / 2.0) & (x >= 0) & (x < w) & (y >= 0) & (y < h)
+        return x, y, inside
+
+    def solid_angle_density(self, dx: float, dy: float) -> np.ndarray:
+        return self._density(*self._offsets(dx, dy))
+
+    def _density(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        """d(omega)/d(area) [sr px-2] at offsets (x, y) [px] from the centre; 0 beyond the horizon."""
+        radius = self.horizon_radius
+        rho = np.hypot(x, y) / radius
+        if self.mapping == "equisolid":
+            density = np.full(rho.shape, 2.0 / radius**2)
+        else:
+            k = 2.0 * radius / np.pi
+            theta = rho * (np.pi / 2.0)
+            with np.errstate(invalid="ignore", divide="ignore"):
+                density = np.where(theta > 1e-12, np.sin(theta) / (k * k * theta), 1.0 / (k * k))
+        return np.where(rho <= 1.0, density, 0.0)
+
+    def solid_angles(self) -> np.ndarray:
+        """Pixel solid angles [sr], integrated over 4x4 sub-positions so that rim pixels are partial."""
+        return _solid_angles(self)
+
+    def describe(self) -> dict[str, Any]:
+        cx, cy = self.centre
+        return {
+            "projection": "fisheye",
+            "mapping": self.mapping,
+            "fisheye_cx": cx,
+            "fisheye_cy": cy,
+            "fisheye_radius": self.horizon_radius,
+            "fisheye_rotation_deg": self.rotation_deg,
+            "fisheye_flip_east_west": bool(self.flip_east_west),
+        }

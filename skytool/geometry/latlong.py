@@ -1,0 +1,54 @@
+"""Equirectangular (lat-long) mapping: W = 2H, row 0 at the zenith, left edge north, centre south."""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ParameterError
+from skytool.io.metadata import LATLONG_CONVENTION
+
+
+@dataclass(frozen=True)
+class LatLong:
+    """Lat-long image of ``width`` x ``width // 2`` pixels.
+
+    Pixel (c, r) has its centre at theta = (r + 0.5)/H pi and phi = (c + 0.5)/W 2 pi; phi = 0 is north and
+    increases clockwise (east at W/4).
+    """
+
+    width: int
+    name: str = "latlong"
+
+    def __post_init__(self) -> None:
+        if self.width < 2 or self.width % 2:
+            raise ParameterError("width", f"must be an even number of pixels >= 2, got {self.width}")
+
+    @property
+    def height(self) -> int:
+        return self.width // 2
+
+    def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, None]:
+        rows = (np.arange(self.height, dtype=np.float64) + dy) / self.height * np.pi
+        cols = (np.arange(self.width, dtype=np.float64) + dx) / self.width * (2.0 * np.pi)
+        return rows[:, None], cols[None, :], None
+
+    def pixel_of(self, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        theta = np.asarray(theta, dtype=np.float64)
+        x = np.mod(np.asarray(phi, dtype=np.float64), 2.0 * np.pi) / (2.0 * np.pi) * self.width
+        y = theta / np.pi * self.height
+        inside = (theta >= 0.0) & (theta <= np.pi)
+        return np.minimum(x, np.nextafter(self.width, 0)), np.minimum(y, np.nextafter(self.height, 0)), inside
+
+    def solid_angles(self) -> np.ndarray:
+        edges = np.cos(np.arange(self.height + 1, dtype=np.float64) / self.height * np.pi)
+        return ((edges[:-1] - edges[1:]) * (2.0 * np.pi / self.width))[:, None]
+
+    def solid_angle_density(self, dx: float, dy: float) -> np.ndarray:
+        theta, _, _ = self.angles(dx, dy)
+        return np.sin(theta) * (np.pi / self.height) * (2.0 * np.pi / self.width)
+
+    def describe(self) -> dict[str, Any]:
+        return {"projection": "latlong", "mapping": LATLONG_CONVENTION}

@@ -1,0 +1,201 @@
+"""EXR and Radiance HDR image I/O through OpenImageIO (the only module that imports it).
+
+Writing: float32 with zip compression by default, optional half float, and every header carries the
+artefact's ``skytool:`` attributes. Writes are atomic. Reading accepts ``.exr``, ``.hdr`` and, flagged as
+low dynamic range, 8/16-bit PNG, JPEG and TIFF (sRGB-decoded to linear).
+"""
+
+from __future__ import annotations
+
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+import OpenImageIO as oiio
+
+from skytool.errors import ArtefactError, ParameterError, SkytoolError
+from skytool.io.atomic import atomic_path
+from skytool.io.metadata import check_header
+
+PREFIX = "skytool:"
+HALF_MAX = 65504.0
+HDR_EXTENSIONS = (".exr", ".hdr")
+LDR_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+@dataclass
+class Image:
+    """Pixels read from a file, with the file's skytool metadata (empty for a foreign capture)."""
+
+    path: str
+    pixels: np.ndarray  # (H, W, C) float32, linear
+    channels: list[str]
+    metadata: dict[str, Any] = field(default_factory=dict)
+    file_format: str = ""
+    low_dynamic_range: bool = False
+
+    @property
+    def height(self) -> int:
+        return int(self.pixels.shape[0])
+
+    @property
+    def width(self) -> int:
+        return int(self.pixels.shape[1])
+
+
+def _encode(value: Any) -> str | int | float:
+    if isinstance(value, bool):
+        return int(value)
+    if isinstance(value, (int, float, str)):
+        return value
+    if isinstance(value, (np.integer,)):
+        return int(value)
+    if isinstance(value, (np.floating,)):
+        return float(value)
+    return json.dumps(value, sort_keys=True, default=_json_default)
+
+
+def _json_default(value: Any) -> Any:
+    if isinstance(value, np.ndarray):
+        return value.tolist()
+    if isinstance(value, (np.integer, np.floating)):
+        return value.item()
+    raise TypeError(f"cannot record {type(value).__name__} in metadata")
+
+
+def _decode(value: Any) -> Any:
+    if isinstance(value, str) and value[:1] in "{[":
+        try:
+            return json.loads(value)
+        except json.JSONDecodeError:
+            return value
+    return value
+
+
+def write_exr(
+    path: str | os.PathLike[str],
+    pixels: np.ndarray,
+    metadata: dict[str, Any],
+    *,
+    channels: list[str] | None = None,
+    half: bool = False,
+    clamp_half: bool = False,
+    compression: str = "zip",
+) -> None:
+    """Write ``pixels`` (H, W, C) to an EXR file atomically, with ``skytool:`` attributes.
+
+    Parameters
+    ----------
+    path
+        Target ``.exr`` file.
+    pixels
+        Linear values, (H, W, C) or (H, W).
+    metadata
+        Recorded as ``skytool:<key>`` attributes; dicts and lists are stored as JSON strings.
+    half
+        Store half floats. Values beyond +-65504 raise :class:`ParameterError` unless ``clamp_half``.
+    compression
+        An OpenEXR compression name; ``zip`` (lossless) by default. DWAA/DWAB are lossy.
+    """
+    target = Path(path)
+    if target.suffix.lower() != ".exr":
+        raise ParameterError("output", f"must be an .exr file, got {target.name}")
+    data = np.asarray(pixels, dtype=np.float32)
+    if data.ndim == 2:
+        data = data[:, :, None]
+    if data.ndim != 3:
+        raise ValueError(f"pixels must be (H, W, C), got shape {data.shape}")
+    height, width, nchan = data.shape
+    names = channels or (["R", "G", "B", "A"][:nchan] if nchan <= 4 else [f"C{i}" for i in range(nchan)])
+    if len(names) != nchan:
+        raise ValueError(f"{len(names)} channel names for {nchan} channels")
+    if half:
+        peak = float(np.nanmax(np.abs(data))) if data.size else 0.0
+        if peak > HALF_MAX:
+            if not clamp_half:
+                raise ParameterError(
+                    "half",
+                    f"cannot store values up to {peak:.6g} in half float (max {HALF_MAX:g}); "
+                    "write float32 (the default) or ask to clamp",
+                )
+            data = np.clip(data, -HALF_MAX, HALF_MAX)
+    data = np.ascontiguousarray(data)
+    spec = oiio.ImageSpec(width, height, nchan, oiio.HALF if half else oiio.FLOAT)
+    spec.channelnames = tuple(names)
+    spec.attribute("compression", compression)
+    for key, value in metadata.items():
+        spec.attribute(PREFIX + key, _encode(value))
+    with atomic_path(target) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise SkytoolError(f"{target}: cannot create an EXR writer ({oiio.geterror()})")
+        ok = out.open(str(tmp), spec)
+        ok = ok and out.write_image(data)
+        ok = out.close() and ok
+        if not ok:
+            raise SkytoolError(f"{target}: writing failed ({out.geterror() or oiio.geterror()})")
+
+
+def _srgb_decode(v: np.ndarray) -> np.ndarray:
+    return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
+
+
+def read_image(
+    path: str | os.PathLike[str],
+    *,
+    expected_kind: str | None = None,
+    allow_nonfinite: bool = False,
+) -> Image:
+    """Read an EXR/HDR (or 8/16-bit LDR) image as linear float32 (H, W, C).
+
+    Parameters
+    ----------
+    expected_kind
+        If given, the file must be a skytool artefact of this kind at a supported schema version.
+    allow_nonfinite
+        By default a file holding NaN or Inf values is refused with a message that counts them; with
+        ``True`` they are returned as they are, for the caller to mask.
+    """
+    p = Path(path)
+    if not p.is_file():
+        raise ArtefactError(f"{p}: no such file")
+    ext = p.suffix.lower()
+    if ext not in HDR_EXTENSIONS + LDR_EXTENSIONS:
+        raise ArtefactError(f"{p}: unsupported image type {ext or '(none)'}; expected .exr or .hdr")
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        raise ArtefactError(f"{p}: not a readable image ({_one_line(oiio.geterror())})")
+    try:
+        spec = inp.spec()
+        fmt = inp.format_name()
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        if pixels is None:
+            raise ArtefactError(f"{p}: truncated or corrupt image data ({_one_line(inp.geterror())})")
+        metadata = {
+            a.name[len(PREFIX) :]: _decode(a.value) for a in spec.extra_attribs if a.name.startswith(PREFIX)
+        }
+        basetype = spec.format.basetype
+    finally:
+        inp.close()
+    arr = np.asarray(pixels, dtype=np.float32)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    ldr = basetype in (oiio.UINT8, oiio.UINT16) and ext in LDR_EXTENSIONS
+    if ldr:
+        arr = _srgb_decode(arr)
+    image = Image(str(p), arr, list(spec.channelnames), metadata, fmt, ldr)
+    if expected_kind is not None:
+        check_header(metadata, str(p), expected_kind)
+    if not allow_nonfinite:
+        bad = int(np.count_nonzero(~np.isfinite(arr)))
+        if bad:
+            raise ArtefactError(f"{p}: {bad} pixel values are NaN or Inf; expected finite radiance")
+    return image
+
+
+def _one_line(text: str) -> str:
+    text = " ".join(str(text).split())
+    return text or "unknown error"

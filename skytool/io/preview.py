@@ -1,0 +1,70 @@
+"""Tone-mapped sRGB previews (8-bit PNG) of linear HDR images."""
+
+from __future__ import annotations
+
+import os
+from pathlib import Path
+
+import numpy as np
+
+from skytool.errors import ParameterError, SkytoolError
+from skytool.io.atomic import atomic_path
+
+_LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+
+
+def auto_exposure(pixels: np.ndarray, mask: np.ndarray | None = None) -> float:
+    """Exposure [EV] that maps the log-average luminance of the valid pixels to middle grey (0.18).
+
+    The brightest 0.1% (the solar disc) is left out, so that the sun does not darken the sky.
+    """
+    lum = np.tensordot(np.asarray(pixels[..., :3], dtype=np.float32), _LUMA, axes=([-1], [0]))
+    valid = np.isfinite(lum) & (lum > 0)
+    if mask is not None:
+        valid &= mask
+    values = lum[valid]
+    if values.size == 0:
+        return 0.0
+    cap = np.quantile(values, 0.999)
+    values = values[values <= cap]
+    log_avg = float(np.exp(np.mean(np.log(values))))
+    return float(np.log2(0.18 / log_avg))
+
+
+def tonemap(pixels: np.ndarray, exposure_ev: float) -> np.ndarray:
+    """Exposure, a luminance-preserving Reinhard curve, and the sRGB transfer function, to uint8."""
+    rgb = np.nan_to_num(np.asarray(pixels[..., :3], dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
+    rgb = np.maximum(rgb, 0.0) * np.float32(2.0**exposure_ev)
+    lum = np.tensordot(rgb, _LUMA, axes=([-1], [0]))[..., None]
+    rgb = rgb / (1.0 + lum)
+    rgb = np.clip(rgb, 0.0, 1.0)
+    srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
+    return np.ascontiguousarray(np.round(srgb * 255.0).astype(np.uint8))
+
+
+def write_preview(
+    path: str | os.PathLike[str],
+    pixels: np.ndarray,
+    exposure: float | None = None,
+    mask: np.ndarray | None = None,
+) -> float:
+    """Write a tone-mapped PNG preview atomically; return the exposure [EV] used (auto if None)."""
+    import OpenImageIO as oiio
+
+    target = Path(path)
+    if target.suffix.lower() != ".png":
+        raise ParameterError("preview", f"must be a .png file, got {target.name}")
+    ev = auto_exposure(pixels, mask) if exposure is None else float(exposure)
+    img = tonemap(pixels, ev)
+    height, width = img.shape[:2]
+    spec = oiio.ImageSpec(width, height, 3, oiio.UINT8)
+    spec.attribute("oiio:ColorSpace", "sRGB")
+    with atomic_path(target) as tmp:
+        out = oiio.ImageOutput.create(str(tmp))
+        if out is None:
+            raise SkytoolError(f"{target}: cannot create a PNG writer ({oiio.geterror()})")
+        ok = out.open(str(tmp), spec) and out.write_image(img)
+        ok = out.close() and ok
+        if not ok:
+            raise SkytoolError(f"{target}: writing the preview failed ({out.geterror() or oiio.geterror()})")
+    return ev

@@ -1,0 +1,1 @@
+"""Rendering environment maps from sky models."""

@@ -1,0 +1,259 @@
+"""Render a clear-sky environment map: sky dome, solar disc and ground, in any projection."""
+
+from __future__ import annotations
+
+import os
+import time
+from collections.abc import Callable
+from concurrent.futures import ThreadPoolExecutor
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ParameterError
+from skytool.geometry.projection import Projection
+from skytool.geometry.sun import SunPosition
+from skytool.sky import SkyModel
+from skytool.sky.sun_disc import DiscSamples, disc_samples, rings_for_pixel
+
+GROUNDS = ("black", "lambert")
+
+
+@dataclass
+class EnvmapResult:
+    """The rendered image (H, W, 3) float32 and what went into it."""
+
+    pixels: np.ndarray
+    metadata: dict[str, Any]
+    timings: dict[str, float] = field(default_factory=dict)
+
+
+def strata(samples: int) -> list[tuple[float, float]]:
+    """Centres of ``samples`` strata of the unit pixel: an nx x ny grid with nx * ny = samples."""
+    if samples < 1:
+        raise ParameterError("samples", f"must be at least 1, got {samples}")
+    ny = max(d for d in range(1, int(np.sqrt(samples)) + 1) if samples % d == 0)
+    nx = samples // ny
+    return [((i + 0.5) / nx, (j + 0.5) / ny) for j in range(ny) for i in range(nx)]
+
+
+def horizontal_sky_irradiance(sky: SkyModel, sun_dir: np.ndarray, n_theta: int = 90, n_phi: int = 180) -> np.ndarray:
+    """E = integral of L cos(theta) d(omega) over the upper hemisphere, per channel (midpoint rule)."""
+    edges = np.linspace(0.0, np.pi / 2.0, n_theta + 1)
+    theta = 0.5 * (edges[:-1] + edges[1:])[:, None]
+    phi = ((np.arange(n_phi) + 0.5) / n_phi * 2.0 * np.pi)[None, :]
+    weight = (np.cos(edges[:-1]) - np.cos(edges[1:]))[:, None] * np.cos(theta) * (2.0 * np.pi / n_phi)
+    cg = _cos_gamma(theta, phi, sun_dir)
+    rad = sky.radiance(np.cos(theta), cg)
+    return np.tensordot(np.broadcast_to(weight, cg.shape), rad, axes=([0, 1], [0, 1]))
+
+
+def _cos_gamma(theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+    st = np.sin(theta)
+    return (st * np.sin(phi)) * sun_dir[0] + (st * np.cos(phi)) * sun_dir[1] + np.cos(theta) * sun_dir[2]
+
+
+def _pool() -> ThreadPoolExecutor:
+    global _POOL
+    if _POOL is None:
+        _POOL = ThreadPoolExecutor(max_workers=max(1, min(8, os.cpu_count() or 1)), thread_name_prefix="skytool")
+    return _POOL
+
+
+_POOL: ThreadPoolExecutor | None = None
+#: Pixels per block of work: small enough for the CPU caches, large enough to amortise numpy's overhead.
+BLOCK_PIXELS = 1 << 15
+
+
+def _in_blocks(n: int, per_block: int, job: Callable[[slice], None]) -> None:
+    """Run ``job`` on consecutive slices of ``range(n)``, on the thread pool when there are several.
+
+    numpy releases the GIL inside its loops, so the blocks run in parallel; each block writes its own
+    part of the output, so the result does not depend on the number of threads.
+    """
+    slices = [slice(a, min(a + per_block, n)) for a in range(0, n, per_block)]
+    if len(slices) <= 1:
+        for sl in slices:
+            job(sl)
+        return
+    for future in [_pool().submit(job, sl) for sl in slices]:
+        future.result()
+
+
+def _sky_and_ground(
+    sky: SkyModel,
+    projection: Projection,
+    sun_dir: np.ndarray,
+    ground_rgb: np.ndarray,
+    dx: float,
+    dy: float,
+    dtype: type = np.float64,
+) -> np.ndarray:
+    """Radiance (H, W, 3) at offset (dx, dy) of every pixel: the model above the horizon, ground below."""
+    theta, phi, valid = projection.angles(dx, dy)
+    h, w = projection.height, projection.width
+    out = np.empty((h, w, 3), dtype=dtype)
+    above = theta <= np.pi / 2.0
+    if valid is None and theta.shape == (h, 1):
+        # Row-separable mapping (lat-long): evaluate the model on the sky rows only, with theta-only
+        # terms worked on per row.
+        rows = np.nonzero(above[:, 0])[0]
+        out[~above[:, 0]] = ground_rgb
+
+        def row_block(sl: slice) -> None:
+            t = theta[rows[sl]]
+            out[rows[sl]] = sky.radiance(np.cos(t), _cos_gamma(t, phi, sun_dir))
+
+        _in_blocks(rows.size, max(1, BLOCK_PIXELS // w), row_block)
+        return out
+    theta, phi = np.broadcast_arrays(theta, phi)
+    sky_px = above if valid is None else (above & valid)
+    out[:] = ground_rgb
+    t_sky, p_sky = theta[sky_px], phi[sky_px]
+    values = np.empty((t_sky.size, 3))
+
+    def pixel_block(sl: slice) -> None:
+        t = t_sky[sl]
+        values[sl] = sky.radiance(np.cos(t), _cos_gamma(t, p_sky[sl], sun_dir))
+
+    _in_blocks(t_sky.size, BLOCK_PIXELS, pixel_block)
+    out[sky_px] = values
+    if valid is not None:
+        out[~valid] = 0.0
+    return out
+
+
+def splat_disc(image: np.ndarray, projection: Projection, disc: DiscSamples) -> np.ndarray:
+    """Add the disc's samples to the pixels they fall in, as radiance; return the irradiance kept."""
+    from skytool.geometry.frames import angles_from_direction
+
+    theta, phi = angles_from_direction(disc.directions)
+    x, y, inside = projection.pixel_of(theta, phi)
+    ix = np.floor(x[inside]).astype(np.int64)
+    iy = np.floor(y[inside]).astype(np.int64)
+    power = disc.radiance[inside] * disc.solid_angles[inside, None]
+    h, w = image.shape[:2]
+    acc = np.zeros((h * w, 3))
+    np.add.at(acc, iy * w + ix, power)
+    flat = np.unique(iy * w + ix)
+    solid = np.broadcast_to(projection.solid_angles(), (h, w)).reshape(-1)
+    hit = flat[solid[flat] > 0]
+    image.reshape(-1, 3)[hit] += acc[hit] / solid[hit, None]
+    return power.sum(axis=0)
+
+
+def render_sky(
+    sky: SkyModel,
+    projection: Projection,
+    sun: SunPosition,
+    *,
+    samples: int = 1,
+    sun_disk: bool = True,
+    ground: str = "black",
+) -> EnvmapResult:
+    """Render ``sky`` into ``projection``.
+
+    Parameters
+    ----------
+    samples
+        1: every pixel is the model at its centre direction. N > 1: the solid-angle weighted mean of N
+        stratified directions within the pixel.
+    sun_disk
+        Add the solar disc (Hosek-Wilkie solar radiance with limb darkening), splatted so that the sum
+        of L d(omega) over the image equals the direct normal irradiance of the visible disc.
+    ground
+        ``black``, or ``lambert``: a Lambertian ground of the sky's albedo lit by sky and sun.
+    """
+    if ground not in GROUNDS:
+        raise ParameterError("ground", f"must be one of {', '.join(GROUNDS)}, got {ground!r}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    sun_dir = sun.direction
+    need_disc = sun_disk or ground == "lambert"
+    disc = None
+    if need_disc:
+        pixel_sa = _pixel_solid_angle_at(projection, sun)
+        disc = disc_samples(sun_dir, sky.turbidity, sky.solar_scale, n_rings=rings_for_pixel(pixel_sa))
+    ground_rgb = np.zeros(3)
+    e_sky = None
+    if ground == "lambert":
+        assert disc is not None
+        e_sky = horizontal_sky_irradiance(sky, sun_dir)
+        ground_rgb = sky.albedo / np.pi * (e_sky + disc.horizontal_irradiance())
+    timings["setup"] = time.perf_counter() - t0
+
+    t0 = time.perf_counter()
+    offsets = strata(samples)
+    if len(offsets) == 1:
+        image = _sky_and_ground(sky, projection, sun_dir, ground_rgb, *offsets[0], dtype=np.float32)
+    else:
+        image = np.zeros((projection.height, projection.width, 3))
+        total = np.zeros((projection.height, projection.width, 1))
+        for dx, dy in offsets:
+            w = np.broadcast_to(projection.solid_angle_density(dx, dy), total.shape[:2])[..., None]
+            image += w * _sky_and_ground(sky, projection, sun_dir, ground_rgb, dx, dy)
+            total += w
+        with np.errstate(invalid="ignore", divide="ignore"):
+            image = np.where(total > 0, image / total, 0.0)
+    timings["sky"] = time.perf_counter() - t0
+
+    disc_kept = np.zeros(3)
+    if sun_disk and disc is not None:
+        t0 = time.perf_counter()
+        disc_kept = splat_disc(image, projection, disc)
+        timings["sun_disk"] = time.perf_counter() - t0
+
+    meta: dict[str, Any] = {
+        "kind": "envmap",
+        "units": sky.units,
+        "model": sky.name,
+        "model_params": sky.params(),
+        "samples": samples,
+        "sun_disk": bool(sun_disk),
+        "ground": ground,
+        "effects": ",".join(["sky"] + (["sun_disk"] if sun_disk else []) + ([f"ground_{ground}"])),
+    }
+    meta.update(sun.describe())
+    meta.update(projection.describe())
+    if disc is not None:
+        meta["sun_dni_rgb"] = [float(v) for v in disc.irradiance]
+        meta["sun_disk_irradiance_in_image_rgb"] = [float(v) for v in disc_kept]
+    if e_sky is not None:
+        meta["sky_horizontal_irradiance_rgb"] = [float(v) for v in e_sky]
+        meta["ground_radiance_rgb"] = [float(v) for v in ground_rgb]
+    return EnvmapResult(image.astype(np.float32, copy=False), meta, timings)
+
+
+def _pixel_solid_angle_at(projection: Projection, sun: SunPosition) -> float:
+    theta = np.radians(90.0 - max(sun.elevation_deg, 0.0))
+    x, y, inside = projection.pixel_of(np.array([theta]), np.array([np.radians(sun.azimuth_deg)]))
+    sa = np.broadcast_to(projection.solid_angles(), (projection.height, projection.width))
+    if not inside[0]:
+        return float(sa.max())
+    iy = min(int(y[0]), projection.height - 1)
+    ix = min(int(x[0]), projection.width - 1)
+    return float(sa[iy, ix]) or float(sa.max())
+
+
+def write_envmap(
+    result: EnvmapResult,
+    output: str,
+    *,
+    half: bool = False,
+    clamp_half: bool = False,
+    compression: str = "zip",
+    preview: str | None = None,
+    exposure: float | None = None,
+) -> dict[str, Any]:
+    """Write ``result`` as a self-describing EXR (and optionally a PNG preview); return its header."""
+    from skytool.io.exr import write_exr
+    from skytool.io.metadata import provenance
+    from skytool.io.preview import write_preview
+
+    header = provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"})
+    header["pixel_type"] = "half" if half else "float32"
+    write_exr(output, result.pixels, header, half=half, clamp_half=clamp_half, compression=compression)
+    if preview is not None:
+        header["preview_exposure_ev"] = write_preview(preview, result.pixels, exposure)
+    return header

@@ -1,0 +1,51 @@
+"""Analytic clear-sky models, the solar disc and the ground, behind one dispatcher."""
+
+from __future__ import annotations
+
+from typing import Any, Protocol
+
+import numpy as np
+
+from skytool.errors import ParameterError
+
+
+class SkyModel(Protocol):
+    """A clear-sky model for one sun state: linear sRGB radiance of view directions above the horizon."""
+
+    name: str
+    units: str
+    turbidity: float
+    albedo: float
+    solar_scale: float  # model units per Hosek radiometric unit, for the solar disc
+
+    def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
+        """(..., 3) radiance for view zenith cosines and view-sun cosines (broadcast)."""
+        ...
+
+    def params(self) -> dict[str, Any]:
+        """The model's name and parameters, as recorded in the artefacts."""
+        ...
+
+
+def _hosek(turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:
+    from skytool.sky.hosek_wilkie2012 import HosekWilkie2012
+
+    return HosekWilkie2012(turbidity, albedo, sun_elevation_deg)
+
+
+def _preetham(turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:
+    from skytool.sky.preetham1999 import Preetham1999
+
+    return Preetham1999(turbidity, sun_elevation_deg, albedo=albedo)
+
+
+SKY_MODELS = {"hosek": _hosek, "preetham": _preetham}
+
+
+def make_sky(model: str, *, turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:
+    """The analytic sky ``model`` (one of :data:`SKY_MODELS`) for one sun state."""
+    try:
+        factory = SKY_MODELS[model]
+    except KeyError:
+        raise ParameterError("model", f"must be one of {', '.join(SKY_MODELS)}, got {model!r}") from None
+    return factory(turbidity, albedo, sun_elevation_deg)

@@ -1,0 +1,52 @@
+"""Colour conversions: spectra to CIE 1931 XYZ, and XYZ to linear sRGB (D65)."""
+
+from __future__ import annotations
+
+import functools
+from importlib.resources import files
+
+import numpy as np
+
+#: CIE XYZ to linear sRGB (IEC 61966-2-1, D65 white), as used in the Preetham reference table.
+XYZ_TO_SRGB = np.array(
+    [
+        [3.2404542, -1.5371385, -0.4985314],
+        [-0.9692660, 1.8760108, 0.0415560],
+        [0.0556434, -0.2040259, 1.0572252],
+    ]
+)
+
+#: Luminous efficacy [lm W-1] that turns the radiometric CIE Y integral into luminance.
+KM = 683.0
+
+
+@functools.cache
+def cie1931_cmf() -> tuple[np.ndarray, np.ndarray]:
+    """CIE 1931 2-degree colour-matching functions: wavelengths [nm] (471,) and (471, 3) x̄ȳz̄."""
+    path = files("skytool.sky.data").joinpath("cie1931_2deg_cmf_1nm.csv")
+    table = np.loadtxt(str(path), delimiter=",", comments="#", skiprows=2)
+    return table[:, 0], table[:, 1:]
+
+
+@functools.cache
+def band_to_xyz_matrix(band_start_nm: float = 320.0, band_step_nm: float = 40.0, n_bands: int = 11) -> np.ndarray:
+    """(n_bands, 3) matrix W with XYZ = S @ W for a spectrum S sampled at regular bands.
+
+    Between band centres the spectrum is linear (as the Hosek-Wilkie spectral model interpolates it) and
+    outside the bands it is 0; the integral against the CMFs uses their 1 nm table.
+    """
+    wl, cmf = cie1931_cmf()
+    pos = (wl - band_start_nm) / band_step_nm
+    weights = np.zeros((n_bands, wl.size))
+    inside = (pos >= 0) & (pos <= n_bands - 1)
+    lo = np.clip(np.floor(pos).astype(int), 0, n_bands - 2)
+    frac = pos - lo
+    cols = np.nonzero(inside)[0]
+    weights[lo[cols], cols] += 1.0 - frac[cols]
+    weights[lo[cols] + 1, cols] += frac[cols]
+    return weights @ cmf  # 1 nm steps: the sum is the integral
+
+
+def xyz_to_srgb(xyz: np.ndarray) -> np.ndarray:
+    """Linear sRGB of CIE XYZ values (..., 3)."""
+    return np.asarray(xyz) @ XYZ_TO_SRGB.T

@@ -1,0 +1,32 @@
+from __future__ import annotations
+
+from pathlib import Path
+
+import pytest
+
+REPO = Path(__file__).resolve().parents[1]
+SHARED = REPO.parent / "shared"
+
+
+@pytest.fixture(scope="session")
+def shared() -> Path:
+    """The project's reference data folder beside the repository (read-only)."""
+    if not (SHARED / "README.md").is_file():
+        pytest.skip(f"reference data folder {SHARED} is not present")
+    return SHARED
+
+
+@pytest.fixture
+def runner():
+    from click.testing import CliRunner
+
+    return CliRunner()
+
+
+def invoke(runner, args: list[str]):
+    """Run the skytool CLI in-process, recording the command as main() does."""
+    from skytool.cli.main import cli
+    from skytool.io.metadata import set_command
+
+    set_command(["skytool", *args])
+    return runner.invoke(cli, args, catch_exceptions=False)
