@@ -21,6 +21,7 @@ from skytool.io.atomic import atomic_path
 from skytool.io.metadata import check_header
 
 PREFIX = "skytool:"
+JSON_ATTRIBUTE = "skytool:json"
 HALF_MAX = 65504.0
 HDR_EXTENSIONS = (".exr", ".hdr")
 LDR_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
@@ -128,6 +129,9 @@ def write_exr(
     spec.attribute("compression", compression)
     for key, value in metadata.items():
         spec.attribute(PREFIX + key, _encode(value))
+    if metadata:
+        # Float attributes are stored as float32 by OpenImageIO; the JSON copy keeps every value exact.
+        spec.attribute(JSON_ATTRIBUTE, json.dumps(metadata, sort_keys=True, default=_json_default))
     with atomic_path(target) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
@@ -175,8 +179,15 @@ def read_image(
         if pixels is None:
             raise ArtefactError(f"{p}: truncated or corrupt image data ({_one_line(inp.geterror())})")
         metadata = {
-            a.name[len(PREFIX) :]: _decode(a.value) for a in spec.extra_attribs if a.name.startswith(PREFIX)
+            a.name[len(PREFIX) :]: _decode(a.value) for a in spec.extra_attribs
+            if a.name.startswith(PREFIX) and a.name != JSON_ATTRIBUTE
         }
+        exact = spec.getattribute(JSON_ATTRIBUTE)
+        if isinstance(exact, str):
+            try:
+                metadata.update(json.loads(exact))
+            except json.JSONDecodeError:
+                raise ArtefactError(f"{p}: malformed {JSON_ATTRIBUTE} metadata") from None
         basetype = spec.format.basetype
     finally:
         inp.close()

@@ -124,23 +124,35 @@ def _sky_and_ground(
     return out
 
 
-def splat_disc(image: np.ndarray, projection: Projection, disc: DiscSamples) -> np.ndarray:
-    """Add the disc's samples to the pixels they fall in, as radiance; return the irradiance kept."""
+def disc_pixels(projection: Projection, disc: DiscSamples) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """Pixels (rows, columns) that the disc's samples fall in, and the radiance each pixel gains.
+
+    Each pixel gains the sum of its samples' L d(omega) divided by its own solid angle, so the image's
+    sum of L d(omega) keeps the disc's irradiance exactly, whatever the resolution.
+    """
     from skytool.geometry.frames import angles_from_direction
 
     theta, phi = angles_from_direction(disc.directions)
     x, y, inside = projection.pixel_of(theta, phi)
-    ix = np.floor(x[inside]).astype(np.int64)
-    iy = np.floor(y[inside]).astype(np.int64)
+    h, w = projection.height, projection.width
+    iy = np.clip(np.floor(y[inside]).astype(np.int64), 0, h - 1)
+    ix = np.clip(np.floor(x[inside]).astype(np.int64), 0, w - 1)
     power = disc.radiance[inside] * disc.solid_angles[inside, None]
-    h, w = image.shape[:2]
-    acc = np.zeros((h * w, 3))
-    np.add.at(acc, iy * w + ix, power)
-    flat = np.unique(iy * w + ix)
-    solid = np.broadcast_to(projection.solid_angles(), (h, w)).reshape(-1)
-    hit = flat[solid[flat] > 0]
-    image.reshape(-1, 3)[hit] += acc[hit] / solid[hit, None]
-    return power.sum(axis=0)
+    flat, where = np.unique(iy * w + ix, return_inverse=True)
+    acc = np.zeros((flat.size, 3))
+    np.add.at(acc, where.reshape(-1), power)
+    rows, cols = flat // w, flat % w
+    solid = np.broadcast_to(projection.solid_angles(), (h, w))[rows, cols]
+    hit = solid > 0
+    return rows[hit], cols[hit], acc[hit] / solid[hit, None]
+
+
+def splat_disc(image: np.ndarray, projection: Projection, disc: DiscSamples) -> np.ndarray:
+    """Add the disc to ``image`` (H, W, 3) in place; return the irradiance it added per channel."""
+    rows, cols, radiance = disc_pixels(projection, disc)
+    image[rows, cols] += radiance.astype(image.dtype)
+    solid = np.broadcast_to(projection.solid_angles(), image.shape[:2])[rows, cols]
+    return radiance.T @ solid
 
 
 def render_sky(
@@ -173,8 +185,7 @@ def render_sky(
     need_disc = sun_disk or ground == "lambert"
     disc = None
     if need_disc:
-        pixel_sa = _pixel_solid_angle_at(projection, sun)
-        disc = disc_samples(sun_dir, sky.turbidity, sky.solar_scale, n_rings=rings_for_pixel(pixel_sa))
+        disc = disc_for(projection, sun, sky.turbidity, sky.solar_scale)
     ground_rgb = np.zeros(3)
     e_sky = None
     if ground == "lambert":
@@ -225,6 +236,12 @@ def render_sky(
     return EnvmapResult(image.astype(np.float32, copy=False), meta, timings)
 
 
+def disc_for(projection: Projection, sun: SunPosition, turbidity: float, solar_scale: float) -> DiscSamples:
+    """The solar disc sampled finely enough for the pixels of ``projection`` around the sun."""
+    rings = rings_for_pixel(_pixel_solid_angle_at(projection, sun))
+    return disc_samples(sun.direction, turbidity, solar_scale, n_rings=rings)
+
+
 def _pixel_solid_angle_at(projection: Projection, sun: SunPosition) -> float:
     theta = np.radians(90.0 - max(sun.elevation_deg, 0.0))
     x, y, inside = projection.pixel_of(np.array([theta]), np.array([np.radians(sun.azimuth_deg)]))
@@ -249,11 +266,14 @@ def write_envmap(
     """Write ``result`` as a self-describing EXR (and optionally a PNG preview); return its header."""
     from skytool.io.exr import write_exr
     from skytool.io.metadata import provenance
-    from skytool.io.preview import write_preview
+    from skytool.io.preview import auto_exposure, write_preview
 
     header = provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"})
     header["pixel_type"] = "half" if half else "float32"
+    if preview is not None:
+        exposure = auto_exposure(result.pixels) if exposure is None else float(exposure)
+        header["preview_exposure_ev"] = exposure
     write_exr(output, result.pixels, header, half=half, clamp_half=clamp_half, compression=compression)
     if preview is not None:
-        header["preview_exposure_ev"] = write_preview(preview, result.pixels, exposure)
+        write_preview(preview, result.pixels, exposure)
     return header
