@@ -8,8 +8,8 @@ import sys
 
 import numpy as np
 import pytest
-
 from conftest import REPO, invoke
+
 from skytool.io.exr import write_exr
 from skytool.io.metadata import provenance
 
@@ -63,7 +63,9 @@ def test_debug_shows_the_traceback(tmp_path):
     (tmp_path / "bad.exr").write_text("garbage")
     proc = subprocess.run(
         [sys.executable, "-m", "skytool", "--debug", "info", str(tmp_path / "bad.exr")],
-        capture_output=True, text=True, cwd=REPO,
+        capture_output=True,
+        text=True,
+        cwd=REPO,
     )
     assert proc.returncode == 1 and "Traceback" in proc.stderr and "ArtefactError" in proc.stderr
     proc = subprocess.run(

@@ -21,11 +21,13 @@ def test_latlong_pixel_centres_follow_the_convention():
     np.testing.assert_allclose(phi[0], (np.arange(16) + 0.5) / 16 * 2 * np.pi)
 
 
-@pytest.mark.parametrize(("column_fraction", "expected"), [(0.0, [0, 1, 0]), (0.25, [1, 0, 0]), (0.5, [0, -1, 0]), (0.75, [-1, 0, 0])])
+@pytest.mark.parametrize(
+    ("column_fraction", "expected"), [(0.0, [0, 1, 0]), (0.25, [1, 0, 0]), (0.5, [0, -1, 0]), (0.75, [-1, 0, 0])]
+)
 def test_latlong_left_edge_north_quarter_east_centre_south(column_fraction, expected):
     ll = LatLong(4096)
     x = column_fraction * ll.width
-    theta, phi, _ = ll.angles(dx=0.0, dy=0.0)
+    _theta, phi, _ = ll.angles(dx=0.0, dy=0.0)
     d = direction_from_angles(np.pi / 2, phi[0, int(x)])
     np.testing.assert_allclose(d, expected, atol=1e-12)
 
@@ -73,7 +75,8 @@ def test_fisheye_radial_laws():
     phi = np.zeros(4)
     x, y, _ = fe.pixel_of(theta, phi)
     np.testing.assert_allclose(100 - y, r * theta / (np.pi / 2))  # north is up
-    x, y, _ = es.pixel_of(theta, phi)
+    np.testing.assert_allclose(x, 100.0, atol=1e-12)
+    _x, y, _ = es.pixel_of(theta, phi)
     np.testing.assert_allclose(100 - y, r * np.sin(theta / 2) / np.sin(np.pi / 4))
 
 
@@ -115,7 +118,9 @@ def test_solar_noon_elevation_in_cairo_on_the_june_solstice():
     assert best.elevation_deg == pytest.approx(90 - (30.0444 - 23.44), abs=0.1)
     assert best.azimuth_deg == pytest.approx(180.0, abs=3.0)
     # The sun is in the east in the morning (azimuth clockwise from north).
-    morning = sun_from_times([dt.datetime(2024, 6, 21, 7, 0, tzinfo=dt.timezone(dt.timedelta(hours=3)))], 30.0444, 31.2357)
+    morning = sun_from_times(
+        [dt.datetime(2024, 6, 21, 7, 0, tzinfo=dt.timezone(dt.timedelta(hours=3)))], 30.0444, 31.2357
+    )
     assert 60 < morning[0].azimuth_deg < 110
 
 
@@ -123,7 +128,12 @@ def test_time_parsing():
     assert parse_duration("PT1H") == dt.timedelta(hours=1)
     assert parse_duration("P1DT30M") == dt.timedelta(days=1, minutes=30)
     assert len(parse_times("2024-06-21T05:00+03:00/2024-06-21T19:00+03:00/PT1H")) == 15
-    for bad in ["2024-06-21T12:00", "noon", "2024-06-21T12:00Z/2024-06-21T11:00Z/PT1H", "2024-06-21T12:00Z/2024-06-21T13:00Z/1H"]:
+    for bad in [
+        "2024-06-21T12:00",
+        "noon",
+        "2024-06-21T12:00Z/2024-06-21T11:00Z/PT1H",
+        "2024-06-21T12:00Z/2024-06-21T13:00Z/1H",
+    ]:
         with pytest.raises(ParameterError) as err:
             parse_times(bad)
         assert err.value.param == "time"

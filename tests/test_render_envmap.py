@@ -4,15 +4,15 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
-
 from conftest import invoke
+
 from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.frames import angles_from_direction
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.render.envmap import disc_for, disc_pixels, render_sky, strata
 from skytool.sky import make_sky
-from skytool.sky.hosek_wilkie2012 import HosekWilkie2012, SOLAR_RADIUS_RAD, solar_band_to_rgb, solar_direct_spectral
+from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD, HosekWilkie2012, solar_band_to_rgb, solar_direct_spectral
 from skytool.sky.sun_disc import disc_samples
 
 
@@ -28,9 +28,27 @@ def _domain_directions(width):
 @pytest.mark.parametrize("azimuth", [0.0, 77.0, 180.0, 301.5])
 def test_cli_hosek_matches_the_model_at_the_prescribed_pixel_centres(runner, tmp_path, azimuth):
     out = tmp_path / "sky.exr"
-    res = invoke(runner, ["render-envmap", "--model", "hosek", "--width", "128", "--sun-elevation", "35",
-                          "--sun-azimuth", str(azimuth), "--turbidity", "4", "--albedo", "0.2", "--no-sun-disk",
-                          "-o", str(out)])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            "hosek",
+            "--width",
+            "128",
+            "--sun-elevation",
+            "35",
+            "--sun-azimuth",
+            str(azimuth),
+            "--turbidity",
+            "4",
+            "--albedo",
+            "0.2",
+            "--no-sun-disk",
+            "-o",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     img = read_image(out, expected_kind="envmap")
     assert img.pixels.shape == (64, 128, 3)
@@ -87,8 +105,10 @@ def test_solar_disc_delivers_the_direct_irradiance_at_any_width(elevation, width
 
 def test_sun_disk_in_a_rendered_map_sums_to_its_recorded_dni(runner, tmp_path):
     for flag in ("--sun-disk", "--no-sun-disk"):
-        res = invoke(runner, ["render-envmap", "--width", "256", "--sun-elevation", "42", flag,
-                              "-o", str(tmp_path / f"{flag}.exr")])
+        res = invoke(
+            runner,
+            ["render-envmap", "--width", "256", "--sun-elevation", "42", flag, "-o", str(tmp_path / f"{flag}.exr")],
+        )
         assert res.exit_code == 0, res.output
     on = read_image(tmp_path / "--sun-disk.exr")
     off = read_image(tmp_path / "--no-sun-disk.exr")
@@ -137,7 +157,7 @@ def test_fisheye_render_matches_the_model_and_the_latlong_irradiance():
     fish = render_sky(sky, proj, sun, sun_disk=False).pixels
     np.testing.assert_allclose(fish[128, 128], sky.radiance(1.0, np.sin(np.radians(50))), rtol=1e-5)
     assert np.all(fish[0, 0] == 0) and np.all(fish[-1, -1] == 0)
-    theta, _, valid = proj.angles()
+    theta, _, _valid = proj.angles()
     e_fish = (fish * (proj.solid_angles() * np.cos(theta))[..., None]).sum(axis=(0, 1))
     ll = LatLong(512)
     lat = render_sky(sky, ll, sun, sun_disk=False).pixels
@@ -147,8 +167,22 @@ def test_fisheye_render_matches_the_model_and_the_latlong_irradiance():
 
 
 def test_fisheye_sun_disc_lands_at_the_sun(runner, tmp_path):
-    res = invoke(runner, ["render-envmap", "--projection", "fisheye", "--width", "200", "--sun-elevation", "45",
-                          "--sun-azimuth", "90", "-o", str(tmp_path / "f.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--projection",
+            "fisheye",
+            "--width",
+            "200",
+            "--sun-elevation",
+            "45",
+            "--sun-azimuth",
+            "90",
+            "-o",
+            str(tmp_path / "f.exr"),
+        ],
+    )
     assert res.exit_code == 0, res.output
     img = read_image(tmp_path / "f.exr")
     r, c = np.unravel_index(np.argmax(img.pixels[..., 1]), (200, 200))
@@ -161,8 +195,24 @@ def test_fisheye_sun_disc_lands_at_the_sun(runner, tmp_path):
 @pytest.mark.parametrize("ground", ["black", "lambert"])
 def test_sun_at_the_horizon_and_zenith_give_finite_maps(runner, tmp_path, model, elevation, ground):
     out = tmp_path / "s.exr"
-    res = invoke(runner, ["render-envmap", "--model", model, "--width", "64", "--sun-elevation", elevation,
-                          "--ground", ground, "--samples", "4", "-o", str(out)])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            model,
+            "--width",
+            "64",
+            "--sun-elevation",
+            elevation,
+            "--ground",
+            ground,
+            "--samples",
+            "4",
+            "-o",
+            str(out),
+        ],
+    )
     assert res.exit_code == 0, res.output
     px = read_image(out).pixels
     assert np.all(np.isfinite(px))
@@ -199,8 +249,9 @@ def test_half_overflow_from_the_sun_is_a_usage_error_and_clamp_works(runner, tmp
     res = invoke(runner, ["render-envmap", "--width", "1024", "--sun-elevation", "30", "--half", "-o", str(out)])
     assert res.exit_code == 2 and "--half" in res.output and "65504" in res.output
     assert not out.exists()
-    res = invoke(runner, ["render-envmap", "--width", "1024", "--sun-elevation", "30", "--half", "--clamp-half",
-                          "-o", str(out)])
+    res = invoke(
+        runner, ["render-envmap", "--width", "1024", "--sun-elevation", "30", "--half", "--clamp-half", "-o", str(out)]
+    )
     assert res.exit_code == 0
     px = read_image(out).pixels
     assert px.max() == 65504.0 and np.isfinite(px).all()
@@ -212,7 +263,19 @@ def test_sun_options_are_checked(runner, tmp_path):
     out = str(tmp_path / "x.exr")
     cases = [
         ["render-envmap", "-o", out],
-        ["render-envmap", "--sun-elevation", "30", "--time", "2024-06-21T12:00Z", "--lat", "0", "--lon", "0", "-o", out],
+        [
+            "render-envmap",
+            "--sun-elevation",
+            "30",
+            "--time",
+            "2024-06-21T12:00Z",
+            "--lat",
+            "0",
+            "--lon",
+            "0",
+            "-o",
+            out,
+        ],
         ["render-envmap", "--time", "2024-06-21T12:00Z", "-o", out],
         ["render-envmap", "--time", "2024-06-21T12:00", "--lat", "30", "--lon", "31", "-o", out],
         ["render-envmap", "--time", "2024-06-21T00:00+03:00", "--lat", "30", "--lon", "31", "-o", out],
@@ -226,9 +289,24 @@ def test_sun_options_are_checked(runner, tmp_path):
 
 def test_time_range_renders_numbered_frames_and_skips_the_night(runner, tmp_path):
     pattern = str(tmp_path / "day_##.exr")
-    res = invoke(runner, ["render-envmap", "--time", "2024-06-21T03:00+02:00/2024-06-21T07:00+02:00/PT1H",
-                          "--lat", "30.0444", "--lon", "31.2357", "--width", "32", "-o", pattern,
-                          "--preview", str(tmp_path / "day_##.png")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--time",
+            "2024-06-21T03:00+02:00/2024-06-21T07:00+02:00/PT1H",
+            "--lat",
+            "30.0444",
+            "--lon",
+            "31.2357",
+            "--width",
+            "32",
+            "-o",
+            pattern,
+            "--preview",
+            str(tmp_path / "day_##.png"),
+        ],
+    )
     assert res.exit_code == 0, res.output
     written = sorted(p.name for p in tmp_path.glob("day_*.exr"))
     assert written == ["day_02.exr", "day_03.exr", "day_04.exr"]  # sunrise in Cairo is about 04:54 UTC+2
@@ -236,17 +314,59 @@ def test_time_range_renders_numbered_frames_and_skips_the_night(runner, tmp_path
     meta = read_image(tmp_path / "day_04.exr").metadata
     assert meta["time"].startswith("2024-06-21T07:00") and meta["lat"] == 30.0444
     assert 0 < meta["sun_elevation_deg"] < 40 and 60 < meta["sun_azimuth_deg"] < 90
-    res = invoke(runner, ["render-envmap", "--time", "2024-06-21T01:00+02:00/2024-06-21T02:00+02:00/PT1H",
-                          "--lat", "30.0444", "--lon", "31.2357", "--width", "32", "-o", pattern])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--time",
+            "2024-06-21T01:00+02:00/2024-06-21T02:00+02:00/PT1H",
+            "--lat",
+            "30.0444",
+            "--lon",
+            "31.2357",
+            "--width",
+            "32",
+            "-o",
+            pattern,
+        ],
+    )
     assert res.exit_code == 1 and "below the horizon at every time" in res.output
-    res = invoke(runner, ["render-envmap", "--time", "2024-06-21T05:00+03:00/2024-06-21T07:00+03:00/PT1H",
-                          "--lat", "30", "--lon", "31", "--width", "32", "-o", str(tmp_path / "flat.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--time",
+            "2024-06-21T05:00+03:00/2024-06-21T07:00+03:00/PT1H",
+            "--lat",
+            "30",
+            "--lon",
+            "31",
+            "--width",
+            "32",
+            "-o",
+            str(tmp_path / "flat.exr"),
+        ],
+    )
     assert res.exit_code == 2 and "#" in res.output
 
 
 def test_preview_is_written(runner, tmp_path):
-    res = invoke(runner, ["render-envmap", "--width", "64", "--sun-elevation", "30", "-o", str(tmp_path / "a.exr"),
-                          "--preview", str(tmp_path / "a.png"), "--exposure", "-3"])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--width",
+            "64",
+            "--sun-elevation",
+            "30",
+            "-o",
+            str(tmp_path / "a.exr"),
+            "--preview",
+            str(tmp_path / "a.png"),
+            "--exposure",
+            "-3",
+        ],
+    )
     assert res.exit_code == 0
     img = read_image(tmp_path / "a.png")
     assert img.low_dynamic_range and img.pixels.shape == (32, 64, 3)

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import functools
 import os
 import statistics
 import subprocess
@@ -105,7 +106,7 @@ def samples_sweep(width: int = 256, reference_samples: int = 256) -> list[dict[s
     upper = proj.solid_angles() * (np.arange(proj.height)[:, None] < proj.height // 2)
     rows = []
     for n in (1, 4, 16, 64):
-        t = median_time(lambda n=n: render_sky(sky, proj, sun, samples=n, sun_disk=False), 3)
+        t = median_time(functools.partial(render_sky, sky, proj, sun, samples=n, sun_disk=False), 3)
         img = render_sky(sky, proj, sun, samples=n, sun_disk=False).pixels.astype(np.float64)
         rows.append({"samples": n, "time_s": t, "rel_rmse": relative_rmse(img, ref, upper)})
     return rows

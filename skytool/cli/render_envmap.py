@@ -87,7 +87,8 @@ def render_envmap(
                 click.echo(f"skip {out}: sun below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}", err=True)
                 continue
             raise ParameterError(
-                "time", f"the sun is below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}; {model} needs it above"
+                "time",
+                f"the sun is below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}; {model} needs it above",
             )
         sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
         result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)

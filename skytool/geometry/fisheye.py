@@ -96,7 +96,8 @@ class Fisheye:
         cx, cy = self.centre
         x = np.arange(w, dtype=np.float64)[None, :] + dx - cx
         y = np.arange(h, dtype=np.float64)[:, None] + dy - cy
-        return np.broadcast_arrays(x, y)
+        bx, by = np.broadcast_arrays(x, y)
+        return bx, by
 
     def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         x, y = self._offsets(dx, dy)

@@ -14,9 +14,14 @@ import numpy as np
 class Projection(Protocol):
     """An image mapping of directions in the world frame (ENU)."""
 
-    name: str
-    width: int
-    height: int
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def width(self) -> int: ...
+
+    @property
+    def height(self) -> int: ...
 
     def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
         """Zenith angle and azimuth [rad] at offset (dx, dy) within every pixel, and a validity mask.

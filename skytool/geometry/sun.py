@@ -102,7 +102,9 @@ def parse_times(text: str, max_frames: int = 100_000) -> list[dt.datetime]:
     if len(parts) == 1:
         return [parse_time(parts[0])]
     if len(parts) != 3:
-        raise ParameterError("time", f"{text!r}: expected TIME or START/END/STEP, e.g. 2024-06-21T05:00Z/2024-06-21T19:00Z/PT1H")
+        raise ParameterError(
+            "time", f"{text!r}: expected TIME or START/END/STEP, e.g. 2024-06-21T05:00Z/2024-06-21T19:00Z/PT1H"
+        )
     start, end, step = parse_time(parts[0]), parse_time(parts[1]), parse_duration(parts[2])
     if end < start:
         raise ParameterError("time", f"range {text!r} ends before it starts")

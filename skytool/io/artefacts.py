@@ -42,7 +42,7 @@ def write_npz(
     if target.suffix.lower() != ".npz":
         raise ValueError(f"{target}: an artefact file must end in .npz")
     with atomic_path(target) as tmp, open(tmp, "wb") as fh:
-        np.savez_compressed(fh, **payload)
+        np.savez_compressed(fh, **payload)  # type: ignore[arg-type]
     return header
 
 

@@ -179,7 +179,8 @@ def read_image(
         if pixels is None:
             raise ArtefactError(f"{p}: truncated or corrupt image data ({_one_line(inp.geterror())})")
         metadata = {
-            a.name[len(PREFIX) :]: _decode(a.value) for a in spec.extra_attribs
+            a.name[len(PREFIX) :]: _decode(a.value)
+            for a in spec.extra_attribs
             if a.name.startswith(PREFIX) and a.name != JSON_ATTRIBUTE
         }
         exact = spec.getattribute(JSON_ATTRIBUTE)

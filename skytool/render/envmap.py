@@ -93,7 +93,7 @@ def _sky_and_ground(
     """Radiance (H, W, 3) at offset (dx, dy) of every pixel: the model above the horizon, ground below."""
     theta, phi, valid = projection.angles(dx, dy)
     h, w = projection.height, projection.width
-    out = np.empty((h, w, 3), dtype=dtype)
+    out: np.ndarray = np.empty((h, w, 3), dtype=dtype)
     above = theta <= np.pi / 2.0
     if valid is None and theta.shape == (h, 1):
         # Row-separable mapping (lat-long): evaluate the model on the sky rows only, with theta-only

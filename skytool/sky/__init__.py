@@ -12,11 +12,22 @@ from skytool.errors import ParameterError
 class SkyModel(Protocol):
     """A clear-sky model for one sun state: linear sRGB radiance of view directions above the horizon."""
 
-    name: str
-    units: str
-    turbidity: float
-    albedo: float
-    solar_scale: float  # model units per Hosek radiometric unit, for the solar disc
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def units(self) -> str: ...
+
+    @property
+    def turbidity(self) -> float: ...
+
+    @property
+    def albedo(self) -> float: ...
+
+    @property
+    def solar_scale(self) -> float:
+        """Model units per Hosek radiometric unit, for the solar disc."""
+        ...
 
     def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
         """(..., 3) radiance for view zenith cosines and view-sun cosines (broadcast)."""

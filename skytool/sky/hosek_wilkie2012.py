@@ -126,7 +126,7 @@ class HosekWilkie2012:
         sqrt_ct = np.sqrt(ct)
         inv_ct = 1.0 / (ct + 0.01)
         shape = np.broadcast_shapes(ct.shape, cg.shape)
-        out = np.empty(shape + (len(self.scales),))
+        out = np.empty((*shape, len(self.scales)))
         for i, (c, scale) in enumerate(zip(self.coeffs, self.scales, strict=True)):
             zenith = (1.0 + c[0] * np.exp(c[1] * inv_ct)) * scale
             t = (1.0 + c[8] * c[8]) - (2.0 * c[8]) * cg
@@ -175,7 +175,7 @@ def solar_direct_spectral(turbidity: float, view_elevation_rad: np.ndarray, gamm
     sc2 = 1.0 - sin_ratio * sin_ratio
     inside = (sc2 > 0.0) & (np.cos(gamma) > 0.0) & (elev >= 0.0)
     mu = np.sqrt(np.where(inside, sc2, 0.0))[..., None]
-    darkening = np.zeros(mu.shape[:-1] + (limb.shape[0],))
+    darkening = np.zeros((*mu.shape[:-1], limb.shape[0]))
     for j in range(limb.shape[1] - 1, -1, -1):  # Horner in mu
         darkening = darkening * mu + limb[:, j]
     return np.where(inside[..., None], direct * darkening, 0.0)

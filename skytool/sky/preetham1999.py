@@ -68,7 +68,9 @@ def zenith_values(turbidity: float, sun_zenith_rad: float) -> np.ndarray:
     return np.array([yz, tv @ _MX @ sv, tv @ _MY @ sv])
 
 
-def _perez(coef: np.ndarray, cos_theta: np.ndarray, gamma: np.ndarray, cos_gamma: np.ndarray) -> np.ndarray:
+def _perez(
+    coef: np.ndarray, cos_theta: np.ndarray | float, gamma: np.ndarray | float, cos_gamma: np.ndarray | float
+) -> np.ndarray:
     a, b, c, d, e = coef
     with np.errstate(divide="ignore"):
         # B < 0 over the whole domain, so exp(B / 0) = 0 at the horizon rather than overflowing.
@@ -104,10 +106,7 @@ class Preetham1999:
         self.zenith = zenith_values(self.turbidity, self.sun_zenith)
         theta_s = self.sun_zenith
         self.norm = np.array(
-            [
-                float(_perez(p, np.float64(1.0), np.float64(theta_s), np.float64(np.cos(theta_s))))
-                for p in self.perez
-            ]
+            [float(_perez(p, np.float64(1.0), np.float64(theta_s), np.float64(np.cos(theta_s)))) for p in self.perez]
         )
 
     def params(self) -> dict[str, Any]:
@@ -118,7 +117,7 @@ class Preetham1999:
         ct = np.maximum(np.asarray(cos_theta, dtype=np.float64), 0.0)
         cg = np.clip(np.asarray(cos_gamma, dtype=np.float64), -1.0, 1.0)
         gamma = np.arccos(cg)
-        out = np.empty(np.broadcast_shapes(ct.shape, cg.shape) + (3,))
+        out = np.empty((*np.broadcast_shapes(ct.shape, cg.shape), 3))
         for i in range(3):
             out[..., i] = self.zenith[i] * _perez(self.perez[i], ct, gamma, cg) / self.norm[i]
         return out

@@ -54,9 +54,7 @@ def disc_samples(sun_dir: np.ndarray, turbidity: float, solar_scale: float, n_ri
     e1, e2 = _basis(sun)
     r, p = np.meshgrid(rho, psi, indexing="ij")
     dirs = (
-        np.cos(r)[..., None] * sun
-        + (np.sin(r) * np.cos(p))[..., None] * e1
-        + (np.sin(r) * np.sin(p))[..., None] * e2
+        np.cos(r)[..., None] * sun + (np.sin(r) * np.cos(p))[..., None] * e1 + (np.sin(r) * np.sin(p))[..., None] * e2
     ).reshape(-1, 3)
     theta, _ = angles_from_direction(dirs)
     spectral = solar_direct_spectral(turbidity, np.pi / 2.0 - theta, r.reshape(-1))

@@ -1,0 +1,61 @@
+# skytool: `make demo` sets up and renders the demo; `make test` sets up and runs the tests.
+PYTHON ?= python3
+VENV   := .venv
+BIN    := $(VENV)/bin
+STAMP  := $(VENV)/.installed
+OUT    ?= out/demo
+
+# Demo: a day of skies over Cairo on the June solstice (Egypt keeps UTC+3 in summer).
+DEMO_LAT   := 30.0444
+DEMO_LON   := 31.2357
+DEMO_TIMES := 2026-06-21T05:00+03:00/2026-06-21T20:00+03:00/PT1H
+DEMO_NOON  := 2026-06-21T12:00+03:00
+
+.PHONY: setup demo test test-fast lint format bench peer-setup clean
+
+setup: $(STAMP)
+
+$(STAMP): pyproject.toml
+	$(PYTHON) -m venv $(VENV)
+	$(BIN)/pip install --quiet --upgrade pip
+	$(BIN)/pip install --quiet torch==2.13.0
+	$(BIN)/pip install --quiet -e '.[dev]'
+	touch $(STAMP)
+
+demo: setup
+	mkdir -p $(OUT)
+	$(BIN)/skytool render-envmap --model hosek --time $(DEMO_TIMES) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
+		--width 1024 --ground lambert -o $(OUT)/cairo_hosek_##.exr --preview $(OUT)/cairo_hosek_##.png -v
+	$(BIN)/skytool render-envmap --model preetham --time $(DEMO_TIMES) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
+		--width 1024 --ground lambert -o $(OUT)/cairo_preetham_##.exr --preview $(OUT)/cairo_preetham_##.png
+	$(BIN)/skytool render-envmap --model hosek --time $(DEMO_NOON) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
+		--projection fisheye --width 1024 -o $(OUT)/cairo_noon_fisheye.exr --preview $(OUT)/cairo_noon_fisheye.png
+	$(BIN)/skytool info $(OUT)/cairo_noon_fisheye.exr
+	@echo "demo outputs in $(OUT)/"
+
+test: setup
+	$(BIN)/pytest
+
+test-fast: setup
+	$(BIN)/pytest -m "not slow"
+
+lint: setup
+	$(BIN)/ruff check skytool tests
+	$(BIN)/ruff format --check skytool tests
+	$(BIN)/mypy skytool
+
+format: setup
+	$(BIN)/ruff format skytool tests
+	$(BIN)/ruff check --fix skytool tests
+
+# Mitsuba's LLVM variants need libllvm19; without it the benchmark skips Mitsuba's timing.
+peer-setup: setup
+	-@command -v apt-get >/dev/null && [ "$$(id -u)" = 0 ] && \
+		(apt-get install -y -qq libllvm19 >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq libllvm19)) \
+		>/dev/null 2>&1 || echo "libllvm19 not installed: Mitsuba runs its scalar variants only"
+
+bench: peer-setup
+	$(BIN)/skytool bench envmap
+
+clean:
+	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache
