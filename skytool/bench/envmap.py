@@ -24,6 +24,7 @@ import numpy as np
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
+from skytool.metrics import relative_rmse
 from skytool.render.envmap import render_sky, write_envmap
 from skytool.sky import make_sky
 
@@ -90,25 +91,17 @@ def _process_time(args: list[str], repeats: int) -> float:
     return statistics.median(times)
 
 
-def relative_rmse(p: np.ndarray, r: np.ndarray, weights: np.ndarray) -> float:
-    """DOMAIN.md's relative RMSE: solid-angle weighted, all channels."""
-    w = np.broadcast_to(weights, p.shape[:2])[..., None]
-    num = np.sqrt(np.sum(w * (p - r) ** 2) / (np.sum(w) * p.shape[-1]))
-    return float(num / (np.sum(w * r) / (np.sum(w) * p.shape[-1])))
-
-
 def samples_sweep(width: int = 256, reference_samples: int = 256) -> list[dict[str, float]]:
     """Error of ``--samples`` N against a high-sample pixel average, with the time it takes."""
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=ALBEDO, sun_elevation_deg=SUN_ELEVATION)
     proj = LatLong(width)
     sun = sun_from_angles(SUN_ELEVATION, SUN_AZIMUTH)
     ref = render_sky(sky, proj, sun, samples=reference_samples, sun_disk=False).pixels.astype(np.float64)
-    upper = proj.solid_angles() * (np.arange(proj.height)[:, None] < proj.height // 2)
     rows = []
     for n in (1, 4, 16, 64):
         t = median_time(functools.partial(render_sky, sky, proj, sun, samples=n, sun_disk=False), 3)
         img = render_sky(sky, proj, sun, samples=n, sun_disk=False).pixels.astype(np.float64)
-        rows.append({"samples": n, "time_s": t, "rel_rmse": relative_rmse(img, ref, upper)})
+        rows.append({"samples": n, "time_s": t, "rel_rmse": relative_rmse(img, ref, proj)})
     return rows
 
 

@@ -19,6 +19,8 @@ OPTION_NAMES = {"half": "--half", "output": "--output", "preview": "--preview"}
 
 _COMMANDS = {
     "render-envmap": ("skytool.cli.render_envmap", "render_envmap"),
+    "fit-sky": ("skytool.cli.fit_sky", "fit_sky"),
+    "export-onnx": ("skytool.cli.export_onnx", "export_onnx"),
     "info": ("skytool.cli.info", "info"),
     "bench": ("skytool.cli.bench", "bench"),
 }
@@ -80,8 +82,15 @@ def cli(ctx: click.Context, debug: bool) -> None:
     ctx.meta["skytool.debug"] = debug
 
 
+def _warning_line(message: Warning | str, category: type[Warning], *_: Any, **__: Any) -> str:
+    return f"Warning: {message}\n"
+
+
 def main(argv: list[str] | None = None) -> None:
     """Console-script entry point."""
+    import warnings
+
+    warnings.formatwarning = _warning_line  # one line on stderr, no source excerpt
     args = sys.argv[1:] if argv is None else argv
     set_command(["skytool", *args])
     cli.main(args=args, prog_name="skytool")

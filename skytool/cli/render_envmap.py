@@ -10,7 +10,8 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 
 
 @click.command("render-envmap")
-@click.option("--model", default="hosek", show_default=True, help="Sky model: hosek or preetham.")
+@click.option("--model", default="hosek", show_default=True,
+              help="Sky model: hosek, preetham, or a neural model file (model.onnx or model.npz).")
 @click.option("--turbidity", type=float, default=3.0, show_default=True, help="Atmospheric turbidity.")
 @click.option("--albedo", type=float, default=0.3, show_default=True, help="Ground albedo [0, 1].")
 @sun_options
@@ -30,6 +31,8 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 @click.option("--half", is_flag=True, help="Store half floats (error if a value exceeds 65504).")
 @click.option("--clamp-half", is_flag=True, help="With --half, clamp values to +-65504 instead of failing.")
 @click.option("--compression", type=click.Choice(COMPRESSIONS), default="zip", show_default=True)
+@click.option("--allow-extrapolation", is_flag=True,
+              help="Evaluate a neural model outside its trained ranges (with a warning).")
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
 def render_envmap(
     model: str,
@@ -54,6 +57,7 @@ def render_envmap(
     half: bool,
     clamp_half: bool,
     compression: str,
+    allow_extrapolation: bool,
     verbose: bool,
 ) -> None:
     """Render a clear-sky environment map to a self-describing float32 EXR.
@@ -67,7 +71,7 @@ def render_envmap(
     from skytool.errors import ParameterError, SkytoolError
     from skytool.geometry import Fisheye, LatLong
     from skytool.render.envmap import render_sky, write_envmap
-    from skytool.sky import make_sky
+    from skytool.sky import Sky, make_sky
 
     if clamp_half and not half:
         raise click.UsageError("--clamp-half is used with --half")
@@ -77,6 +81,11 @@ def render_envmap(
         else Fisheye(width, width, mapping=fisheye_mapping, rotation_deg=fisheye_rotation, flip_east_west=fisheye_flip)
     )
     suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
+    neural = None
+    if model.lower().endswith((".onnx", ".npz")):
+        from skytool.neural.runtime import NeuralSource
+
+        neural = NeuralSource(model)
     several = len(suns) > 1
     written = 0
     for index, sun in enumerate(suns):
@@ -90,7 +99,11 @@ def render_envmap(
                 "time",
                 f"the sun is below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}; {model} needs it above",
             )
-        sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
+        if neural is not None:
+            sky: Sky = neural.sky(turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg,
+                                  sun_azimuth_deg=sun.azimuth_deg, allow_extrapolation=allow_extrapolation)
+        else:
+            sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
         result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)
         write_envmap(
             result, out, half=half, clamp_half=clamp_half, compression=compression, preview=prev, exposure=exposure

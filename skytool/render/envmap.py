@@ -12,9 +12,10 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ParameterError
+from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
-from skytool.sky import SkyModel
+from skytool.sky import Sky, SkyModel
 from skytool.sky.sun_disc import DiscSamples, disc_samples, rings_for_pixel
 
 GROUNDS = ("black", "lambert")
@@ -38,15 +39,28 @@ def strata(samples: int) -> list[tuple[float, float]]:
     return [((i + 0.5) / nx, (j + 0.5) / ny) for j in range(ny) for i in range(nx)]
 
 
-def horizontal_sky_irradiance(sky: SkyModel, sun_dir: np.ndarray, n_theta: int = 90, n_phi: int = 180) -> np.ndarray:
+def horizontal_sky_irradiance(sky: Sky, sun_dir: np.ndarray, n_theta: int = 90, n_phi: int = 180) -> np.ndarray:
     """E = integral of L cos(theta) d(omega) over the upper hemisphere, per channel (midpoint rule)."""
     edges = np.linspace(0.0, np.pi / 2.0, n_theta + 1)
     theta = 0.5 * (edges[:-1] + edges[1:])[:, None]
     phi = ((np.arange(n_phi) + 0.5) / n_phi * 2.0 * np.pi)[None, :]
     weight = (np.cos(edges[:-1]) - np.cos(edges[1:]))[:, None] * np.cos(theta) * (2.0 * np.pi / n_phi)
-    cg = _cos_gamma(theta, phi, sun_dir)
-    rad = sky.radiance(np.cos(theta), cg)
-    return np.tensordot(np.broadcast_to(weight, cg.shape), rad, axes=([0, 1], [0, 1]))
+    rad = model_radiance(sky, theta, phi, sun_dir)
+    return np.tensordot(np.broadcast_to(weight, rad.shape[:2]), rad, axes=([0, 1], [0, 1]))
+
+
+def model_radiance(sky: Sky, theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+    """The sky's radiance (..., 3) at zenith angles and azimuths (broadcast) for the sun direction.
+
+    Analytic models need only cos(theta) and cos(gamma), and keep theta-only arrays at their size; a
+    model of whole directions (a neural sky) gets the unit vectors.
+    """
+    directional = getattr(sky, "radiance_directions", None)
+    if directional is not None:
+        t, p = np.broadcast_arrays(theta, phi)
+        dirs = direction_from_angles(t, p)
+        return np.asarray(directional(dirs.reshape(-1, 3), sun_dir)).reshape(*t.shape, 3)
+    return sky.radiance(np.cos(theta), _cos_gamma(theta, phi, sun_dir))
 
 
 def _cos_gamma(theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
@@ -81,8 +95,13 @@ def _in_blocks(n: int, per_block: int, job: Callable[[slice], None]) -> None:
         future.result()
 
 
+def _threaded(sky: Sky) -> bool:
+    """Whether to split the work over skytool's thread pool (a neural sky threads inside onnxruntime)."""
+    return getattr(sky, "radiance_directions", None) is None
+
+
 def _sky_and_ground(
-    sky: SkyModel,
+    sky: Sky,
     projection: Projection,
     sun_dir: np.ndarray,
     ground_rgb: np.ndarray,
@@ -102,10 +121,10 @@ def _sky_and_ground(
         out[~above[:, 0]] = ground_rgb
 
         def row_block(sl: slice) -> None:
-            t = theta[rows[sl]]
-            out[rows[sl]] = sky.radiance(np.cos(t), _cos_gamma(t, phi, sun_dir))
+            out[rows[sl]] = model_radiance(sky, theta[rows[sl]], phi, sun_dir)
 
-        _in_blocks(rows.size, max(1, BLOCK_PIXELS // w), row_block)
+        per_block = max(1, BLOCK_PIXELS // w) if _threaded(sky) else rows.size
+        _in_blocks(rows.size, per_block, row_block)
         return out
     theta, phi = np.broadcast_arrays(theta, phi)
     sky_px = above if valid is None else (above & valid)
@@ -114,10 +133,9 @@ def _sky_and_ground(
     values = np.empty((t_sky.size, 3))
 
     def pixel_block(sl: slice) -> None:
-        t = t_sky[sl]
-        values[sl] = sky.radiance(np.cos(t), _cos_gamma(t, p_sky[sl], sun_dir))
+        values[sl] = model_radiance(sky, t_sky[sl], p_sky[sl], sun_dir)
 
-    _in_blocks(t_sky.size, BLOCK_PIXELS, pixel_block)
+    _in_blocks(t_sky.size, BLOCK_PIXELS if _threaded(sky) else max(1, t_sky.size), pixel_block)
     out[sky_px] = values
     if valid is not None:
         out[~valid] = 0.0
@@ -156,7 +174,7 @@ def splat_disc(image: np.ndarray, projection: Projection, disc: DiscSamples) -> 
 
 
 def render_sky(
-    sky: SkyModel,
+    sky: Sky,
     projection: Projection,
     sun: SunPosition,
     *,
@@ -182,16 +200,19 @@ def render_sky(
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     sun_dir = sun.direction
-    need_disc = sun_disk or ground == "lambert"
+    solar_scale = getattr(sky, "solar_scale", None)
+    if solar_scale is None:
+        sun_disk = False  # a sky fitted to captures has no known solar radiance
+    need_disc = solar_scale is not None and (sun_disk or ground == "lambert")
     disc = None
     if need_disc:
-        disc = disc_for(projection, sun, sky.turbidity, sky.solar_scale)
+        disc = disc_for(projection, sun, sky.turbidity, solar_scale)
     ground_rgb = np.zeros(3)
     e_sky = None
     if ground == "lambert":
-        assert disc is not None
         e_sky = horizontal_sky_irradiance(sky, sun_dir)
-        ground_rgb = sky.albedo / np.pi * (e_sky + disc.horizontal_irradiance())
+        e_sun = disc.horizontal_irradiance() if disc is not None else 0.0
+        ground_rgb = sky.albedo / np.pi * (e_sky + e_sun)
     timings["setup"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()

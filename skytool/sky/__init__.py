@@ -25,8 +25,8 @@ class SkyModel(Protocol):
     def albedo(self) -> float: ...
 
     @property
-    def solar_scale(self) -> float:
-        """Model units per Hosek radiometric unit, for the solar disc."""
+    def solar_scale(self) -> float | None:
+        """Model units per Hosek radiometric unit, for the solar disc (None: no disc)."""
         ...
 
     def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
@@ -36,6 +36,32 @@ class SkyModel(Protocol):
     def params(self) -> dict[str, Any]:
         """The model's name and parameters, as recorded in the artefacts."""
         ...
+
+
+class DirectionalSky(Protocol):
+    """A sky model of whole view directions (the neural sky): radiance (N, 3) of unit vectors (N, 3)."""
+
+    @property
+    def name(self) -> str: ...
+
+    @property
+    def units(self) -> str: ...
+
+    @property
+    def turbidity(self) -> float: ...
+
+    @property
+    def albedo(self) -> float: ...
+
+    @property
+    def solar_scale(self) -> float | None: ...
+
+    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray: ...
+
+    def params(self) -> dict[str, Any]: ...
+
+
+Sky = SkyModel | DirectionalSky
 
 
 def _hosek(turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:

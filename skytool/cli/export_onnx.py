@@ -1,0 +1,29 @@
+"""``skytool export-onnx``: a fitted model.npz to one self-verified ONNX file."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+@click.command("export-onnx")
+@click.argument("model", type=click.Path(dir_okay=False))
+@click.option("-o", "--output", required=True, help="Output .onnx file.")
+@click.option("--tolerance", type=float, default=1e-5, show_default=True,
+              help="Largest relative difference onnxruntime vs torch that is accepted.")
+def export_onnx(model: str, output: str, tolerance: float) -> None:
+    """Export MODEL (model.npz) to ONNX (opset 18, dynamic batch, no external data).
+
+    The skytool header goes into the ONNX metadata_props. The export is verified with onnxruntime
+    against the torch model on random and edge inputs before it is written.
+    """
+    from skytool.errors import ParameterError
+    from skytool.neural.export import export_onnx as run_export
+    from skytool.neural.model import load_model
+
+    if not output.lower().endswith(".onnx"):
+        raise ParameterError("output", f"must be an .onnx file, got {output}")
+    report = run_export(load_model(model), output, tolerance)
+    report["output"] = output
+    click.echo(json.dumps(report, indent=2))

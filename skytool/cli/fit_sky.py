@@ -1,0 +1,102 @@
+"""``skytool fit-sky``: fit the neural sky model to an analytic model or to captured envmaps."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+QUICK = {"states": 150, "views": 512, "epochs": 60, "max_time": 40.0, "hidden": "32,32"}
+
+
+def _hidden(text: str) -> tuple[int, ...]:
+    try:
+        widths = tuple(int(w) for w in text.split(",") if w.strip())
+    except ValueError:
+        raise click.BadParameter(f"expected comma-separated widths such as 64,64, got {text!r}") from None
+    if not widths or min(widths) < 1:
+        raise click.BadParameter(f"expected one or more positive widths, got {text!r}")
+    return widths
+
+
+@click.command("fit-sky")
+@click.option("--source", type=click.Choice(["hosek", "preetham", "envmaps"]), default="hosek", show_default=True,
+              help="An analytic model, or lat-long captures (FILES).")
+@click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
+@click.option("--turbidity", default="1:10", show_default=True, help="Value or range LO:HI (analytic sources).")
+@click.option("--albedo", default="0:1", show_default=True, help="Value or range LO:HI (analytic sources).")
+@click.option("--sun-elevation", default="0:90", show_default=True, help="Value or range LO:HI [deg] (analytic).")
+@click.option("--manifest", type=click.Path(dir_okay=False), help="CSV/JSON: file and sun angles or time (captures).")
+@click.option("--lat", type=float, help="Latitude for manifest times without one.")
+@click.option("--lon", type=float, help="Longitude for manifest times without one.")
+@click.option("--states", type=click.IntRange(min=2), default=1000, show_default=True, help="Sun states (analytic).")
+@click.option("--views", type=click.IntRange(min=16), default=1024, show_default=True,
+              help="View directions per sun state, or pixels per capture.")
+@click.option("--hidden", default="64,64", show_default=True, help="Hidden layer widths, e.g. 256 (the thesis).")
+@click.option("--activation", type=click.Choice(["silu", "tanh", "relu"]), default="silu", show_default=True)
+@click.option("--epochs", type=click.IntRange(min=1), default=400, show_default=True)
+@click.option("--batch", type=click.IntRange(min=16), default=8192, show_default=True)
+@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=3e-3, show_default=True)
+@click.option("--patience", type=click.IntRange(min=1), default=25, show_default=True,
+              help="Early stopping: epochs without a better validation loss.")
+@click.option("--bright-weight", type=click.FloatRange(min=0), default=1.0, show_default=True,
+              help="Extra loss weight on the bright sky near the sun.")
+@click.option("--max-time", type=click.FloatRange(min=1), default=480.0, show_default=True,
+              help="Stop training after this many seconds [s].")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")
+@click.option("--cv", type=click.IntRange(min=0), default=0, help="K-fold cross-validation over sky states first.")
+@click.option("--report", type=click.Path(dir_okay=False), help="Also write the metrics (and CV folds) as JSON.")
+@click.option("-o", "--output", required=True, help="Output model.npz.")
+@click.option("--no-progress", is_flag=True, help="No progress bar.")
+def fit_sky(source: str, files: tuple[str, ...], turbidity: str, albedo: str, sun_elevation: str,
+            manifest: str | None, lat: float | None, lon: float | None, states: int, views: int, hidden: str,
+            activation: str, epochs: int, batch: int, lr: float, patience: int, bright_weight: float,
+            max_time: float, seed: int, quick: bool, cv: int, report: str | None, output: str,
+            no_progress: bool) -> None:
+    """Fit the neural sky model (a small MLP) and write a self-describing model.npz.
+
+    \b
+    Examples:
+      skytool fit-sky --source hosek --turbidity 1:10 --albedo 0:1 --sun-elevation 0:90 -o model.npz
+      skytool fit-sky --source envmaps day/*.exr --cv 9 -o day_model.npz
+    """
+    from skytool.io.atomic import atomic_path
+    from skytool.neural.data import analytic_samples, capture_samples, parse_range
+    from skytool.neural.fit import FitConfig
+    from skytool.neural.pipeline import fit_sky as run_fit
+
+    if quick:
+        states, views, epochs = QUICK["states"], QUICK["views"], QUICK["epochs"]
+        max_time, hidden = float(QUICK["max_time"]), str(QUICK["hidden"])
+    config = FitConfig(hidden=_hidden(hidden), activation=activation, epochs=epochs, batch=batch, lr=lr,
+                       patience=patience, seed=seed, bright_weight=bright_weight, max_time_s=max_time,
+                       progress=not no_progress)
+    if source == "envmaps":
+        if not files:
+            raise click.UsageError("--source envmaps needs the capture FILES")
+        samples = capture_samples(list(files), manifest, lat, lon, n_views=max(views, 4096), seed=seed)
+        encoding = "capture"
+    else:
+        if files:
+            raise click.UsageError(f"FILES are for --source envmaps, not --source {source}")
+        t_low = 1.0 if source == "hosek" else 2.0
+        samples = analytic_samples(
+            source,
+            parse_range(turbidity, "turbidity", t_low, 10.0),
+            parse_range(albedo, "albedo", 0.0, 1.0),
+            parse_range(sun_elevation, "sun_elevation", 0.0, 90.0),
+            states,
+            views,
+            seed,
+        )
+        encoding = "analytic"
+    model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True))
+    model.save(output)
+    if report:
+        with atomic_path(report) as tmp:
+            tmp.write_text(json.dumps(result, indent=2, default=str))
+    summary = {"output": output, "parameters": model.n_parameters, **result["metrics"]}
+    if "cv" in result:
+        summary["cv"] = {k: v for k, v in result["cv"].items() if k != "folds"}
+    click.echo(json.dumps(summary, indent=2, default=str))

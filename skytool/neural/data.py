@@ -1,0 +1,256 @@
+"""Training samples for the neural sky model: from an analytic model, or from captured envmaps."""
+
+from __future__ import annotations
+
+import csv
+import json
+import os
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ArtefactError, ParameterError
+from skytool.geometry import LatLong
+from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.sun import SunPosition, parse_time, sun_from_angles, sun_from_times
+from skytool.neural.encoding import raw_inputs
+from skytool.sky import make_sky
+
+
+@dataclass
+class SkySamples:
+    """Raw inputs (N, 8), target radiance (N, 3) and the sky state (N,) each sample belongs to."""
+
+    raw: np.ndarray
+    target: np.ndarray
+    state: np.ndarray
+    states: list[dict[str, Any]]  # one dict per state: sun angles, turbidity, albedo, file...
+    source: dict[str, Any]
+    units: str
+    input_ranges: dict[str, list[float]]
+    masked: dict[str, int] = field(default_factory=dict)
+
+    def subset(self, state_ids: np.ndarray) -> SkySamples:
+        keep = np.isin(self.state, state_ids)
+        return SkySamples(
+            self.raw[keep], self.target[keep], self.state[keep], self.states, self.source, self.units, self.input_ranges
+        )
+
+
+def parse_range(text: str | float, name: str, low: float, high: float) -> tuple[float, float]:
+    """``"3"`` or ``"1:10"`` as a (lo, hi) range inside [low, high]."""
+    parts = str(text).split(":")
+    try:
+        values = [float(p) for p in parts]
+    except ValueError:
+        raise ParameterError(name, f"must be a number or a range LO:HI, got {text!r}") from None
+    if len(values) == 1:
+        values = values * 2
+    if len(values) != 2 or values[0] > values[1]:
+        raise ParameterError(name, f"must be a number or a range LO:HI with LO <= HI, got {text!r}")
+    lo, hi = values
+    if not (low <= lo and hi <= high):
+        raise ParameterError(name, f"must lie in [{low:g}, {high:g}], got {text!r}")
+    return lo, hi
+
+
+def _stratified(rng: np.random.Generator, n: int, dims: int) -> np.ndarray:
+    """Latin-hypercube points in [0, 1)^dims: each axis is stratified into n strata."""
+    u = (rng.permuted(np.tile(np.arange(n), (dims, 1)), axis=1).T + rng.random((n, dims))) / n
+    return u
+
+
+def view_directions(rng: np.random.Generator, sun_dir: np.ndarray, n: int) -> np.ndarray:
+    """n view directions above the horizon: half uniform in solid angle, a quarter concentrated near
+    the sun (within 30 deg, denser towards it) and a quarter near the horizon (denser towards it)."""
+    n_uniform = n // 2
+    n_sun = n // 4
+    n_horizon = n - n_uniform - n_sun
+    u = _stratified(rng, n_uniform, 2)
+    uniform = direction_from_angles(np.arccos(u[:, 0]), 2 * np.pi * u[:, 1])
+    u = _stratified(rng, n_horizon, 2)
+    horizon = direction_from_angles(np.arccos(0.15 * u[:, 0] ** 1.5), 2 * np.pi * u[:, 1])
+    u = _stratified(rng, n_sun, 2)
+    gamma = np.radians(30.0) * u[:, 0] ** 2
+    psi = 2 * np.pi * u[:, 1]
+    s = np.asarray(sun_dir, dtype=np.float64)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(s[2]) < 0.9 else np.array([0.0, 1.0, 0.0])
+    e1 = np.cross(helper, s)
+    e1 /= np.linalg.norm(e1)
+    e2 = np.cross(s, e1)
+    near = (
+        np.cos(gamma)[:, None] * s
+        + (np.sin(gamma) * np.cos(psi))[:, None] * e1
+        + (np.sin(gamma) * np.sin(psi))[:, None] * e2
+    )
+    near[:, 2] = np.abs(near[:, 2])  # mirror the part of the cone below the horizon
+    return np.concatenate([uniform, near, horizon])
+
+
+def analytic_samples(
+    model: str,
+    turbidity: tuple[float, float],
+    albedo: tuple[float, float],
+    elevation: tuple[float, float],
+    n_states: int,
+    n_views: int,
+    seed: int,
+) -> SkySamples:
+    """Samples of an analytic model over ranges of turbidity, albedo and sun elevation [deg].
+
+    Sun states are a Latin hypercube, denser at low sun (the elevation axis is warped by u^1.5), where
+    the sky changes fastest; the azimuth is random (the analytic encoding is azimuth-free).
+    """
+    if n_states < 2:
+        raise ParameterError("states", f"must be at least 2, got {n_states}")
+    rng = np.random.default_rng(seed)
+    u = _stratified(rng, n_states, 4)
+    t = turbidity[0] + (turbidity[1] - turbidity[0]) * u[:, 0]
+    a = albedo[0] + (albedo[1] - albedo[0]) * u[:, 1]
+    e = elevation[0] + (elevation[1] - elevation[0]) * u[:, 2] ** 1.5
+    az = 360.0 * u[:, 3]
+    raws, targets, ids, states = [], [], [], []
+    units = ""
+    for i in range(n_states):
+        sky = make_sky(model, turbidity=float(t[i]), albedo=float(a[i]), sun_elevation_deg=float(e[i]))
+        units = sky.units
+        sun = sun_from_angles(float(e[i]), float(az[i]))
+        view = view_directions(rng, sun.direction, n_views)
+        targets.append(sky.radiance(view[:, 2], view @ sun.direction).astype(np.float32))
+        raws.append(raw_inputs(view, sun.direction, float(t[i]), float(a[i])))
+        ids.append(np.full(n_views, i, dtype=np.int32))
+        states.append({"turbidity": float(t[i]), "albedo": float(a[i]), "sun_elevation_deg": float(e[i]),
+                       "sun_azimuth_deg": float(az[i])})
+    ranges = {"turbidity": list(turbidity), "albedo": list(albedo), "sun_elevation_deg": list(elevation)}
+    source = {"type": "analytic", "model": model, "n_states": n_states, "n_views": n_views, "seed": seed}
+    return SkySamples(np.concatenate(raws), np.concatenate(targets), np.concatenate(ids), states, source, units,
+                      ranges)
+
+
+# -- captures ---------------------------------------------------------------------------------------
+
+
+def read_manifest(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
+    """A CSV or JSON manifest: rows of file and either sun_elevation/sun_azimuth or time (+lat, lon)."""
+    p = Path(path)
+    if not p.is_file():
+        raise ArtefactError(f"{p}: no such manifest")
+    try:
+        if p.suffix.lower() == ".json":
+            rows = json.loads(p.read_text())
+            if isinstance(rows, dict):
+                rows = rows.get("captures", [])
+        else:
+            with open(p, newline="") as fh:
+                rows = list(csv.DictReader(fh))
+    except (json.JSONDecodeError, csv.Error, UnicodeDecodeError) as exc:
+        raise ArtefactError(f"{p}: not a readable manifest ({exc})") from None
+    out: dict[str, dict[str, str]] = {}
+    for row in rows:
+        if not isinstance(row, dict) or "file" not in row:
+            raise ArtefactError(f"{p}: every manifest row needs a 'file' column")
+        out[Path(str(row["file"])).name] = {k: str(v) for k, v in row.items() if v not in (None, "")}
+    return out
+
+
+def _capture_sun(path: Path, meta: dict[str, Any], manifest: dict[str, dict[str, str]] | None,
+                 lat: float | None, lon: float | None) -> SunPosition:
+    row = (manifest or {}).get(path.name)
+    if row is not None:
+        if "sun_elevation" in row or "sun_elevation_deg" in row:
+            e = float(row.get("sun_elevation", row.get("sun_elevation_deg", "nan")))
+            a = float(row.get("sun_azimuth", row.get("sun_azimuth_deg", "180")))
+            return sun_from_angles(e, a)
+        if "time" in row:
+            la = float(row.get("lat", lat if lat is not None else "nan"))
+            lo = float(row.get("lon", lon if lon is not None else "nan"))
+            if not (np.isfinite(la) and np.isfinite(lo)):
+                raise ParameterError("manifest", f"{path.name}: a time needs lat and lon (columns or --lat/--lon)")
+            return sun_from_times([parse_time(row["time"])], la, lo)[0]
+        raise ParameterError("manifest", f"{path.name}: the row gives neither sun angles nor a time")
+    if "sun_elevation_deg" in meta and "sun_azimuth_deg" in meta:
+        return sun_from_angles(float(meta["sun_elevation_deg"]), float(meta["sun_azimuth_deg"]))
+    raise ParameterError(
+        "manifest",
+        f"{path}: no sun position; it has no skytool metadata, so give a manifest row "
+        "(file,sun_elevation,sun_azimuth or file,time,lat,lon)",
+    )
+
+
+def capture_samples(
+    files: list[str],
+    manifest: str | None,
+    lat: float | None,
+    lon: float | None,
+    n_views: int,
+    seed: int,
+    max_masked_fraction: float = 0.5,
+) -> SkySamples:
+    """Samples of lat-long captures: pixel-centre directions above the horizon and their radiance.
+
+    NaN, Inf and negative pixels are masked (left out) and counted; a capture with more than half of
+    its sky masked is refused. Captures with the same sun position are one sky state.
+    """
+    from skytool.io.exr import read_image
+
+    if len(files) < 2:
+        raise ParameterError(
+            "source",
+            f"got {len(files)} capture; interpolating between times of day needs two or more captures "
+            "with different sun positions",
+        )
+    rows = read_manifest(manifest) if manifest else None
+    rng = np.random.default_rng(seed)
+    raws, targets, ids, states = [], [], [], []
+    masked: dict[str, int] = {}
+    positions: list[tuple[float, float]] = []
+    shape = None
+    units = None
+    for path_text in files:
+        path = Path(path_text)
+        img = read_image(path, allow_nonfinite=True)
+        if img.metadata.get("projection", "latlong") != "latlong" or img.width != 2 * img.height:
+            raise ArtefactError(f"{path}: captures must be lat-long images with width = 2 x height")
+        if img.pixels.shape[2] < 3:
+            raise ArtefactError(f"{path}: expected RGB, got {img.pixels.shape[2]} channel(s)")
+        if shape is not None and shape != img.pixels.shape[:2]:
+            raise ArtefactError(f"{path}: size {img.width}x{img.height} differs from the other captures")
+        shape = img.pixels.shape[:2]
+        units = units or img.metadata.get("units")
+        sun = _capture_sun(path, img.metadata, rows, lat, lon)
+        key = (round(sun.elevation_deg, 6), round(sun.azimuth_deg % 360.0, 6))
+        state = positions.index(key) if key in positions else len(positions)
+        if state == len(positions):
+            positions.append(key)
+            states.append({"sun_elevation_deg": sun.elevation_deg, "sun_azimuth_deg": sun.azimuth_deg,
+                           "files": [str(path)], "time": sun.time.isoformat() if sun.time else None})
+        else:
+            states[state]["files"].append(str(path))
+        proj = LatLong(img.width)
+        px = img.pixels[: img.height // 2, :, :3].reshape(-1, 3)
+        theta, phi, _ = proj.angles()
+        theta, phi = np.broadcast_arrays(theta[: img.height // 2], phi)
+        bad = ~np.all(np.isfinite(px) & (px >= 0), axis=1)
+        masked[str(path)] = int(bad.sum())
+        if bad.mean() > max_masked_fraction:
+            raise ArtefactError(f"{path}: {bad.mean():.0%} of the sky pixels are NaN, Inf or negative")
+        weight = np.sin(theta).reshape(-1) * ~bad
+        pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
+        view = direction_from_angles(theta.reshape(-1)[pick], phi.reshape(-1)[pick])
+        raws.append(raw_inputs(view, sun.direction))
+        targets.append(px[pick].astype(np.float32))
+        ids.append(np.full(pick.size, state, dtype=np.int32))
+    if len(states) < 2:
+        raise ParameterError(
+            "source", "all captures have the same sun position; interpolation needs two or more distinct ones"
+        )
+    elevations = [s["sun_elevation_deg"] for s in states]
+    azimuths = [s["sun_azimuth_deg"] for s in states]
+    ranges = {"sun_elevation_deg": [min(elevations), max(elevations)],
+              "sun_azimuth_deg": [min(azimuths), max(azimuths)]}
+    source = {"type": "captures", "files": [str(f) for f in files], "n_states": len(states), "n_views": n_views,
+              "seed": seed, "manifest": manifest}
+    return SkySamples(np.concatenate(raws), np.concatenate(targets), np.concatenate(ids), states, source,
+                      str(units or "as captured (relative radiance)"), ranges, masked)

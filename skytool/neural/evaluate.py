@@ -1,0 +1,82 @@
+"""Held-out evaluation of a neural sky model: envmaps of whole sky states against the truth."""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from skytool.geometry import LatLong
+from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.sun import sun_from_angles
+from skytool.metrics import irradiance_error, relative_rmse
+from skytool.neural.encoding import raw_inputs
+
+Evaluator = Callable[[np.ndarray], np.ndarray]
+
+
+def network_envmap(evaluate: Evaluator, state: dict[str, Any], width: int) -> np.ndarray:
+    """The network's lat-long envmap (upper hemisphere; 0 below) for one sky state."""
+    proj = LatLong(width)
+    theta, phi, _ = proj.angles()
+    h = proj.height // 2
+    t, p = np.broadcast_arrays(theta[:h], phi)
+    view = direction_from_angles(t, p).reshape(-1, 3)
+    sun = sun_from_angles(state["sun_elevation_deg"], state["sun_azimuth_deg"]).direction
+    rad = evaluate(raw_inputs(view, sun, state.get("turbidity", 0.0), state.get("albedo", 0.0)))
+    out = np.zeros((proj.height, width, 3))
+    out[:h] = rad.reshape(h, width, 3)
+    return out
+
+
+def analytic_envmap(model: str, state: dict[str, Any], width: int) -> np.ndarray:
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    sky = make_sky(model, turbidity=state["turbidity"], albedo=state["albedo"],
+                   sun_elevation_deg=state["sun_elevation_deg"])
+    sun = sun_from_angles(state["sun_elevation_deg"], state["sun_azimuth_deg"])
+    return render_sky(sky, LatLong(width), sun, sun_disk=False).pixels.astype(np.float64)
+
+
+def capture_envmap(state: dict[str, Any]) -> np.ndarray:
+    """The mean of a state's captures (NaN/Inf/negative pixels set to 0)."""
+    from skytool.io.exr import read_image
+
+    images = [read_image(f, allow_nonfinite=True).pixels[..., :3].astype(np.float64) for f in state["files"]]
+    img = np.mean(images, axis=0)
+    return np.where(np.isfinite(img) & (img >= 0), img, 0.0)
+
+
+def score(pred: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+    proj = LatLong(ref.shape[1])
+    return {"rel_rmse": relative_rmse(pred, ref, proj), "irradiance_error": float(np.max(irradiance_error(pred, ref, proj)))}
+
+
+def evaluate_states(evaluate: Evaluator, states: list[dict[str, Any]], source: dict[str, Any],
+                    width: int = 128) -> list[dict[str, float]]:
+    """Scores of the network on whole sky states: analytic truth rendered at ``width``, or the captures."""
+    rows = []
+    for state in states:
+        if source.get("type") == "captures":
+            ref = capture_envmap(state)
+            pred = network_envmap(evaluate, state, ref.shape[1])
+        else:
+            ref = analytic_envmap(source["model"], state, width)
+            pred = network_envmap(evaluate, state, width)
+        rows.append(score(pred, ref))
+    return rows
+
+
+def summarise(rows: list[dict[str, float]]) -> dict[str, float]:
+    rel = np.array([r["rel_rmse"] for r in rows])
+    irr = np.array([r["irradiance_error"] for r in rows])
+    return {
+        "rel_rmse_mean": float(rel.mean()),
+        "rel_rmse_median": float(np.median(rel)),
+        "rel_rmse_max": float(rel.max()),
+        "irradiance_error_mean": float(irr.mean()),
+        "irradiance_error_max": float(irr.max()),
+        "n_states": len(rows),
+    }

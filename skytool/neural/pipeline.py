@@ -1,0 +1,95 @@
+"""``fit-sky`` as a library function: samples, optional cross-validation, the final fit, its metrics."""
+
+from __future__ import annotations
+
+import time
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ParameterError
+from skytool.neural.data import SkySamples, analytic_samples
+from skytool.neural.evaluate import evaluate_states, summarise
+from skytool.neural.fit import FitConfig, fit_model
+from skytool.neural.model import NeuralSkyModel
+
+Echo = Callable[[str], None]
+
+
+def _quiet(_: str) -> None:
+    return None
+
+
+def cross_validate(samples: SkySamples, encoding: str, config: FitConfig, folds: int, echo: Echo = _quiet,
+                   eval_width: int = 128) -> dict[str, Any]:
+    """K-fold cross-validation over whole sky states (sun states or captures), never random pixels."""
+    ids = np.unique(samples.state)
+    if folds < 2 or folds > ids.size:
+        raise ParameterError("cv", f"must be in [2, {ids.size}] (the number of distinct sky states), got {folds}")
+    rng = np.random.default_rng(config.seed + 104729)
+    order = rng.permutation(ids)
+    groups = np.array_split(order, folds)
+    rows = []
+    for k, held in enumerate(groups):
+        t0 = time.perf_counter()
+        train = samples.subset(np.setdiff1d(ids, held))
+        model, _ = fit_model(train, encoding, config)
+        states = [samples.states[i] for i in held]
+        summary = summarise(evaluate_states(model.forward, states, samples.source, eval_width))
+        summary.update(fold=k, held_out=[int(i) for i in held], seconds=time.perf_counter() - t0)
+        rows.append(summary)
+        echo(f"fold {k + 1}/{folds}: {len(held)} held-out states, rel. RMSE mean {summary['rel_rmse_mean']:.2%} "
+             f"(worst state {summary['rel_rmse_max']:.2%}), irradiance error {summary['irradiance_error_mean']:.2%}")
+    fold_rel = np.array([r["rel_rmse_mean"] for r in rows])
+    fold_irr = np.array([r["irradiance_error_mean"] for r in rows])
+    return {
+        "folds": rows,
+        "rel_rmse_median_over_folds": float(np.median(fold_rel)),
+        "rel_rmse_worst_fold": float(fold_rel.max()),
+        "irradiance_error_median_over_folds": float(np.median(fold_irr)),
+        "irradiance_error_worst_fold": float(fold_irr.max()),
+    }
+
+
+def fit_sky(samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 0, echo: Echo = _quiet,
+            test_states: int = 30) -> tuple[NeuralSkyModel, dict[str, Any]]:
+    """Fit the final model (after ``cv``-fold cross-validation when asked) and score it.
+
+    Analytic sources are scored on fresh sun states drawn with another seed; captures on themselves
+    (the fit error; the held-out error is what cross-validation reports).
+    """
+    report: dict[str, Any] = {}
+    if cv:
+        report["cv"] = cross_validate(samples, encoding, config, cv, echo)
+    t0 = time.perf_counter()
+    model, log = fit_model(samples, encoding, config)
+    log["total_seconds"] = time.perf_counter() - t0
+    echo(f"fit: {log['stop_reason']}; {log['epochs_run']} epochs in {log['train_seconds']:.1f} s")
+    if samples.source.get("type") == "analytic":
+        src = samples.source
+        rng_ranges = samples.input_ranges
+        test = analytic_samples(src["model"], tuple(rng_ranges["turbidity"]), tuple(rng_ranges["albedo"]),
+                                tuple(rng_ranges["sun_elevation_deg"]), max(2, test_states), 4, src["seed"] + 1)
+        scores = summarise(evaluate_states(model.forward, test.states, src))
+        scores["scored_on"] = f"{scores['n_states']} fresh sun states (seed {src['seed'] + 1})"
+    else:
+        scores = summarise(evaluate_states(model.forward, samples.states, samples.source))
+        scores["scored_on"] = "the captures themselves (fit error)"
+    report["metrics"] = scores
+    report["training"] = log
+    model.header.update(
+        source=samples.source,
+        units=samples.units,
+        input_ranges=samples.input_ranges,
+        training=log,
+        metrics=scores,
+        sample_counts={"samples": int(samples.raw.shape[0]), "states": len(samples.states)},
+        fit_config={k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(config).items() if k != "progress"},
+        masked_pixels=samples.masked,
+        states=samples.states if samples.source.get("type") == "captures" else None,
+    )
+    if "cv" in report:
+        model.header["cv"] = {k: v for k, v in report["cv"].items() if k != "folds"}
+        model.header["cv_folds"] = report["cv"]["folds"]
+    return model, report

@@ -1,0 +1,168 @@
+"""Evaluating a neural sky model inside ``render-envmap``: onnxruntime (or numpy) in CPU-sized batches."""
+
+from __future__ import annotations
+
+import os
+import warnings
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ArtefactError, ParameterError
+from skytool.neural.encoding import raw_inputs
+from skytool.neural.model import NeuralSkyModel, load_model
+from skytool.sky.colour import KM
+
+#: Rows per onnxruntime call: about twice as fast on 2 cores as one call over a whole envmap.
+BATCH_ROWS = 65536
+
+
+class OnnxEvaluator:
+    """An onnxruntime session over an exported model; input ``inputs`` (N, 8), output ``radiance``."""
+
+    def __init__(self, model_bytes_or_path: bytes | str) -> None:
+        import onnxruntime as ort
+
+        opts = ort.SessionOptions()
+        opts.intra_op_num_threads = os.cpu_count() or 1
+        opts.log_severity_level = 3
+        try:
+            self.session = ort.InferenceSession(model_bytes_or_path, opts, providers=["CPUExecutionProvider"])
+        except Exception as exc:  # onnxruntime raises its own exception types
+            where = model_bytes_or_path if isinstance(model_bytes_or_path, str) else "model"
+            raise ArtefactError(f"{where}: not a loadable ONNX model ({' '.join(str(exc).split())[:200]})") from None
+        self.input_name = self.session.get_inputs()[0].name
+
+    def __call__(self, raw: np.ndarray) -> np.ndarray:
+        raw = np.ascontiguousarray(raw, dtype=np.float32)
+        out = np.empty((raw.shape[0], 3), dtype=np.float32)
+        for start in range(0, raw.shape[0], BATCH_ROWS):
+            out[start : start + BATCH_ROWS] = self.session.run(None, {self.input_name: raw[start : start + BATCH_ROWS]})[0]
+        return out
+
+
+def read_onnx_header(path: str) -> dict[str, Any]:
+    """skytool's header, as ``export-onnx`` stored it in the model's metadata_props."""
+    import json
+
+    import onnx
+
+    try:
+        proto = onnx.load(path, load_external_data=False)
+    except Exception as exc:
+        raise ArtefactError(f"{path}: not a readable ONNX file ({' '.join(str(exc).split())[:160]})") from None
+    props = {p.key: p.value for p in proto.metadata_props}
+    if "skytool" not in props:
+        raise ArtefactError(f"{path}: an ONNX model without skytool metadata; export it with skytool export-onnx")
+    try:
+        header = json.loads(props["skytool"])
+    except json.JSONDecodeError:
+        raise ArtefactError(f"{path}: malformed skytool metadata") from None
+    if header.get("kind") != "sky-model":
+        raise ArtefactError(f"{path}: is a skytool {header.get('kind')}, expected a sky-model")
+    return dict(header)
+
+
+class NeuralSky:
+    """A neural sky model for one sun state, as the envmap renderer uses it.
+
+    Parameters
+    ----------
+    evaluate
+        Maps raw input rows (N, 8) to radiance (N, 3).
+    header
+        The model's header: source, units and the trained input ranges.
+    """
+
+    name = "neural"
+
+    def __init__(
+        self,
+        evaluate: Any,
+        header: dict[str, Any],
+        *,
+        turbidity: float,
+        albedo: float,
+        sun_elevation_deg: float,
+        sun_azimuth_deg: float,
+        allow_extrapolation: bool = False,
+        path: str = "",
+    ) -> None:
+        self.evaluate = evaluate
+        self.header = header
+        self.path = path
+        source = header.get("source", {})
+        self.captured = source.get("type") == "captures"
+        self.units = str(header.get("units", "unknown"))
+        self.turbidity = float(turbidity)
+        self.albedo = float(albedo)
+        analytic_model = source.get("model")
+        self.solar_scale = None if self.captured else (KM / 1000.0 if analytic_model == "preetham" else 1.0)
+        values = {"sun_elevation_deg": sun_elevation_deg, "sun_azimuth_deg": sun_azimuth_deg}
+        if not self.captured:
+            values.update(turbidity=turbidity, albedo=albedo)
+        check_ranges(header.get("input_ranges", {}), values, allow_extrapolation, path)
+
+    def params(self) -> dict[str, Any]:
+        out: dict[str, Any] = {"model": "neural", "file": self.path, "source": self.header.get("source", {})}
+        out["hidden"] = self.header.get("hidden")
+        if not self.captured:
+            out.update(turbidity=self.turbidity, albedo=self.albedo)
+        return out
+
+    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+        """Radiance (N, 3) of view directions (N, 3) for the sun direction (3,)."""
+        raw = raw_inputs(view, sun_dir, self.turbidity, self.albedo)
+        return np.asarray(self.evaluate(raw), dtype=np.float64)
+
+
+_OPTION = {"sun_elevation_deg": "sun_elevation", "sun_azimuth_deg": "sun_azimuth"}
+
+
+def check_ranges(ranges: dict[str, list[float]], values: dict[str, float], allow: bool, path: str) -> None:
+    """Refuse (or, with ``allow``, warn about) inputs outside the ranges the model was trained on."""
+    for key, value in values.items():
+        if key not in ranges:
+            continue
+        lo, hi = ranges[key]
+        if lo - 1e-9 <= value <= hi + 1e-9:
+            continue
+        message = f"{value:g} is outside the trained range [{lo:g}, {hi:g}] of {Path(path).name or 'the model'}"
+        if not allow:
+            raise ParameterError(_OPTION.get(key, key), message + "; pass --allow-extrapolation to evaluate anyway")
+        warnings.warn(f"extrapolating: {key} {message}", stacklevel=2)
+
+
+class NeuralSource:
+    """A neural sky model file opened once (onnxruntime session), giving a :class:`NeuralSky` per sun."""
+
+    def __init__(self, path: str) -> None:
+        p = Path(path)
+        if not p.is_file():
+            raise ArtefactError(f"{p}: no such file")
+        self.path = str(p)
+        if p.suffix.lower() == ".onnx":
+            self.header = read_onnx_header(str(p))
+            self.evaluate: Any = OnnxEvaluator(str(p))
+        elif p.suffix.lower() == ".npz":
+            model = load_model(p)
+            self.header = model.header
+            self.evaluate = OnnxEvaluator(onnx_bytes(model))
+        else:
+            raise ArtefactError(f"{p}: a neural sky model is a .onnx or .npz file")
+
+    def sky(self, *, turbidity: float, albedo: float, sun_elevation_deg: float, sun_azimuth_deg: float,
+            allow_extrapolation: bool = False) -> NeuralSky:
+        return NeuralSky(self.evaluate, self.header, turbidity=turbidity, albedo=albedo,
+                         sun_elevation_deg=sun_elevation_deg, sun_azimuth_deg=sun_azimuth_deg,
+                         allow_extrapolation=allow_extrapolation, path=self.path)
+
+
+def onnx_bytes(model: NeuralSkyModel) -> bytes:
+    """The model exported to ONNX in memory (torch is imported only here)."""
+    from skytool.neural.export import export_bytes
+
+    return export_bytes(model)
+
+

@@ -1,0 +1,265 @@
+"""The neural sky model: encoding, fitting, export to ONNX, rendering with it, and its hard cases."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from conftest import invoke
+from skytool.errors import ArtefactError, ParameterError, SkytoolError
+from skytool.geometry import LatLong
+from skytool.geometry.frames import direction_from_angles, sun_direction
+from skytool.io.exr import read_image, write_exr
+from skytool.io.metadata import provenance
+from skytool.neural.data import analytic_samples, capture_samples, parse_range
+from skytool.neural.encoding import encode_numpy, encode_torch, raw_inputs
+from skytool.neural.fit import FitConfig, fit_model, output_transform
+from skytool.neural.model import load_model
+
+torch = pytest.importorskip("torch")
+
+TINY = FitConfig(hidden=(16, 16), epochs=8, batch=1024, progress=False, seed=3)
+
+
+@pytest.fixture(scope="module")
+def tiny_samples():
+    return analytic_samples("hosek", (2.0, 6.0), (0.1, 0.5), (5.0, 60.0), 24, 256, seed=1)
+
+
+@pytest.fixture(scope="module")
+def tiny_model(tiny_samples):
+    model, log = fit_model(tiny_samples, "analytic", TINY)
+    model.header.update(source=tiny_samples.source, units=tiny_samples.units, input_ranges=tiny_samples.input_ranges)
+    return model
+
+
+@pytest.mark.parametrize("encoding", ["analytic", "capture"])
+def test_numpy_and_torch_encodings_agree(encoding):
+    rng = np.random.default_rng(0)
+    view = direction_from_angles(np.arccos(rng.uniform(-0.1, 1, 500)), rng.uniform(0, 2 * np.pi, 500))
+    view = np.concatenate([view, [[0, 0, 1.0], sun_direction(30, 40), -sun_direction(30, 40)]])
+    raw = raw_inputs(view, sun_direction(30, 40), 3.0, 0.2)
+    a = encode_numpy(raw, encoding)
+    b = encode_torch(torch.from_numpy(raw), encoding).numpy()
+    assert np.all(np.isfinite(a))
+    np.testing.assert_allclose(a, b, atol=2e-6)
+
+
+def test_training_is_deterministic_and_finite(tiny_samples, tiny_model):
+    again, _ = fit_model(tiny_samples, "analytic", TINY)
+    for (w1, b1), (w2, b2) in zip(tiny_model.weights, again.weights, strict=True):
+        np.testing.assert_array_equal(w1, w2)
+        np.testing.assert_array_equal(b1, b2)
+        assert np.all(np.isfinite(w1)) and np.all(np.isfinite(b1))
+
+
+def test_view_sampling_is_denser_near_the_sun_and_the_horizon(tiny_samples):
+    raw = tiny_samples.raw
+    cos_gamma = np.sum(raw[:, :3] * raw[:, 3:6], axis=1)
+    near_sun = np.mean(cos_gamma > np.cos(np.radians(10)))
+    near_horizon = np.mean(raw[:, 2] < 0.05)
+    cap = 1 - np.cos(np.radians(10))  # solid-angle share of a 10 deg cap in the hemisphere
+    assert near_sun > 5 * cap and near_horizon > 2 * 0.05
+    assert np.all(raw[:, 2] >= 0)
+
+
+def test_constant_targets_do_not_divide_by_zero():
+    eps, mean, std = output_transform(np.full((100, 3), 2.5))
+    assert np.all(std == 1.0) and np.all(np.isfinite(mean)) and np.all(eps > 0)
+    eps, mean, std = output_transform(np.zeros((10, 3)))
+    assert np.all(np.isfinite(mean)) and np.all(std == 1.0)
+
+
+def test_constant_source_fits_without_nan(tiny_samples):
+    flat = analytic_samples("hosek", (3.0, 3.0), (0.3, 0.3), (45.0, 45.0), 4, 128, seed=0)
+    flat.target[:] = 1.0
+    model, _ = fit_model(flat, "analytic", FitConfig(hidden=(4,), epochs=60, batch=64, progress=False))
+    out = model.forward(flat.raw[:10])
+    np.testing.assert_allclose(out, 1.0, rtol=0.05)
+
+
+def test_sun_at_the_horizon_source(tmp_path):
+    samples = analytic_samples("hosek", (3.0, 3.0), (0.3, 0.3), (0.0, 0.0), 6, 256, seed=0)
+    assert np.all(np.isfinite(samples.target))
+    model, _ = fit_model(samples, "analytic", FitConfig(hidden=(8,), epochs=3, progress=False))
+    assert np.all(np.isfinite(model.forward(samples.raw)))
+
+
+def test_divergence_stops_with_a_message(tiny_samples):
+    with pytest.raises(SkytoolError, match="diverged|no usable model"):
+        fit_model(tiny_samples, "analytic", FitConfig(hidden=(16,), epochs=5, lr=1e9, progress=False))
+
+
+def test_interrupt_keeps_the_best_model(tiny_samples, monkeypatch):
+    import skytool.neural.fit as fit
+
+    calls = {"n": 0}
+    real = fit._loss
+
+    def flaky(*args):
+        calls["n"] += 1
+        if calls["n"] > 30:
+            raise KeyboardInterrupt
+        return real(*args)
+
+    monkeypatch.setattr(fit, "_loss", flaky)
+    model, log = fit.fit_model(tiny_samples, "analytic", FitConfig(hidden=(8,), epochs=50, batch=2048, progress=False))
+    assert "interrupted" in log["stop_reason"] and log["epochs_run"] >= 1
+    assert all(np.all(np.isfinite(w)) for w, _ in model.weights)
+
+
+def test_model_npz_round_trip_and_refusals(tmp_path, tiny_model):
+    path = tmp_path / "m.npz"
+    tiny_model.save(path)
+    back = load_model(path)
+    raw = raw_inputs(direction_from_angles(np.full(5, 0.5), np.linspace(0, 6, 5)), sun_direction(20, 10), 3.0, 0.2)
+    np.testing.assert_array_equal(back.forward(raw), tiny_model.forward(raw))
+    assert back.header["kind"] == "sky-model" and back.header["hidden"] == [16, 16]
+    data = path.read_bytes()
+    (tmp_path / "cut.npz").write_bytes(data[: len(data) // 3])
+    np.savez(tmp_path / "foreign.npz", w0=np.zeros(3))
+    from skytool.io.artefacts import write_npz
+
+    write_npz(tmp_path / "labels.npz", "labels", {"x": np.zeros(2)})
+    for name in ("cut.npz", "foreign.npz", "labels.npz"):
+        with pytest.raises(ArtefactError) as err:
+            load_model(tmp_path / name)
+        assert name in str(err.value)
+    arrays = dict(np.load(path))
+    arrays["w0"] = np.full_like(arrays["w0"], np.nan)
+    np.savez(tmp_path / "nan.npz", **arrays)
+    with pytest.raises(ArtefactError, match="NaN"):
+        load_model(tmp_path / "nan.npz")
+
+
+def test_export_onnx_verifies_and_carries_metadata(tmp_path, tiny_model, runner):
+    import onnx
+
+    npz = tmp_path / "m.npz"
+    tiny_model.save(npz)
+    res = invoke(runner, ["export-onnx", str(npz), "-o", str(tmp_path / "m.onnx")])
+    assert res.exit_code == 0, res.output
+    report = json.loads(res.output)
+    assert report["max_rel_diff"] <= 1e-5 and report["bytes"] < 100_000
+    proto = onnx.load(str(tmp_path / "m.onnx"))
+    assert proto.opset_import[0].version >= 17
+    assert not list(tmp_path.glob("*.data"))
+    dims = proto.graph.input[0].type.tensor_type.shape.dim
+    assert dims[0].dim_param and dims[1].dim_value == 8  # dynamic batch axis
+    meta = json.loads({p.key: p.value for p in proto.metadata_props}["skytool"])
+    assert meta["kind"] == "sky-model" and meta["encoding"] == "analytic"
+
+
+def test_corrupt_or_foreign_onnx_is_refused(tmp_path, runner):
+    (tmp_path / "bad.onnx").write_bytes(b"\x00garbage")
+    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "bad.onnx"), "--sun-elevation", "30",
+                          "-o", str(tmp_path / "x.exr")])
+    assert res.exit_code == 1 and "bad.onnx" in res.output and "Traceback" not in res.output
+
+
+def test_render_with_the_network_matches_numpy_and_refuses_extrapolation(tmp_path, tiny_model, runner):
+    npz = tmp_path / "m.npz"
+    tiny_model.save(npz)
+    invoke(runner, ["export-onnx", str(npz), "-o", str(tmp_path / "m.onnx")])
+    for model in ("m.onnx", "m.npz"):
+        out = tmp_path / f"{model}.exr"
+        res = invoke(runner, ["render-envmap", "--model", str(tmp_path / model), "--width", "64",
+                              "--sun-elevation", "30", "--sun-azimuth", "200", "--turbidity", "4", "--albedo", "0.2",
+                              "--no-sun-disk", "-o", str(out)])
+        assert res.exit_code == 0, res.output
+        img = read_image(out)
+        ll = LatLong(64)
+        theta, phi, _ = ll.angles()
+        t, p = np.broadcast_arrays(theta[:16], phi)
+        raw = raw_inputs(direction_from_angles(t, p).reshape(-1, 3), sun_direction(30, 200), 4.0, 0.2)
+        want = tiny_model.forward(raw).reshape(16, 64, 3)
+        sky = img.pixels[:16].copy()
+        np.testing.assert_allclose(sky, want, rtol=2e-4, atol=1e-6 * want.max())
+        assert img.metadata["model"] == "neural"
+    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
+                          "80", "-o", str(tmp_path / "x.exr")])
+    assert res.exit_code == 2 and "--sun-elevation" in res.output and "trained range" in res.output
+    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
+                          "30", "--turbidity", "9", "-o", str(tmp_path / "x.exr")])
+    assert res.exit_code == 2 and "--turbidity" in res.output
+    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
+                          "80", "--allow-extrapolation", "-o", str(tmp_path / "x.exr")])
+    assert res.exit_code == 0
+
+
+def test_parse_range():
+    assert parse_range("1:10", "turbidity", 1, 10) == (1.0, 10.0)
+    assert parse_range("3", "turbidity", 1, 10) == (3.0, 3.0)
+    for bad in ("0:5", "5:2", "a", "1:2:3"):
+        with pytest.raises(ParameterError):
+            parse_range(bad, "turbidity", 1, 10)
+
+
+# -- captures -----------------------------------------------------------------------------------
+
+
+def _captures(folder, elevations, width=64, extra=None):
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for i, e in enumerate(elevations):
+        sky = make_sky("hosek", turbidity=3, albedo=0.3, sun_elevation_deg=e)
+        result = render_sky(sky, LatLong(width), sun_from_angles(e, 90 + 10 * i), sun_disk=False)
+        px = result.pixels
+        if extra is not None:
+            px = extra(i, px.copy())
+        path = folder / f"cap{i}.exr"
+        write_exr(path, px, provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"}))
+        files.append(str(path))
+    return files
+
+
+def test_single_capture_is_a_clear_error(tmp_path, runner):
+    files = _captures(tmp_path, [30])
+    res = invoke(runner, ["fit-sky", "--source", "envmaps", *files, "--quick", "-o", str(tmp_path / "m.npz")])
+    assert res.exit_code == 2 and "two or more" in res.output
+
+
+def test_two_captures_with_the_same_sun_are_one_state(tmp_path):
+    files = _captures(tmp_path / "a", [30, 30])
+    img = read_image(files[0])
+    write_exr(files[1], img.pixels, img.metadata)  # same sun position in both
+    with pytest.raises(ParameterError, match="same sun position"):
+        capture_samples(files, None, None, None, 512, 0)
+    samples = capture_samples([*files, *_captures(tmp_path / "b", [55])], None, None, None, 512, 0)
+    assert len(samples.states) == 2 and len(samples.states[0]["files"]) == 2
+
+
+def test_nan_negative_and_inf_pixels_are_masked_and_counted(tmp_path):
+    def spoil(i, px):
+        px[2, 5] = np.nan
+        px[3, 7, 1] = -1.0
+        px[4, 9, 2] = np.inf
+        return px
+
+    files = _captures(tmp_path / "a", [20, 40], extra=spoil)
+    samples = capture_samples(files, None, None, None, 4096, 0)
+    assert all(v == 3 for v in samples.masked.values())
+    assert np.all(np.isfinite(samples.target)) and np.all(samples.target >= 0)
+
+    def ruin(i, px):
+        px[: px.shape[0] // 2] = np.nan
+        return px
+
+    with pytest.raises(ArtefactError, match="NaN, Inf or negative"):
+        capture_samples(_captures(tmp_path / "b", [20, 40], extra=ruin), None, None, None, 512, 0)
+
+
+def test_foreign_capture_needs_a_manifest(tmp_path, shared):
+    hdr = str(shared / "datasets/hdr_skies/rustig_koppie_puresky_1k.hdr")
+    with pytest.raises(ParameterError, match="manifest"):
+        capture_samples([hdr, hdr], None, None, None, 512, 0)
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("file,time,lat,lon\nrustig_koppie_puresky_1k.hdr,2024-06-21T12:00+02:00,-26.0,28.0\n")
+    with pytest.raises(ParameterError, match="same sun position"):
+        capture_samples([hdr, hdr], str(manifest), None, None, 512, 0)
