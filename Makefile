@@ -4,6 +4,7 @@ VENV   := .venv
 BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
+BENCH_FIT_SECONDS ?= 60
 
 # Demo: a day of skies over Cairo on the June solstice (Egypt keeps UTC+3 in summer).
 DEMO_LAT   := 30.0444
@@ -31,6 +32,11 @@ demo: setup
 	$(BIN)/skytool render-envmap --model hosek --time $(DEMO_NOON) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
 		--projection fisheye --width 1024 -o $(OUT)/cairo_noon_fisheye.exr --preview $(OUT)/cairo_noon_fisheye.png
 	$(BIN)/skytool info $(OUT)/cairo_noon_fisheye.exr
+	# The neural sky: a quick fit to Hosek, exported to ONNX, rendering the same day.
+	$(BIN)/skytool fit-sky --source hosek --quick --no-progress -o $(OUT)/neural_quick.npz
+	$(BIN)/skytool export-onnx $(OUT)/neural_quick.npz -o $(OUT)/neural_quick.onnx
+	$(BIN)/skytool render-envmap --model $(OUT)/neural_quick.onnx --time $(DEMO_TIMES) --lat $(DEMO_LAT) \
+		--lon $(DEMO_LON) --width 1024 --ground lambert -o $(OUT)/cairo_neural_##.exr --preview $(OUT)/cairo_neural_##.png
 	@echo "demo outputs in $(OUT)/"
 
 test: setup
@@ -55,7 +61,9 @@ peer-setup: setup
 		>/dev/null 2>&1 || echo "libllvm19 not installed: Mitsuba runs its scalar variants only"
 
 bench: peer-setup
+	mkdir -p $(OUT)
 	$(BIN)/skytool bench envmap
+	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -6,15 +6,15 @@ import json
 
 import numpy as np
 import pytest
-
 from conftest import invoke
+
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles, sun_direction
 from skytool.io.exr import read_image, write_exr
 from skytool.io.metadata import provenance
 from skytool.neural.data import analytic_samples, capture_samples, parse_range
-from skytool.neural.encoding import encode_numpy, encode_torch, raw_inputs
+from skytool.neural.encoding import encode_numpy, encode_torch, sky_row
 from skytool.neural.fit import FitConfig, fit_model, output_transform
 from skytool.neural.model import load_model
 
@@ -30,7 +30,7 @@ def tiny_samples():
 
 @pytest.fixture(scope="module")
 def tiny_model(tiny_samples):
-    model, log = fit_model(tiny_samples, "analytic", TINY)
+    model, _ = fit_model(tiny_samples, "analytic", TINY)
     model.header.update(source=tiny_samples.source, units=tiny_samples.units, input_ranges=tiny_samples.input_ranges)
     return model
 
@@ -40,11 +40,14 @@ def test_numpy_and_torch_encodings_agree(encoding):
     rng = np.random.default_rng(0)
     view = direction_from_angles(np.arccos(rng.uniform(-0.1, 1, 500)), rng.uniform(0, 2 * np.pi, 500))
     view = np.concatenate([view, [[0, 0, 1.0], sun_direction(30, 40), -sun_direction(30, 40)]])
-    raw = raw_inputs(view, sun_direction(30, 40), 3.0, 0.2)
-    a = encode_numpy(raw, encoding)
-    b = encode_torch(torch.from_numpy(raw), encoding).numpy()
+    sky = sky_row(sun_direction(30, 40), 3.0, 0.2)
+    a = encode_numpy(view, sky, encoding)
+    f_view, f_sky = encode_torch(torch.from_numpy(view.astype(np.float32)), torch.from_numpy(sky), encoding)
+    b = np.concatenate([f_view.numpy(), np.broadcast_to(f_sky.numpy(), (view.shape[0], f_sky.shape[1]))], axis=1)
     assert np.all(np.isfinite(a))
     np.testing.assert_allclose(a, b, atol=2e-6)
+    per_row = encode_numpy(view, np.repeat(sky, view.shape[0], axis=0), encoding)
+    np.testing.assert_array_equal(per_row, a)
 
 
 def test_training_is_deterministic_and_finite(tiny_samples, tiny_model):
@@ -56,13 +59,13 @@ def test_training_is_deterministic_and_finite(tiny_samples, tiny_model):
 
 
 def test_view_sampling_is_denser_near_the_sun_and_the_horizon(tiny_samples):
-    raw = tiny_samples.raw
-    cos_gamma = np.sum(raw[:, :3] * raw[:, 3:6], axis=1)
+    view, sky = tiny_samples.view, tiny_samples.sky
+    cos_gamma = np.sum(view * sky[:, :3], axis=1)
     near_sun = np.mean(cos_gamma > np.cos(np.radians(10)))
-    near_horizon = np.mean(raw[:, 2] < 0.05)
+    near_horizon = np.mean(view[:, 2] < 0.05)
     cap = 1 - np.cos(np.radians(10))  # solid-angle share of a 10 deg cap in the hemisphere
     assert near_sun > 5 * cap and near_horizon > 2 * 0.05
-    assert np.all(raw[:, 2] >= 0)
+    assert np.all(view[:, 2] >= 0)
 
 
 def test_constant_targets_do_not_divide_by_zero():
@@ -76,7 +79,7 @@ def test_constant_source_fits_without_nan(tiny_samples):
     flat = analytic_samples("hosek", (3.0, 3.0), (0.3, 0.3), (45.0, 45.0), 4, 128, seed=0)
     flat.target[:] = 1.0
     model, _ = fit_model(flat, "analytic", FitConfig(hidden=(4,), epochs=60, batch=64, progress=False))
-    out = model.forward(flat.raw[:10])
+    out = model.forward(flat.view[:10], flat.sky[:10])
     np.testing.assert_allclose(out, 1.0, rtol=0.05)
 
 
@@ -84,11 +87,11 @@ def test_sun_at_the_horizon_source(tmp_path):
     samples = analytic_samples("hosek", (3.0, 3.0), (0.3, 0.3), (0.0, 0.0), 6, 256, seed=0)
     assert np.all(np.isfinite(samples.target))
     model, _ = fit_model(samples, "analytic", FitConfig(hidden=(8,), epochs=3, progress=False))
-    assert np.all(np.isfinite(model.forward(samples.raw)))
+    assert np.all(np.isfinite(model.forward(samples.view, samples.sky)))
 
 
 def test_divergence_stops_with_a_message(tiny_samples):
-    with pytest.raises(SkytoolError, match="diverged|no usable model"):
+    with pytest.raises(SkytoolError, match=r"diverged|no usable model"):
         fit_model(tiny_samples, "analytic", FitConfig(hidden=(16,), epochs=5, lr=1e9, progress=False))
 
 
@@ -114,8 +117,9 @@ def test_model_npz_round_trip_and_refusals(tmp_path, tiny_model):
     path = tmp_path / "m.npz"
     tiny_model.save(path)
     back = load_model(path)
-    raw = raw_inputs(direction_from_angles(np.full(5, 0.5), np.linspace(0, 6, 5)), sun_direction(20, 10), 3.0, 0.2)
-    np.testing.assert_array_equal(back.forward(raw), tiny_model.forward(raw))
+    view = direction_from_angles(np.full(5, 0.5), np.linspace(0, 6, 5))
+    sky = sky_row(sun_direction(20, 10), 3.0, 0.2)
+    np.testing.assert_array_equal(back.forward(view, sky), tiny_model.forward(view, sky))
     assert back.header["kind"] == "sky-model" and back.header["hidden"] == [16, 16]
     data = path.read_bytes()
     (tmp_path / "cut.npz").write_bytes(data[: len(data) // 3])
@@ -146,16 +150,29 @@ def test_export_onnx_verifies_and_carries_metadata(tmp_path, tiny_model, runner)
     proto = onnx.load(str(tmp_path / "m.onnx"))
     assert proto.opset_import[0].version >= 17
     assert not list(tmp_path.glob("*.data"))
+    assert [i.name for i in proto.graph.input] == ["view", "sky"]
     dims = proto.graph.input[0].type.tensor_type.shape.dim
-    assert dims[0].dim_param and dims[1].dim_value == 8  # dynamic batch axis
+    assert dims[0].dim_param and dims[1].dim_value == 3  # dynamic batch axis
     meta = json.loads({p.key: p.value for p in proto.metadata_props}["skytool"])
     assert meta["kind"] == "sky-model" and meta["encoding"] == "analytic"
+    info = json.loads(invoke(runner, ["info", str(tmp_path / "m.onnx")]).output)
+    assert info["format"] == "onnx" and info["skytool"]["hidden"] == [16, 16]
 
 
 def test_corrupt_or_foreign_onnx_is_refused(tmp_path, runner):
     (tmp_path / "bad.onnx").write_bytes(b"\x00garbage")
-    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "bad.onnx"), "--sun-elevation", "30",
-                          "-o", str(tmp_path / "x.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            str(tmp_path / "bad.onnx"),
+            "--sun-elevation",
+            "30",
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
     assert res.exit_code == 1 and "bad.onnx" in res.output and "Traceback" not in res.output
 
 
@@ -165,27 +182,84 @@ def test_render_with_the_network_matches_numpy_and_refuses_extrapolation(tmp_pat
     invoke(runner, ["export-onnx", str(npz), "-o", str(tmp_path / "m.onnx")])
     for model in ("m.onnx", "m.npz"):
         out = tmp_path / f"{model}.exr"
-        res = invoke(runner, ["render-envmap", "--model", str(tmp_path / model), "--width", "64",
-                              "--sun-elevation", "30", "--sun-azimuth", "200", "--turbidity", "4", "--albedo", "0.2",
-                              "--no-sun-disk", "-o", str(out)])
+        res = invoke(
+            runner,
+            [
+                "render-envmap",
+                "--model",
+                str(tmp_path / model),
+                "--width",
+                "64",
+                "--sun-elevation",
+                "30",
+                "--sun-azimuth",
+                "200",
+                "--turbidity",
+                "4",
+                "--albedo",
+                "0.2",
+                "--no-sun-disk",
+                "-o",
+                str(out),
+            ],
+        )
         assert res.exit_code == 0, res.output
         img = read_image(out)
         ll = LatLong(64)
         theta, phi, _ = ll.angles()
         t, p = np.broadcast_arrays(theta[:16], phi)
-        raw = raw_inputs(direction_from_angles(t, p).reshape(-1, 3), sun_direction(30, 200), 4.0, 0.2)
-        want = tiny_model.forward(raw).reshape(16, 64, 3)
+        view = direction_from_angles(t, p).reshape(-1, 3)
+        want = tiny_model.forward(view, sky_row(sun_direction(30, 200), 4.0, 0.2)).reshape(16, 64, 3)
         sky = img.pixels[:16].copy()
         np.testing.assert_allclose(sky, want, rtol=2e-4, atol=1e-6 * want.max())
         assert img.metadata["model"] == "neural"
-    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
-                          "80", "-o", str(tmp_path / "x.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            str(tmp_path / "m.onnx"),
+            "--width",
+            "32",
+            "--sun-elevation",
+            "80",
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
     assert res.exit_code == 2 and "--sun-elevation" in res.output and "trained range" in res.output
-    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
-                          "30", "--turbidity", "9", "-o", str(tmp_path / "x.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            str(tmp_path / "m.onnx"),
+            "--width",
+            "32",
+            "--sun-elevation",
+            "30",
+            "--turbidity",
+            "9",
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
     assert res.exit_code == 2 and "--turbidity" in res.output
-    res = invoke(runner, ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation",
-                          "80", "--allow-extrapolation", "-o", str(tmp_path / "x.exr")])
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--model",
+            str(tmp_path / "m.onnx"),
+            "--width",
+            "32",
+            "--sun-elevation",
+            "80",
+            "--allow-extrapolation",
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
     assert res.exit_code == 0
 
 
@@ -263,3 +337,17 @@ def test_foreign_capture_needs_a_manifest(tmp_path, shared):
     manifest.write_text("file,time,lat,lon\nrustig_koppie_puresky_1k.hdr,2024-06-21T12:00+02:00,-26.0,28.0\n")
     with pytest.raises(ParameterError, match="same sun position"):
         capture_samples([hdr, hdr], str(manifest), None, None, 512, 0)
+
+
+@pytest.mark.slow
+def test_captured_day_interpolates_between_captures_better_than_a_time_blend():
+    import datetime as dt
+
+    from skytool.neural.experiments import captured_interpolation
+
+    start = dt.datetime(2024, 6, 21, 6, 30, tzinfo=dt.timezone(dt.timedelta(hours=2)))
+    config = FitConfig(hidden=(32, 32), epochs=2000, max_time_s=60, patience=40, progress=False)
+    result = captured_interpolation(start, dt.timedelta(minutes=90), 9, 30.0444, 31.2357, config, width=64)
+    assert len(result["rows"]) == 8
+    assert result["network_rel_rmse_max"] < 0.05
+    assert result["network_rel_rmse_mean"] < result["blend_rel_rmse_mean"]

@@ -18,3 +18,19 @@ def bench_envmap(repeats: int, width: int) -> None:
     from skytool.bench.envmap import run
 
     run(repeats=repeats, width=width)
+
+
+@bench.command("sky")
+@click.option(
+    "--budget",
+    type=click.FloatRange(min=1),
+    default=60.0,
+    show_default=True,
+    help="Training time per architecture [s].",
+)
+@click.option("--plot", default="bench_neural.png", show_default=True, help="Where to write the PNG plot.")
+def bench_sky(budget: float, plot: str) -> None:
+    """Neural sky: architectures from 1x8 to 2x256, error against render time, beside analytic Hosek."""
+    from skytool.bench.neural import run
+
+    run(budget_s=budget, plot=plot)

@@ -10,8 +10,13 @@ import click
 @click.command("export-onnx")
 @click.argument("model", type=click.Path(dir_okay=False))
 @click.option("-o", "--output", required=True, help="Output .onnx file.")
-@click.option("--tolerance", type=float, default=1e-5, show_default=True,
-              help="Largest relative difference onnxruntime vs torch that is accepted.")
+@click.option(
+    "--tolerance",
+    type=float,
+    default=1e-5,
+    show_default=True,
+    help="Largest relative difference onnxruntime vs torch that is accepted.",
+)
 def export_onnx(model: str, output: str, tolerance: float) -> None:
     """Export MODEL (model.npz) to ONNX (opset 18, dynamic batch, no external data).
 

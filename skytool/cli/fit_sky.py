@@ -6,7 +6,7 @@ import json
 
 import click
 
-QUICK = {"states": 150, "views": 512, "epochs": 60, "max_time": 40.0, "hidden": "32,32"}
+QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS, QUICK_SECONDS, QUICK_HIDDEN = 150, 512, 60, 40.0, "32,32"
 
 
 def _hidden(text: str) -> tuple[int, ...]:
@@ -20,8 +20,13 @@ def _hidden(text: str) -> tuple[int, ...]:
 
 
 @click.command("fit-sky")
-@click.option("--source", type=click.Choice(["hosek", "preetham", "envmaps"]), default="hosek", show_default=True,
-              help="An analytic model, or lat-long captures (FILES).")
+@click.option(
+    "--source",
+    type=click.Choice(["hosek", "preetham", "envmaps"]),
+    default="hosek",
+    show_default=True,
+    help="An analytic model, or lat-long captures (FILES).",
+)
 @click.argument("files", nargs=-1, type=click.Path(dir_okay=False))
 @click.option("--turbidity", default="1:10", show_default=True, help="Value or range LO:HI (analytic sources).")
 @click.option("--albedo", default="0:1", show_default=True, help="Value or range LO:HI (analytic sources).")
@@ -30,30 +35,71 @@ def _hidden(text: str) -> tuple[int, ...]:
 @click.option("--lat", type=float, help="Latitude for manifest times without one.")
 @click.option("--lon", type=float, help="Longitude for manifest times without one.")
 @click.option("--states", type=click.IntRange(min=2), default=1000, show_default=True, help="Sun states (analytic).")
-@click.option("--views", type=click.IntRange(min=16), default=1024, show_default=True,
-              help="View directions per sun state, or pixels per capture.")
+@click.option(
+    "--views",
+    type=click.IntRange(min=16),
+    default=1024,
+    show_default=True,
+    help="View directions per sun state, or pixels per capture.",
+)
 @click.option("--hidden", default="64,64", show_default=True, help="Hidden layer widths, e.g. 256 (the thesis).")
 @click.option("--activation", type=click.Choice(["silu", "tanh", "relu"]), default="silu", show_default=True)
 @click.option("--epochs", type=click.IntRange(min=1), default=400, show_default=True)
 @click.option("--batch", type=click.IntRange(min=16), default=8192, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=3e-3, show_default=True)
-@click.option("--patience", type=click.IntRange(min=1), default=25, show_default=True,
-              help="Early stopping: epochs without a better validation loss.")
-@click.option("--bright-weight", type=click.FloatRange(min=0), default=1.0, show_default=True,
-              help="Extra loss weight on the bright sky near the sun.")
-@click.option("--max-time", type=click.FloatRange(min=1), default=480.0, show_default=True,
-              help="Stop training after this many seconds [s].")
+@click.option(
+    "--patience",
+    type=click.IntRange(min=1),
+    default=40,
+    show_default=True,
+    help="Early stopping: epochs without a better validation loss.",
+)
+@click.option(
+    "--bright-weight",
+    type=click.FloatRange(min=0),
+    default=1.0,
+    show_default=True,
+    help="Extra loss weight on the bright sky near the sun.",
+)
+@click.option(
+    "--max-time",
+    type=click.FloatRange(min=1),
+    default=300.0,
+    show_default=True,
+    help="Stop training after this many seconds [s].",
+)
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")
 @click.option("--cv", type=click.IntRange(min=0), default=0, help="K-fold cross-validation over sky states first.")
 @click.option("--report", type=click.Path(dir_okay=False), help="Also write the metrics (and CV folds) as JSON.")
 @click.option("-o", "--output", required=True, help="Output model.npz.")
 @click.option("--no-progress", is_flag=True, help="No progress bar.")
-def fit_sky(source: str, files: tuple[str, ...], turbidity: str, albedo: str, sun_elevation: str,
-            manifest: str | None, lat: float | None, lon: float | None, states: int, views: int, hidden: str,
-            activation: str, epochs: int, batch: int, lr: float, patience: int, bright_weight: float,
-            max_time: float, seed: int, quick: bool, cv: int, report: str | None, output: str,
-            no_progress: bool) -> None:
+def fit_sky(
+    source: str,
+    files: tuple[str, ...],
+    turbidity: str,
+    albedo: str,
+    sun_elevation: str,
+    manifest: str | None,
+    lat: float | None,
+    lon: float | None,
+    states: int,
+    views: int,
+    hidden: str,
+    activation: str,
+    epochs: int,
+    batch: int,
+    lr: float,
+    patience: int,
+    bright_weight: float,
+    max_time: float,
+    seed: int,
+    quick: bool,
+    cv: int,
+    report: str | None,
+    output: str,
+    no_progress: bool,
+) -> None:
     """Fit the neural sky model (a small MLP) and write a self-describing model.npz.
 
     \b
@@ -67,11 +113,20 @@ def fit_sky(source: str, files: tuple[str, ...], turbidity: str, albedo: str, su
     from skytool.neural.pipeline import fit_sky as run_fit
 
     if quick:
-        states, views, epochs = QUICK["states"], QUICK["views"], QUICK["epochs"]
-        max_time, hidden = float(QUICK["max_time"]), str(QUICK["hidden"])
-    config = FitConfig(hidden=_hidden(hidden), activation=activation, epochs=epochs, batch=batch, lr=lr,
-                       patience=patience, seed=seed, bright_weight=bright_weight, max_time_s=max_time,
-                       progress=not no_progress)
+        states, views, epochs = QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS
+        max_time, hidden = QUICK_SECONDS, QUICK_HIDDEN
+    config = FitConfig(
+        hidden=_hidden(hidden),
+        activation=activation,
+        epochs=epochs,
+        batch=batch,
+        lr=lr,
+        patience=patience,
+        seed=seed,
+        bright_weight=bright_weight,
+        max_time_s=max_time,
+        progress=not no_progress,
+    )
     if source == "envmaps":
         if not files:
             raise click.UsageError("--source envmaps needs the capture FILES")

@@ -24,6 +24,10 @@ def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
         out: dict[str, Any] = {"path": str(p), "format": "npz", "skytool": header}
         out["arrays"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
         return out
+    if ext == ".onnx":
+        from skytool.neural.runtime import read_onnx_header
+
+        return {"path": str(p), "format": "onnx", "bytes": p.stat().st_size, "skytool": read_onnx_header(str(p))}
     if ext in (".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
         from skytool.io.exr import read_image
 
@@ -49,12 +53,12 @@ def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
                 "mean": [float(v) for v in np.nanmean(safe, axis=(0, 1))],
             }
         return out
-    raise ArtefactError(f"{p}: unknown artefact type {ext or '(none)'}; expected .exr, .hdr or .npz")
+    raise ArtefactError(f"{p}: unknown artefact type {ext or '(none)'}; expected .exr, .hdr, .npz or .onnx")
 
 
 @click.command("info")
 @click.argument("file", type=click.Path(dir_okay=False))
 @click.option("--stats", is_flag=True, help="Also report pixel statistics (min, max, mean, NaN/Inf count).")
 def info(file: str, stats: bool) -> None:
-    """Print FILE's metadata (an EXR, HDR or NPZ artefact) as JSON."""
+    """Print FILE's metadata (an EXR, HDR, NPZ or ONNX artefact) as JSON."""
     click.echo(json.dumps(describe_file(file, stats), indent=2, sort_keys=True, default=str))

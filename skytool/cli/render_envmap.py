@@ -10,8 +10,12 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 
 
 @click.command("render-envmap")
-@click.option("--model", default="hosek", show_default=True,
-              help="Sky model: hosek, preetham, or a neural model file (model.onnx or model.npz).")
+@click.option(
+    "--model",
+    default="hosek",
+    show_default=True,
+    help="Sky model: hosek, preetham, or a neural model file (model.onnx or model.npz).",
+)
 @click.option("--turbidity", type=float, default=3.0, show_default=True, help="Atmospheric turbidity.")
 @click.option("--albedo", type=float, default=0.3, show_default=True, help="Ground albedo [0, 1].")
 @sun_options
@@ -31,8 +35,9 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 @click.option("--half", is_flag=True, help="Store half floats (error if a value exceeds 65504).")
 @click.option("--clamp-half", is_flag=True, help="With --half, clamp values to +-65504 instead of failing.")
 @click.option("--compression", type=click.Choice(COMPRESSIONS), default="zip", show_default=True)
-@click.option("--allow-extrapolation", is_flag=True,
-              help="Evaluate a neural model outside its trained ranges (with a warning).")
+@click.option(
+    "--allow-extrapolation", is_flag=True, help="Evaluate a neural model outside its trained ranges (with a warning)."
+)
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
 def render_envmap(
     model: str,
@@ -100,8 +105,13 @@ def render_envmap(
                 f"the sun is below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}; {model} needs it above",
             )
         if neural is not None:
-            sky: Sky = neural.sky(turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg,
-                                  sun_azimuth_deg=sun.azimuth_deg, allow_extrapolation=allow_extrapolation)
+            sky: Sky = neural.sky(
+                turbidity=turbidity,
+                albedo=albedo,
+                sun_elevation_deg=sun.elevation_deg,
+                sun_azimuth_deg=sun.azimuth_deg,
+                allow_extrapolation=allow_extrapolation,
+            )
         else:
             sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
         result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)

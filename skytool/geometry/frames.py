@@ -5,15 +5,24 @@ from __future__ import annotations
 import numpy as np
 
 
-def direction_from_angles(theta: np.ndarray | float, phi: np.ndarray | float) -> np.ndarray:
+def direction_from_angles(
+    theta: np.ndarray | float, phi: np.ndarray | float, dtype: type = np.float64
+) -> np.ndarray:
     """Unit vectors (..., 3) for zenith angle ``theta`` [rad] and azimuth ``phi`` [rad].
 
-    ``(sin theta sin phi, sin theta cos phi, cos theta)``: phi = 0 looks north, pi/2 east.
+    ``(sin theta sin phi, sin theta cos phi, cos theta)``: phi = 0 looks north, pi/2 east. The inputs
+    broadcast, and the sines and cosines are taken at the inputs' own sizes.
     """
     theta = np.asarray(theta, dtype=np.float64)
     phi = np.asarray(phi, dtype=np.float64)
-    st = np.sin(theta)
-    return np.stack(np.broadcast_arrays(st * np.sin(phi), st * np.cos(phi), np.cos(theta)), axis=-1)
+    st, ct = np.sin(theta).astype(dtype), np.cos(theta).astype(dtype)
+    sp, cp = np.sin(phi).astype(dtype), np.cos(phi).astype(dtype)
+    shape = np.broadcast_shapes(theta.shape, phi.shape)
+    out = np.empty((*shape, 3), dtype=dtype)
+    np.multiply(st, sp, out=out[..., 0])
+    np.multiply(st, cp, out=out[..., 1])
+    out[..., 2] = ct
+    return out
 
 
 def angles_from_direction(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:

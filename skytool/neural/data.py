@@ -15,15 +15,17 @@ from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import SunPosition, parse_time, sun_from_angles, sun_from_times
-from skytool.neural.encoding import raw_inputs
+from skytool.neural.encoding import sky_row
 from skytool.sky import make_sky
 
 
 @dataclass
 class SkySamples:
-    """Raw inputs (N, 8), target radiance (N, 3) and the sky state (N,) each sample belongs to."""
+    """View directions (N, 3), sky-state inputs (N, 5), target radiance (N, 3), and the sky state
+    (N,) each sample belongs to."""
 
-    raw: np.ndarray
+    view: np.ndarray
+    sky: np.ndarray
     target: np.ndarray
     state: np.ndarray
     states: list[dict[str, Any]]  # one dict per state: sun angles, turbidity, albedo, file...
@@ -35,7 +37,14 @@ class SkySamples:
     def subset(self, state_ids: np.ndarray) -> SkySamples:
         keep = np.isin(self.state, state_ids)
         return SkySamples(
-            self.raw[keep], self.target[keep], self.state[keep], self.states, self.source, self.units, self.input_ranges
+            self.view[keep],
+            self.sky[keep],
+            self.target[keep],
+            self.state[keep],
+            self.states,
+            self.source,
+            self.units,
+            self.input_ranges,
         )
 
 
@@ -111,7 +120,7 @@ def analytic_samples(
     a = albedo[0] + (albedo[1] - albedo[0]) * u[:, 1]
     e = elevation[0] + (elevation[1] - elevation[0]) * u[:, 2] ** 1.5
     az = 360.0 * u[:, 3]
-    raws, targets, ids, states = [], [], [], []
+    views, skies, targets, ids, states = [], [], [], [], []
     units = ""
     for i in range(n_states):
         sky = make_sky(model, turbidity=float(t[i]), albedo=float(a[i]), sun_elevation_deg=float(e[i]))
@@ -119,14 +128,29 @@ def analytic_samples(
         sun = sun_from_angles(float(e[i]), float(az[i]))
         view = view_directions(rng, sun.direction, n_views)
         targets.append(sky.radiance(view[:, 2], view @ sun.direction).astype(np.float32))
-        raws.append(raw_inputs(view, sun.direction, float(t[i]), float(a[i])))
+        views.append(view.astype(np.float32))
+        skies.append(np.repeat(sky_row(sun.direction, float(t[i]), float(a[i])), n_views, axis=0))
         ids.append(np.full(n_views, i, dtype=np.int32))
-        states.append({"turbidity": float(t[i]), "albedo": float(a[i]), "sun_elevation_deg": float(e[i]),
-                       "sun_azimuth_deg": float(az[i])})
+        states.append(
+            {
+                "turbidity": float(t[i]),
+                "albedo": float(a[i]),
+                "sun_elevation_deg": float(e[i]),
+                "sun_azimuth_deg": float(az[i]),
+            }
+        )
     ranges = {"turbidity": list(turbidity), "albedo": list(albedo), "sun_elevation_deg": list(elevation)}
     source = {"type": "analytic", "model": model, "n_states": n_states, "n_views": n_views, "seed": seed}
-    return SkySamples(np.concatenate(raws), np.concatenate(targets), np.concatenate(ids), states, source, units,
-                      ranges)
+    return SkySamples(
+        np.concatenate(views),
+        np.concatenate(skies),
+        np.concatenate(targets),
+        np.concatenate(ids),
+        states,
+        source,
+        units,
+        ranges,
+    )
 
 
 # -- captures ---------------------------------------------------------------------------------------
@@ -155,8 +179,9 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
     return out
 
 
-def _capture_sun(path: Path, meta: dict[str, Any], manifest: dict[str, dict[str, str]] | None,
-                 lat: float | None, lon: float | None) -> SunPosition:
+def _capture_sun(
+    path: Path, meta: dict[str, Any], manifest: dict[str, dict[str, str]] | None, lat: float | None, lon: float | None
+) -> SunPosition:
     row = (manifest or {}).get(path.name)
     if row is not None:
         if "sun_elevation" in row or "sun_elevation_deg" in row:
@@ -203,7 +228,11 @@ def capture_samples(
         )
     rows = read_manifest(manifest) if manifest else None
     rng = np.random.default_rng(seed)
-    raws, targets, ids, states = [], [], [], []
+    views: list[np.ndarray] = []
+    skies: list[np.ndarray] = []
+    targets: list[np.ndarray] = []
+    ids: list[np.ndarray] = []
+    states: list[dict[str, Any]] = []
     masked: dict[str, int] = {}
     positions: list[tuple[float, float]] = []
     shape = None
@@ -224,8 +253,14 @@ def capture_samples(
         state = positions.index(key) if key in positions else len(positions)
         if state == len(positions):
             positions.append(key)
-            states.append({"sun_elevation_deg": sun.elevation_deg, "sun_azimuth_deg": sun.azimuth_deg,
-                           "files": [str(path)], "time": sun.time.isoformat() if sun.time else None})
+            states.append(
+                {
+                    "sun_elevation_deg": sun.elevation_deg,
+                    "sun_azimuth_deg": sun.azimuth_deg,
+                    "files": [str(path)],
+                    "time": sun.time.isoformat() if sun.time else None,
+                }
+            )
         else:
             states[state]["files"].append(str(path))
         proj = LatLong(img.width)
@@ -239,18 +274,36 @@ def capture_samples(
         weight = np.sin(theta).reshape(-1) * ~bad
         pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
         view = direction_from_angles(theta.reshape(-1)[pick], phi.reshape(-1)[pick])
-        raws.append(raw_inputs(view, sun.direction))
+        views.append(view.astype(np.float32))
+        skies.append(np.repeat(sky_row(sun.direction), view.shape[0], axis=0))
         targets.append(px[pick].astype(np.float32))
         ids.append(np.full(pick.size, state, dtype=np.int32))
     if len(states) < 2:
         raise ParameterError(
             "source", "all captures have the same sun position; interpolation needs two or more distinct ones"
         )
-    elevations = [s["sun_elevation_deg"] for s in states]
-    azimuths = [s["sun_azimuth_deg"] for s in states]
-    ranges = {"sun_elevation_deg": [min(elevations), max(elevations)],
-              "sun_azimuth_deg": [min(azimuths), max(azimuths)]}
-    source = {"type": "captures", "files": [str(f) for f in files], "n_states": len(states), "n_views": n_views,
-              "seed": seed, "manifest": manifest}
-    return SkySamples(np.concatenate(raws), np.concatenate(targets), np.concatenate(ids), states, source,
-                      str(units or "as captured (relative radiance)"), ranges, masked)
+    elevations = [float(s["sun_elevation_deg"]) for s in states]
+    azimuths = [float(s["sun_azimuth_deg"]) for s in states]
+    ranges = {
+        "sun_elevation_deg": [min(elevations), max(elevations)],
+        "sun_azimuth_deg": [min(azimuths), max(azimuths)],
+    }
+    source = {
+        "type": "captures",
+        "files": [str(f) for f in files],
+        "n_states": len(states),
+        "n_views": n_views,
+        "seed": seed,
+        "manifest": manifest,
+    }
+    return SkySamples(
+        np.concatenate(views),
+        np.concatenate(skies),
+        np.concatenate(targets),
+        np.concatenate(ids),
+        states,
+        source,
+        str(units or "as captured (relative radiance)"),
+        ranges,
+        masked,
+    )

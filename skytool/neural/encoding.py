@@ -1,15 +1,20 @@
 """Input encodings of the neural sky model.
 
-Every model takes the same raw input row ``[vx, vy, vz, sx, sy, sz, turbidity, albedo]``: the unit view
-direction and the unit sun direction in the ENU frame, then the atmosphere (ignored by models fitted to
-captures). The encoding turns a row into features; it is written once for numpy and once for torch
-(the torch form is what the ONNX graph contains), and the tests check that they agree.
+A model takes two inputs: ``view`` (N, 3), unit view directions in the ENU frame, and ``sky`` (1, 5) or
+(N, 5), the sky state ``[sun_x, sun_y, sun_z, turbidity, albedo]`` (the unit sun direction, then the
+atmosphere, which models fitted to captures ignore). An envmap is one sky state, so its ``sky`` input
+is one row, and features that depend on it alone are computed once, not per pixel.
+
+Features (view-dependent first, then those of the sky state alone):
 
 * ``analytic``: cos theta, sqrt(max(cos theta, 0)), cos gamma, gamma/pi, the horizontal part of
-  view . sun, the sun's elevation / 90 deg, (turbidity - 5.5)/4.5 and 2 albedo - 1. An analytic sky is
-  symmetric about the solar meridian, so no absolute azimuth is needed.
-* ``capture``: the first six of those, the signed horizontal cross term (east/west of the sun), and
-  the view's absolute horizontal direction (vx, vy), for what is fixed to the site (terrain, haze).
+  view . sun; then the sun's elevation / 90 deg, (turbidity - 5.5)/4.5 and 2 albedo - 1. An analytic
+  sky is symmetric about the solar meridian, so no absolute azimuth is needed.
+* ``capture``: the first five of those, the signed horizontal cross term (east/west of the sun) and the
+  view's absolute horizontal direction (vx, vy), for what is fixed to the site; then the sun's elevation.
+
+The encoding is written once for numpy (training, the numpy evaluator) and once for torch (what the
+ONNX graph contains); the tests check that they agree.
 """
 
 from __future__ import annotations
@@ -18,67 +23,66 @@ from typing import Any
 
 import numpy as np
 
-ENCODINGS = {"analytic": 8, "capture": 9}
-RAW_INPUTS = ("view_x", "view_y", "view_z", "sun_x", "sun_y", "sun_z", "turbidity", "albedo")
+#: (view-dependent features, sky-state features) per encoding.
+ENCODINGS = {"analytic": (5, 3), "capture": (8, 1)}
+SKY_INPUTS = ("sun_x", "sun_y", "sun_z", "turbidity", "albedo")
 
 
 def n_features(encoding: str) -> int:
     try:
-        return ENCODINGS[encoding]
+        return sum(ENCODINGS[encoding])
     except KeyError:
         raise ValueError(f"unknown encoding {encoding!r}; known: {', '.join(ENCODINGS)}") from None
 
 
-def encode_numpy(raw: np.ndarray, encoding: str) -> np.ndarray:
-    """Features (N, F) float32 of raw input rows (N, 8)."""
-    x = np.asarray(raw, dtype=np.float32)
-    vx, vy, vz, sx, sy, sz, t, a = (x[:, i] for i in range(8))
-    cg = np.clip(vx * sx + vy * sy + vz * sz, -1.0, 1.0)
-    common = [
-        vz,
-        np.sqrt(np.maximum(vz, 0.0)),
-        cg,
-        np.arccos(cg) / np.float32(np.pi),
-        vx * sx + vy * sy,
-        np.arcsin(np.clip(sz, -1.0, 1.0)) / np.float32(np.pi / 2),
-    ]
+def encode_numpy(view: np.ndarray, sky: np.ndarray, encoding: str) -> np.ndarray:
+    """Features (N, F) float32 of views (N, 3) under sky states (1, 5) or (N, 5)."""
+    v = np.asarray(view, dtype=np.float32)
+    s = np.asarray(sky, dtype=np.float32)
+    n_features(encoding)
+    vx, vy, vz = v[:, 0], v[:, 1], v[:, 2]
+    sx, sy, sz, t, a = (s[:, i] for i in range(5))
+    hdot = vx * sx + vy * sy
+    cg = np.clip(hdot + vz * sz, -1.0, 1.0)
+    feats = [vz, np.sqrt(np.maximum(vz, 0.0)), cg, np.arccos(cg) / np.float32(np.pi), hdot]
+    elevation = np.arcsin(np.clip(sz, -1.0, 1.0)) / np.float32(np.pi / 2)
     if encoding == "analytic":
-        feats = [*common, (t - 5.5) / 4.5, 2.0 * a - 1.0]
-    elif encoding == "capture":
-        feats = [*common, vx * sy - vy * sx, vx, vy]
+        feats += [elevation, (t - 5.5) / 4.5, 2.0 * a - 1.0]
     else:
-        n_features(encoding)
-        raise AssertionError
-    return np.stack(feats, axis=1).astype(np.float32)
+        feats += [vx * sy - vy * sx, vx, vy, elevation]
+    n = v.shape[0]
+    return np.stack([np.broadcast_to(f, (n,)) for f in feats], axis=1).astype(np.float32)
 
 
-def encode_torch(raw: Any, encoding: str) -> Any:
-    """The same features as :func:`encode_numpy`, with torch operations (exported to ONNX)."""
+def encode_torch(view: Any, sky: Any, encoding: str) -> tuple[Any, Any]:
+    """The same features as :func:`encode_numpy`, split into (view features (N, Fv), sky features (B, Fs)).
+
+    The products of the view with the sun are one matrix product (N, 3) x (3, k), which onnxruntime
+    runs far faster than a chain of per-column operations.
+    """
     import torch
 
-    vx, vy, vz, sx, sy, sz, t, a = (raw[:, i] for i in range(8))
-    cg = torch.clamp(vx * sx + vy * sy + vz * sz, -1.0, 1.0)
-    common = [
-        vz,
-        torch.sqrt(torch.clamp(vz, min=0.0)),
-        cg,
-        torch.acos(cg) / float(np.pi),
-        vx * sx + vy * sy,
-        torch.asin(torch.clamp(sz, -1.0, 1.0)) / float(np.pi / 2),
-    ]
+    sun = sky[:, 0:3]  # (1, 3) for an envmap
+    zero = torch.zeros_like(sun[:, 0:1])
+    columns = [sun, torch.cat([sun[:, 0:2], zero], dim=1)]  # cos gamma, horizontal dot
+    if encoding == "capture":
+        columns.append(torch.cat([sun[:, 1:2], -sun[:, 0:1], zero], dim=1))  # horizontal cross
+    products = view @ torch.cat(columns, dim=0).transpose(0, 1)
+    vz = view[:, 2:3]
+    cg = torch.clamp(products[:, 0:1], -1.0, 1.0)
+    feats = [vz, torch.sqrt(torch.clamp(vz, min=0.0)), cg, torch.acos(cg) / float(np.pi), products[:, 1:2]]
+    elevation = torch.asin(torch.clamp(sun[:, 2:3], -1.0, 1.0)) / float(np.pi / 2)
     if encoding == "analytic":
-        feats = [*common, (t - 5.5) / 4.5, 2.0 * a - 1.0]
+        state = [elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0]
     else:
-        feats = [*common, vx * sy - vy * sx, vx, vy]
-    return torch.stack(feats, dim=1)
+        feats += [products[:, 2:3], view[:, 0:2]]
+        state = [elevation]
+    return torch.cat(feats, dim=1), torch.cat(state, dim=1)
 
 
-def raw_inputs(view: np.ndarray, sun: np.ndarray, turbidity: float = 0.0, albedo: float = 0.0) -> np.ndarray:
-    """Raw input rows (N, 8) float32 for view directions (N, 3) and one sun direction (3,)."""
-    v = np.asarray(view, dtype=np.float32).reshape(-1, 3)
-    out = np.empty((v.shape[0], 8), dtype=np.float32)
-    out[:, :3] = v
-    out[:, 3:6] = np.asarray(sun, dtype=np.float32)
-    out[:, 6] = turbidity
-    out[:, 7] = albedo
+def sky_row(sun: np.ndarray, turbidity: float = 0.0, albedo: float = 0.0) -> np.ndarray:
+    """The ``sky`` input (1, 5) float32 of one sky state."""
+    out = np.zeros((1, 5), dtype=np.float32)
+    out[0, :3] = np.asarray(sun, dtype=np.float32)
+    out[0, 3], out[0, 4] = turbidity, albedo
     return out

@@ -11,9 +11,9 @@ from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import irradiance_error, relative_rmse
-from skytool.neural.encoding import raw_inputs
+from skytool.neural.encoding import sky_row
 
-Evaluator = Callable[[np.ndarray], np.ndarray]
+Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (view (N, 3), sky (1, 5)) -> (N, 3)
 
 
 def network_envmap(evaluate: Evaluator, state: dict[str, Any], width: int) -> np.ndarray:
@@ -24,7 +24,7 @@ def network_envmap(evaluate: Evaluator, state: dict[str, Any], width: int) -> np
     t, p = np.broadcast_arrays(theta[:h], phi)
     view = direction_from_angles(t, p).reshape(-1, 3)
     sun = sun_from_angles(state["sun_elevation_deg"], state["sun_azimuth_deg"]).direction
-    rad = evaluate(raw_inputs(view, sun, state.get("turbidity", 0.0), state.get("albedo", 0.0)))
+    rad = evaluate(view, sky_row(sun, state.get("turbidity", 0.0), state.get("albedo", 0.0)))
     out = np.zeros((proj.height, width, 3))
     out[:h] = rad.reshape(h, width, 3)
     return out
@@ -34,8 +34,9 @@ def analytic_envmap(model: str, state: dict[str, Any], width: int) -> np.ndarray
     from skytool.render.envmap import render_sky
     from skytool.sky import make_sky
 
-    sky = make_sky(model, turbidity=state["turbidity"], albedo=state["albedo"],
-                   sun_elevation_deg=state["sun_elevation_deg"])
+    sky = make_sky(
+        model, turbidity=state["turbidity"], albedo=state["albedo"], sun_elevation_deg=state["sun_elevation_deg"]
+    )
     sun = sun_from_angles(state["sun_elevation_deg"], state["sun_azimuth_deg"])
     return render_sky(sky, LatLong(width), sun, sun_disk=False).pixels.astype(np.float64)
 
@@ -51,11 +52,15 @@ def capture_envmap(state: dict[str, Any]) -> np.ndarray:
 
 def score(pred: np.ndarray, ref: np.ndarray) -> dict[str, float]:
     proj = LatLong(ref.shape[1])
-    return {"rel_rmse": relative_rmse(pred, ref, proj), "irradiance_error": float(np.max(irradiance_error(pred, ref, proj)))}
+    return {
+        "rel_rmse": relative_rmse(pred, ref, proj),
+        "irradiance_error": float(np.max(irradiance_error(pred, ref, proj))),
+    }
 
 
-def evaluate_states(evaluate: Evaluator, states: list[dict[str, Any]], source: dict[str, Any],
-                    width: int = 128) -> list[dict[str, float]]:
+def evaluate_states(
+    evaluate: Evaluator, states: list[dict[str, Any]], source: dict[str, Any], width: int = 128
+) -> list[dict[str, float]]:
     """Scores of the network on whole sky states: analytic truth rendered at ``width``, or the captures."""
     rows = []
     for state in states:

@@ -24,7 +24,7 @@ class FitConfig:
     epochs: int = 300
     batch: int = 8192
     lr: float = 3e-3
-    patience: int = 25
+    patience: int = 40
     seed: int = 0
     val_fraction: float = 0.1
     bright_weight: float = 1.0
@@ -80,7 +80,7 @@ def split_validation(samples: SkySamples, fraction: float, seed: int) -> tuple[n
     """Boolean masks (train, val): whole sky states held out when there are enough, else pixels."""
     rng = np.random.default_rng(seed + 7919)
     ids = np.unique(samples.state)
-    n_val = int(round(fraction * ids.size))
+    n_val = round(fraction * ids.size)
     if ids.size >= 10 and n_val >= 1:
         val_ids = rng.choice(ids, size=n_val, replace=False)
         val = np.isin(samples.state, val_ids)
@@ -98,10 +98,9 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     import torch
 
     torch.manual_seed(config.seed)
-    np.random.seed(config.seed)
     torch.use_deterministic_algorithms(True)
     eps, mean, std = output_transform(samples.target)
-    feats = encode_numpy(samples.raw, encoding)
+    feats = encode_numpy(samples.view, samples.sky, encoding)
     y = ((np.log(np.maximum(samples.target, 0.0) + eps) - mean) / std).astype(np.float32)
     wt = sample_weights(samples, config.bright_weight)
     train, val = split_validation(samples, config.val_fraction, config.seed)
@@ -168,6 +167,7 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
         raise SkytoolError("training produced non-finite weights; try a lower --lr")
     log = {
         "stop_reason": stop_reason,
+        "interrupted": stop_reason.startswith("interrupted"),
         "epochs_run": len(history),
         "best_epoch": best_epoch,
         "best_val_loss": best_val,

@@ -1,6 +1,6 @@
 """The neural sky model as data: ``model.npz`` (kind ``sky-model``) and a numpy forward pass.
 
-The network maps the encoded raw inputs (see :mod:`skytool.neural.encoding`) through ``len(hidden)``
+The network maps the encoded inputs (see :mod:`skytool.neural.encoding`) through ``len(hidden)``
 hidden layers to three outputs ``y``; radiance is ``exp(y * out_std + out_mean) - eps`` per channel, so
 the network works in log radiance, where the sky's dynamic range is small and errors are relative.
 """
@@ -66,14 +66,16 @@ class NeuralSkyModel:
     def input_ranges(self) -> dict[str, list[float]]:
         return dict(self.header.get("input_ranges", {}))
 
-    def forward(self, raw: np.ndarray, batch: int = 65536) -> np.ndarray:
-        """Radiance (N, 3) float32 of raw input rows (N, 8), with numpy."""
-        raw = np.asarray(raw, dtype=np.float32)
-        out = np.empty((raw.shape[0], 3), dtype=np.float32)
+    def forward(self, view: np.ndarray, sky: np.ndarray, batch: int = 65536) -> np.ndarray:
+        """Radiance (N, 3) float32 of views (N, 3) under sky states (1, 5) or (N, 5), with numpy."""
+        view = np.asarray(view, dtype=np.float32)
+        sky = np.asarray(sky, dtype=np.float32)
+        out = np.empty((view.shape[0], 3), dtype=np.float32)
         mats = [(w.astype(np.float32).T.copy(), b.astype(np.float32)) for w, b in self.weights]
         mean, std, eps = (v.astype(np.float32) for v in (self.out_mean, self.out_std, self.eps))
-        for start in range(0, raw.shape[0], batch):
-            h = encode_numpy(raw[start : start + batch], self.encoding)
+        for start in range(0, view.shape[0], batch):
+            rows = slice(start, start + batch)
+            h = encode_numpy(view[rows], sky if sky.shape[0] == 1 else sky[rows], self.encoding)
             for i, (w, b) in enumerate(mats):
                 h = h @ w + b
                 if i < len(mats) - 1:

@@ -21,8 +21,9 @@ def _quiet(_: str) -> None:
     return None
 
 
-def cross_validate(samples: SkySamples, encoding: str, config: FitConfig, folds: int, echo: Echo = _quiet,
-                   eval_width: int = 128) -> dict[str, Any]:
+def cross_validate(
+    samples: SkySamples, encoding: str, config: FitConfig, folds: int, echo: Echo = _quiet, eval_width: int = 128
+) -> dict[str, Any]:
     """K-fold cross-validation over whole sky states (sun states or captures), never random pixels."""
     ids = np.unique(samples.state)
     if folds < 2 or folds > ids.size:
@@ -34,13 +35,18 @@ def cross_validate(samples: SkySamples, encoding: str, config: FitConfig, folds:
     for k, held in enumerate(groups):
         t0 = time.perf_counter()
         train = samples.subset(np.setdiff1d(ids, held))
-        model, _ = fit_model(train, encoding, config)
+        model, log = fit_model(train, encoding, config)
         states = [samples.states[i] for i in held]
-        summary = summarise(evaluate_states(model.forward, states, samples.source, eval_width))
+        summary: dict[str, Any] = dict(summarise(evaluate_states(model.forward, states, samples.source, eval_width)))
         summary.update(fold=k, held_out=[int(i) for i in held], seconds=time.perf_counter() - t0)
         rows.append(summary)
-        echo(f"fold {k + 1}/{folds}: {len(held)} held-out states, rel. RMSE mean {summary['rel_rmse_mean']:.2%} "
-             f"(worst state {summary['rel_rmse_max']:.2%}), irradiance error {summary['irradiance_error_mean']:.2%}")
+        echo(
+            f"fold {k + 1}/{folds}: {len(held)} held-out states, rel. RMSE mean {summary['rel_rmse_mean']:.2%} "
+            f"(worst state {summary['rel_rmse_max']:.2%}), irradiance error {summary['irradiance_error_mean']:.2%}"
+        )
+        if log["interrupted"]:
+            echo("cross-validation interrupted: reporting the folds so far; Ctrl-C again stops the final fit")
+            break
     fold_rel = np.array([r["rel_rmse_mean"] for r in rows])
     fold_irr = np.array([r["irradiance_error_mean"] for r in rows])
     return {
@@ -52,8 +58,9 @@ def cross_validate(samples: SkySamples, encoding: str, config: FitConfig, folds:
     }
 
 
-def fit_sky(samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 0, echo: Echo = _quiet,
-            test_states: int = 30) -> tuple[NeuralSkyModel, dict[str, Any]]:
+def fit_sky(
+    samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 0, echo: Echo = _quiet, test_states: int = 30
+) -> tuple[NeuralSkyModel, dict[str, Any]]:
     """Fit the final model (after ``cv``-fold cross-validation when asked) and score it.
 
     Analytic sources are scored on fresh sun states drawn with another seed; captures on themselves
@@ -69,12 +76,16 @@ def fit_sky(samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 
     if samples.source.get("type") == "analytic":
         src = samples.source
         rng_ranges = samples.input_ranges
-        test = analytic_samples(src["model"], tuple(rng_ranges["turbidity"]), tuple(rng_ranges["albedo"]),
-                                tuple(rng_ranges["sun_elevation_deg"]), max(2, test_states), 4, src["seed"] + 1)
-        scores = summarise(evaluate_states(model.forward, test.states, src))
+        t_lo, t_hi = rng_ranges["turbidity"]
+        a_lo, a_hi = rng_ranges["albedo"]
+        e_lo, e_hi = rng_ranges["sun_elevation_deg"]
+        test = analytic_samples(
+            src["model"], (t_lo, t_hi), (a_lo, a_hi), (e_lo, e_hi), max(2, test_states), 4, src["seed"] + 1
+        )
+        scores: dict[str, Any] = dict(summarise(evaluate_states(model.forward, test.states, src)))
         scores["scored_on"] = f"{scores['n_states']} fresh sun states (seed {src['seed'] + 1})"
     else:
-        scores = summarise(evaluate_states(model.forward, samples.states, samples.source))
+        scores = dict(summarise(evaluate_states(model.forward, samples.states, samples.source)))
         scores["scored_on"] = "the captures themselves (fit error)"
     report["metrics"] = scores
     report["training"] = log
@@ -84,7 +95,7 @@ def fit_sky(samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 
         input_ranges=samples.input_ranges,
         training=log,
         metrics=scores,
-        sample_counts={"samples": int(samples.raw.shape[0]), "states": len(samples.states)},
+        sample_counts={"samples": int(samples.view.shape[0]), "states": len(samples.states)},
         fit_config={k: (list(v) if isinstance(v, tuple) else v) for k, v in vars(config).items() if k != "progress"},
         masked_pixels=samples.masked,
         states=samples.states if samples.source.get("type") == "captures" else None,

@@ -10,7 +10,7 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ArtefactError, ParameterError
-from skytool.neural.encoding import raw_inputs
+from skytool.neural.encoding import sky_row
 from skytool.neural.model import NeuralSkyModel, load_model
 from skytool.sky.colour import KM
 
@@ -19,7 +19,8 @@ BATCH_ROWS = 65536
 
 
 class OnnxEvaluator:
-    """An onnxruntime session over an exported model; input ``inputs`` (N, 8), output ``radiance``."""
+    """An onnxruntime session over an exported model: inputs ``view`` (N, 3) and ``sky`` (1, 5), output
+    ``radiance`` (N, 3)."""
 
     def __init__(self, model_bytes_or_path: bytes | str) -> None:
         import onnxruntime as ort
@@ -27,18 +28,32 @@ class OnnxEvaluator:
         opts = ort.SessionOptions()
         opts.intra_op_num_threads = os.cpu_count() or 1
         opts.log_severity_level = 3
+        opts.add_session_config_entry("session.set_denormal_as_zero", "1")  # denormals stall x86 cores
         try:
             self.session = ort.InferenceSession(model_bytes_or_path, opts, providers=["CPUExecutionProvider"])
         except Exception as exc:  # onnxruntime raises its own exception types
             where = model_bytes_or_path if isinstance(model_bytes_or_path, str) else "model"
             raise ArtefactError(f"{where}: not a loadable ONNX model ({' '.join(str(exc).split())[:200]})") from None
-        self.input_name = self.session.get_inputs()[0].name
+        names = [i.name for i in self.session.get_inputs()]
+        if names != ["view", "sky"]:
+            raise ArtefactError(
+                f"{model_bytes_or_path if isinstance(model_bytes_or_path, str) else 'model'}: "
+                f"expected inputs view and sky, found {', '.join(names)}"
+            )
 
-    def __call__(self, raw: np.ndarray) -> np.ndarray:
-        raw = np.ascontiguousarray(raw, dtype=np.float32)
-        out = np.empty((raw.shape[0], 3), dtype=np.float32)
-        for start in range(0, raw.shape[0], BATCH_ROWS):
-            out[start : start + BATCH_ROWS] = self.session.run(None, {self.input_name: raw[start : start + BATCH_ROWS]})[0]
+    def __call__(self, view: np.ndarray, sky: np.ndarray) -> np.ndarray:
+        view = np.ascontiguousarray(view, dtype=np.float32)
+        sky = np.ascontiguousarray(sky, dtype=np.float32)
+        out = np.empty((view.shape[0], 3), dtype=np.float32)
+        if sky.shape[0] == 1:
+            for start in range(0, view.shape[0], BATCH_ROWS):
+                block = slice(start, start + BATCH_ROWS)
+                out[block] = self.session.run(None, {"view": view[block], "sky": sky})[0]
+        else:  # one sky state per row: evaluate each state's rows together
+            states, inverse = np.unique(sky, axis=0, return_inverse=True)
+            for k, state in enumerate(states):
+                rows = np.nonzero(inverse.reshape(-1) == k)[0]
+                out[rows] = self(view[rows], state[None, :])
         return out
 
 
@@ -70,7 +85,7 @@ class NeuralSky:
     Parameters
     ----------
     evaluate
-        Maps raw input rows (N, 8) to radiance (N, 3).
+        Maps views (N, 3) and a sky state (1, 5) to radiance (N, 3).
     header
         The model's header: source, units and the trained input ranges.
     """
@@ -113,8 +128,8 @@ class NeuralSky:
 
     def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
         """Radiance (N, 3) of view directions (N, 3) for the sun direction (3,)."""
-        raw = raw_inputs(view, sun_dir, self.turbidity, self.albedo)
-        return np.asarray(self.evaluate(raw), dtype=np.float64)
+        sky = sky_row(sun_dir, self.turbidity, self.albedo)
+        return np.asarray(self.evaluate(view, sky))
 
 
 _OPTION = {"sun_elevation_deg": "sun_elevation", "sun_azimuth_deg": "sun_azimuth"}
@@ -152,11 +167,25 @@ class NeuralSource:
         else:
             raise ArtefactError(f"{p}: a neural sky model is a .onnx or .npz file")
 
-    def sky(self, *, turbidity: float, albedo: float, sun_elevation_deg: float, sun_azimuth_deg: float,
-            allow_extrapolation: bool = False) -> NeuralSky:
-        return NeuralSky(self.evaluate, self.header, turbidity=turbidity, albedo=albedo,
-                         sun_elevation_deg=sun_elevation_deg, sun_azimuth_deg=sun_azimuth_deg,
-                         allow_extrapolation=allow_extrapolation, path=self.path)
+    def sky(
+        self,
+        *,
+        turbidity: float,
+        albedo: float,
+        sun_elevation_deg: float,
+        sun_azimuth_deg: float,
+        allow_extrapolation: bool = False,
+    ) -> NeuralSky:
+        return NeuralSky(
+            self.evaluate,
+            self.header,
+            turbidity=turbidity,
+            albedo=albedo,
+            sun_elevation_deg=sun_elevation_deg,
+            sun_azimuth_deg=sun_azimuth_deg,
+            allow_extrapolation=allow_extrapolation,
+            path=self.path,
+        )
 
 
 def onnx_bytes(model: NeuralSkyModel) -> bytes:
@@ -164,5 +193,3 @@ def onnx_bytes(model: NeuralSkyModel) -> bytes:
     from skytool.neural.export import export_bytes
 
     return export_bytes(model)
-
-

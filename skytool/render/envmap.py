@@ -7,7 +7,7 @@ import time
 from collections.abc import Callable
 from concurrent.futures import ThreadPoolExecutor
 from dataclasses import dataclass, field
-from typing import Any
+from typing import Any, cast
 
 import numpy as np
 
@@ -57,10 +57,10 @@ def model_radiance(sky: Sky, theta: np.ndarray, phi: np.ndarray, sun_dir: np.nda
     """
     directional = getattr(sky, "radiance_directions", None)
     if directional is not None:
-        t, p = np.broadcast_arrays(theta, phi)
-        dirs = direction_from_angles(t, p)
-        return np.asarray(directional(dirs.reshape(-1, 3), sun_dir)).reshape(*t.shape, 3)
-    return sky.radiance(np.cos(theta), _cos_gamma(theta, phi, sun_dir))
+        dirs = direction_from_angles(theta, phi, dtype=np.float32)
+        return np.asarray(directional(dirs.reshape(-1, 3), sun_dir)).reshape(*dirs.shape[:-1], 3)
+    analytic = cast(SkyModel, sky)
+    return analytic.radiance(np.cos(theta), _cos_gamma(theta, phi, sun_dir))
 
 
 def _cos_gamma(theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
@@ -205,7 +205,7 @@ def render_sky(
         sun_disk = False  # a sky fitted to captures has no known solar radiance
     need_disc = solar_scale is not None and (sun_disk or ground == "lambert")
     disc = None
-    if need_disc:
+    if need_disc and solar_scale is not None:
         disc = disc_for(projection, sun, sky.turbidity, solar_scale)
     ground_rgb = np.zeros(3)
     e_sky = None
