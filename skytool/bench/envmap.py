@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.bench.timing import median_time
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
@@ -31,21 +32,12 @@ from skytool.sky import make_sky
 SUN_ELEVATION, SUN_AZIMUTH, TURBIDITY, ALBEDO = 30.0, 120.0, 3.0, 0.3
 
 
-def median_time(fn: Callable[[], Any], repeats: int) -> float:
-    fn()  # warm-up
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def _naive(width: int) -> np.ndarray:
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=ALBEDO, sun_elevation_deg=SUN_ELEVATION)
     proj = LatLong(width)
     theta, phi, _ = proj.angles()
-    d = direction_from_angles(*np.broadcast_arrays(theta, phi))
+    t, p = np.broadcast_arrays(theta, phi)
+    d = direction_from_angles(t, p)
     sun = sun_from_angles(SUN_ELEVATION, SUN_AZIMUTH).direction
     return sky.radiance(d[..., 2], d @ sun)
 
@@ -60,7 +52,8 @@ def _mitsuba_eval(width: int) -> Callable[[], Any] | None:
         return None
     proj = LatLong(width)
     theta, phi, _ = proj.angles()
-    d = direction_from_angles(*np.broadcast_arrays(theta, phi)).reshape(-1, 3).astype(np.float32)
+    t, p = np.broadcast_arrays(theta, phi)
+    d = direction_from_angles(t, p).reshape(-1, 3).astype(np.float32)
     sun = [float(v) for v in sun_from_angles(SUN_ELEVATION, SUN_AZIMUTH).direction]
     emitter = mi.load_dict(
         {

@@ -7,10 +7,9 @@ envmap with onnxruntime and with numpy, beside skytool's analytic Hosek path in 
 
 from __future__ import annotations
 
-import statistics
-import time
 from typing import Any
 
+from skytool.bench.timing import median_time
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.neural.data import analytic_samples
@@ -34,20 +33,10 @@ ARCHITECTURES: list[tuple[tuple[int, ...], str]] = [
 ]
 
 
-def _median_time(fn: Any, repeats: int = 3) -> float:
-    fn()
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        fn()
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def _render_time(evaluate: Any, header: dict[str, Any], width: int = 2048) -> float:
     sun = sun_from_angles(30.0, 120.0)
     sky = NeuralSky(evaluate, header, turbidity=3.0, albedo=0.3, sun_elevation_deg=30.0, sun_azimuth_deg=120.0)
-    return _median_time(lambda: render_sky(sky, LatLong(width), sun, sun_disk=False))
+    return median_time(lambda: render_sky(sky, LatLong(width), sun, sun_disk=False))
 
 
 def run(
@@ -60,7 +49,7 @@ def run(
     samples = analytic_samples("hosek", (1.0, 10.0), (0.0, 1.0), (0.0, 90.0), states, views, seed=0)
     test = analytic_samples("hosek", (1.0, 10.0), (0.0, 1.0), (0.0, 90.0), test_states, 4, seed=1)
     hosek = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=30.0)
-    hosek_s = _median_time(lambda: render_sky(hosek, LatLong(2048), sun_from_angles(30.0, 120.0), sun_disk=False))
+    hosek_s = median_time(lambda: render_sky(hosek, LatLong(2048), sun_from_angles(30.0, 120.0), sun_disk=False))
     rows: list[dict[str, Any]] = [
         {
             "model": "Hosek (analytic, numpy)",

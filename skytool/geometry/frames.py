@@ -5,9 +5,7 @@ from __future__ import annotations
 import numpy as np
 
 
-def direction_from_angles(
-    theta: np.ndarray | float, phi: np.ndarray | float, dtype: type = np.float64
-) -> np.ndarray:
+def direction_from_angles(theta: np.ndarray | float, phi: np.ndarray | float, dtype: type = np.float64) -> np.ndarray:
     """Unit vectors (..., 3) for zenith angle ``theta`` [rad] and azimuth ``phi`` [rad].
 
     ``(sin theta sin phi, sin theta cos phi, cos theta)``: phi = 0 looks north, pi/2 east. The inputs

@@ -109,8 +109,10 @@ def fast_module(model: NeuralSkyModel) -> Any:
             else:
                 feats += [products[:, 2:3], view[:, 0:2]]
                 state = elevation
-            bias = state @ self.w_sky_t + self.b0  # (1, H): once per call
-            h = torch.addmm(bias, torch.cat(feats, dim=1), self.w_view_t)
+            w_sky_t: Any = self.w_sky_t
+            w_view_t: Any = self.w_view_t
+            bias = state @ w_sky_t + self.b0  # (1, H): once per call
+            h = torch.addmm(bias, torch.cat(feats, dim=1), w_view_t)
             if single:
                 return torch.exp(h * self.std + self.mean) - self.eps  # type: ignore[operator]
             return torch.exp(self.rest(h)) - self.eps  # type: ignore[operator]
