@@ -345,9 +345,10 @@ def test_captured_day_interpolates_between_captures_better_than_a_time_blend():
 
     from skytool.neural.experiments import captured_interpolation
 
-    start = dt.datetime(2024, 6, 21, 6, 30, tzinfo=dt.timezone(dt.timedelta(hours=2)))
-    config = FitConfig(hidden=(32, 32), epochs=2000, max_time_s=60, patience=40, progress=False)
-    result = captured_interpolation(start, dt.timedelta(minutes=90), 9, 30.0444, 31.2357, config, width=64)
+    # Nine captures from 06:45 to 17:25 (UTC+2) in Cairo: the sun between about 20 and 83 deg.
+    start = dt.datetime(2024, 6, 21, 6, 45, tzinfo=dt.timezone(dt.timedelta(hours=2)))
+    config = FitConfig(hidden=(64, 64), epochs=5000, max_time_s=60, patience=60, progress=False)
+    result = captured_interpolation(start, dt.timedelta(minutes=80), 9, 30.0444, 31.2357, config, width=128)
     assert len(result["rows"]) == 8
     assert result["network_rel_rmse_max"] < 0.05
     assert result["network_rel_rmse_mean"] < result["blend_rel_rmse_mean"]

@@ -98,6 +98,15 @@ def view_directions(rng: np.random.Generator, sun_dir: np.ndarray, n: int) -> np
     return np.concatenate([uniform, near, horizon])
 
 
+def capture_pixel_weights(view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+    """Sampling weights of a capture's pixels (views (N, 3)): solid angle, with the same emphasis as the
+    analytic design, about 4x denser within 30 deg of the sun and 3x denser within 10 deg of the horizon."""
+    theta = np.arccos(np.clip(view[:, 2], -1.0, 1.0))
+    near_sun = view @ np.asarray(sun_dir, dtype=np.float64) > np.cos(np.radians(30.0))
+    near_horizon = view[:, 2] < np.sin(np.radians(10.0))
+    return np.sin(theta) * (1.0 + 3.0 * near_sun + 2.0 * near_horizon)
+
+
 def analytic_samples(
     model: str,
     turbidity: tuple[float, float],
@@ -271,9 +280,10 @@ def capture_samples(
         masked[str(path)] = int(bad.sum())
         if bad.mean() > max_masked_fraction:
             raise ArtefactError(f"{path}: {bad.mean():.0%} of the sky pixels are NaN, Inf or negative")
-        weight = np.sin(theta).reshape(-1) * ~bad
+        all_views = direction_from_angles(theta, phi).reshape(-1, 3)
+        weight = capture_pixel_weights(all_views, sun.direction) * ~bad
         pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
-        view = direction_from_angles(theta.reshape(-1)[pick], phi.reshape(-1)[pick])
+        view = all_views[pick]
         views.append(view.astype(np.float32))
         skies.append(np.repeat(sky_row(sun.direction), view.shape[0], axis=0))
         targets.append(px[pick].astype(np.float32))

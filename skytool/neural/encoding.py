@@ -7,7 +7,8 @@ is one row, and features that depend on it alone are computed once, not per pixe
 
 Features (view-dependent first, then those of the sky state alone):
 
-* ``analytic``: cos theta, sqrt(max(cos theta, 0)), cos gamma, gamma/pi, the horizontal part of
+* ``analytic``: cos theta, sqrt(max(cos theta, 0)), cos gamma, gamma/pi (gamma from 2 asin(|v - s|/2),
+  which stays accurate in float32 near the sun, where acos(v . s) does not), the horizontal part of
   view . sun; then the sun's elevation / 90 deg, (turbidity - 5.5)/4.5 and 2 albedo - 1. An analytic
   sky is symmetric about the solar meridian, so no absolute azimuth is needed.
 * ``capture``: the first five of those, the signed horizontal cross term (east/west of the sun) and the
@@ -44,7 +45,7 @@ def encode_numpy(view: np.ndarray, sky: np.ndarray, encoding: str) -> np.ndarray
     sx, sy, sz, t, a = (s[:, i] for i in range(5))
     hdot = vx * sx + vy * sy
     cg = np.clip(hdot + vz * sz, -1.0, 1.0)
-    feats = [vz, np.sqrt(np.maximum(vz, 0.0)), cg, np.arccos(cg) / np.float32(np.pi), hdot]
+    feats = [vz, np.sqrt(np.maximum(vz, 0.0)), cg, _gamma_numpy(v, s[:, :3]) / np.float32(np.pi), hdot]
     elevation = np.arcsin(np.clip(sz, -1.0, 1.0)) / np.float32(np.pi / 2)
     if encoding == "analytic":
         feats += [elevation, (t - 5.5) / 4.5, 2.0 * a - 1.0]
@@ -52,6 +53,20 @@ def encode_numpy(view: np.ndarray, sky: np.ndarray, encoding: str) -> np.ndarray
         feats += [vx * sy - vy * sx, vx, vy, elevation]
     n = v.shape[0]
     return np.stack([np.broadcast_to(f, (n,)) for f in feats], axis=1).astype(np.float32)
+
+
+def _gamma_numpy(view: np.ndarray, sun: np.ndarray) -> np.ndarray:
+    """The view-sun angle as 2 asin(|v - s| / 2): unlike acos(v . s), accurate in float32 near the sun."""
+    half = np.sqrt(np.sum((view - sun) ** 2, axis=1)) * np.float32(0.5)
+    return np.float32(2.0) * np.arcsin(np.minimum(half, np.float32(1.0)))
+
+
+def gamma_torch(view: Any, sun: Any) -> Any:
+    """:func:`_gamma_numpy` with torch operations, (N, 1)."""
+    import torch
+
+    half = torch.sqrt(torch.sum((view - sun) ** 2, dim=1, keepdim=True)) * 0.5
+    return 2.0 * torch.asin(torch.clamp(half, max=1.0))
 
 
 def encode_torch(view: Any, sky: Any, encoding: str) -> tuple[Any, Any]:
@@ -70,7 +85,7 @@ def encode_torch(view: Any, sky: Any, encoding: str) -> tuple[Any, Any]:
     products = view @ torch.cat(columns, dim=0).transpose(0, 1)
     vz = view[:, 2:3]
     cg = torch.clamp(products[:, 0:1], -1.0, 1.0)
-    feats = [vz, torch.sqrt(torch.clamp(vz, min=0.0)), cg, torch.acos(cg) / float(np.pi), products[:, 1:2]]
+    feats = [vz, torch.sqrt(torch.clamp(vz, min=0.0)), cg, gamma_torch(view, sun) / float(np.pi), products[:, 1:2]]
     elevation = torch.asin(torch.clamp(sun[:, 2:3], -1.0, 1.0)) / float(np.pi / 2)
     if encoding == "analytic":
         state = [elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0]

@@ -11,7 +11,7 @@ import numpy as np
 
 from skytool.errors import SkytoolError
 from skytool.io.atomic import atomic_path
-from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
+from skytool.neural.encoding import ENCODINGS, encode_torch, gamma_torch, sky_row
 from skytool.neural.model import NeuralSkyModel
 
 OPSET = 18
@@ -53,7 +53,7 @@ def torch_module(model: NeuralSkyModel) -> Any:
         def forward(self, view: Any, sky: Any) -> Any:
             f_view, f_sky = encode_torch(view, sky, model.encoding)
             f = torch.cat([f_view, f_sky.expand(f_view.shape[0], -1)], dim=1)
-            return torch.exp(self.mlp(f) * self.std + self.mean) - self.eps  # type: ignore[operator]
+            return torch.relu(torch.exp(self.mlp(f) * self.std + self.mean) - self.eps)  # type: ignore[operator]
 
     return ReferenceSkyNet().eval()
 
@@ -76,10 +76,11 @@ def fast_module(model: NeuralSkyModel) -> Any:
     w_last, b_last = (np.asarray(a, dtype=np.float64) for a in model.weights[-1])
     w_last = w_last * model.out_std[:, None]
     b_last = b_last * model.out_std + model.out_mean
-    weights = [*model.weights[1:-1], (w_last, b_last)]
     rest: list[Any] = []
-    for w, b in weights if len(model.weights) > 1 else []:
+    for w, b in model.weights[1:-1]:
         rest += [act(), _linear(w, b)]
+    if len(model.weights) > 1:
+        rest.append(act())
     single = len(model.weights) == 1
 
     class FastSkyNet(torch.nn.Module):
@@ -89,6 +90,8 @@ def fast_module(model: NeuralSkyModel) -> Any:
             self.register_buffer("w_sky_t", torch.tensor(w_sky.T, dtype=torch.float32))
             self.register_buffer("b0", torch.tensor(b0[None, :], dtype=torch.float32))
             self.rest = torch.nn.Sequential(*rest)
+            self.register_buffer("w_last_t", torch.tensor(w_last.T, dtype=torch.float32))
+            self.register_buffer("b_last", torch.tensor(b_last[None, :], dtype=torch.float32))
             self.register_buffer("eps", torch.tensor(model.eps, dtype=torch.float32))
             self.register_buffer("mean", torch.tensor(model.out_mean, dtype=torch.float32))
             self.register_buffer("std", torch.tensor(model.out_std, dtype=torch.float32))
@@ -102,7 +105,7 @@ def fast_module(model: NeuralSkyModel) -> Any:
             products = view @ torch.cat(columns, dim=0).transpose(0, 1)
             vz = view[:, 2:3]
             cg = torch.clamp(products[:, 0:1], -1.0, 1.0)
-            feats = [vz, torch.sqrt(torch.relu(vz)), cg, torch.acos(cg), products[:, 1:2]]
+            feats = [vz, torch.sqrt(torch.relu(vz)), cg, gamma_torch(view, sun), products[:, 1:2]]
             elevation = torch.asin(torch.clamp(sun[:, 2:3], -1.0, 1.0)) / float(np.pi / 2)
             if model.encoding == "analytic":
                 state = torch.cat([elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0], dim=1)
@@ -114,8 +117,9 @@ def fast_module(model: NeuralSkyModel) -> Any:
             bias = state @ w_sky_t + self.b0  # (1, H): once per call
             h = torch.addmm(bias, torch.cat(feats, dim=1), w_view_t)
             if single:
-                return torch.exp(h * self.std + self.mean) - self.eps  # type: ignore[operator]
-            return torch.exp(self.rest(h)) - self.eps  # type: ignore[operator]
+                return torch.relu(torch.exp(h * self.std + self.mean) - self.eps)  # type: ignore[operator]
+            w_last_t: Any = self.w_last_t
+            return torch.relu(torch.exp(torch.addmm(self.b_last, self.rest(h), w_last_t)) - self.eps)  # type: ignore[operator]
 
     return FastSkyNet().eval()
 
@@ -199,26 +203,35 @@ def edge_inputs(model: NeuralSkyModel, seed: int = 0) -> list[tuple[np.ndarray, 
 
 
 def verify(proto_bytes: bytes, model: NeuralSkyModel) -> dict[str, float]:
-    """onnxruntime against the reference torch module on random and edge inputs: the largest relative
-    difference. The reference is written plainly from the shared encoding, not from the exported
-    arrangement, so the check covers the rearrangement as well as the export."""
+    """onnxruntime (float32) against the torch model on random and edge inputs.
+
+    ``max_rel_diff`` is the largest relative difference from the torch reference module evaluated in
+    float64, i.e. from the model's exact function; the reference is written plainly from the shared
+    encoding, not in the exported arrangement, so the check covers the folded layers too.
+    ``max_rel_diff_torch_float32`` compares with the exported torch module run in float32: two float32
+    implementations, each with its own rounding, so it is reported but not required. Differences are
+    relative to max(|L|, eps), eps being the offset of the model's log transform.
+    """
     import torch
 
     from skytool.neural.runtime import OnnxEvaluator
 
-    module = torch_module(model)
+    exported, reference = fast_module(model), torch_module(model).double()
     session = OnnxEvaluator(proto_bytes)
-    worst, count = 0.0, 0
+    worst = {"max_rel_diff": 0.0, "max_rel_diff_torch_float32": 0.0}
+    count = 0
     for view, sky in edge_inputs(model):
-        with torch.no_grad():
-            ref = module(torch.from_numpy(view.astype(np.float32)), torch.from_numpy(sky)).numpy().astype(np.float64)
         got = session(view, sky).astype(np.float64)
         if not np.all(np.isfinite(got)):
             raise SkytoolError("the exported model returns NaN or Inf on edge inputs")
-        scale = np.maximum(np.abs(ref), 1e-6 * np.max(np.abs(ref)))
-        worst = max(worst, float(np.max(np.abs(got - ref) / scale)))
+        with torch.no_grad():
+            exact = reference(torch.from_numpy(view).double(), torch.from_numpy(sky).double()).numpy()
+            f32 = exported(torch.from_numpy(view.astype(np.float32)), torch.from_numpy(sky)).numpy().astype(np.float64)
+        for key, ref in (("max_rel_diff", exact), ("max_rel_diff_torch_float32", f32)):
+            scale = np.maximum(np.abs(ref), model.eps)  # below eps the log-radiance model has no resolution
+            worst[key] = max(worst[key], float(np.max(np.abs(got - ref) / scale)))
         count += view.shape[0]
-    return {"max_rel_diff": worst, "n_inputs": count}
+    return {**worst, "n_inputs": count}
 
 
 def export_onnx(model: NeuralSkyModel, path: str | os.PathLike[str], tolerance: float = 1e-5) -> dict[str, Any]:
@@ -228,7 +241,7 @@ def export_onnx(model: NeuralSkyModel, path: str | os.PathLike[str], tolerance: 
     report["bytes"] = len(data)
     if report["max_rel_diff"] > tolerance:
         raise SkytoolError(
-            f"{path}: onnxruntime differs from torch by {report['max_rel_diff']:.3g} "
+            f"{path}: onnxruntime differs from the torch model by {report['max_rel_diff']:.3g} "
             f"(tolerance {tolerance:g}); not written"
         )
     with atomic_path(path) as tmp, open(tmp, "wb") as fh:

@@ -106,6 +106,7 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     train, val = split_validation(samples, config.val_fraction, config.seed)
     x_tr, y_tr, w_tr = (torch.from_numpy(a[train]) for a in (feats, y, wt))
     x_va, y_va, w_va = (torch.from_numpy(a[val]) for a in (feats, y, wt))
+    batch = max(256, min(config.batch, x_tr.shape[0] // 64))  # at least ~64 steps per epoch
     net = build_torch(encoding, config.hidden, config.activation)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(2, config.patience // 4))
@@ -121,8 +122,8 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
             net.train()
             perm = torch.randperm(x_tr.shape[0], generator=gen)
             total = 0.0
-            for start in range(0, perm.numel(), config.batch):
-                idx = perm[start : start + config.batch]
+            for start in range(0, perm.numel(), batch):
+                idx = perm[start : start + batch]
                 opt.zero_grad(set_to_none=True)
                 loss = _loss(net(x_tr[idx]), y_tr[idx], w_tr[idx])
                 loss.backward()

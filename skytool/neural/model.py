@@ -1,8 +1,9 @@
 """The neural sky model as data: ``model.npz`` (kind ``sky-model``) and a numpy forward pass.
 
 The network maps the encoded inputs (see :mod:`skytool.neural.encoding`) through ``len(hidden)``
-hidden layers to three outputs ``y``; radiance is ``exp(y * out_std + out_mean) - eps`` per channel, so
+hidden layers to three outputs ``y``; radiance is ``max(exp(y * out_std + out_mean) - eps, 0)`` per channel, so
 the network works in log radiance, where the sky's dynamic range is small and errors are relative.
+Radiance below 0 (possible within eps of 0) is clamped to 0.
 """
 
 from __future__ import annotations
@@ -80,7 +81,7 @@ class NeuralSkyModel:
                 h = h @ w + b
                 if i < len(mats) - 1:
                     h = _activate(h, self.activation)
-            out[start : start + batch] = np.exp(h * std + mean) - eps
+            out[start : start + batch] = np.maximum(np.exp(h * std + mean) - eps, 0.0)
         return out
 
     def save(self, path: str | os.PathLike[str], **header_fields: Any) -> dict[str, Any]:
@@ -96,7 +97,7 @@ class NeuralSkyModel:
             hidden=self.hidden,
             n_layers=len(self.weights),
             n_parameters=self.n_parameters,
-            output_transform="radiance = exp(y * out_std + out_mean) - eps",
+            output_transform="radiance = max(exp(y * out_std + out_mean) - eps, 0)",
         )
         self.header = write_npz(path, KIND, arrays, **fields)
         return self.header
