@@ -119,7 +119,8 @@ def fast_module(model: NeuralSkyModel) -> Any:
             if single:
                 return torch.relu(torch.exp(h * self.std + self.mean) - self.eps)  # type: ignore[operator]
             w_last_t: Any = self.w_last_t
-            return torch.relu(torch.exp(torch.addmm(self.b_last, self.rest(h), w_last_t)) - self.eps)  # type: ignore[operator]
+            b_last: Any = self.b_last
+            return torch.relu(torch.exp(torch.addmm(b_last, self.rest(h), w_last_t)) - self.eps)  # type: ignore[operator]
 
     return FastSkyNet().eval()
 
