@@ -6,7 +6,7 @@ import json
 
 import click
 
-QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS, QUICK_SECONDS, QUICK_HIDDEN = 150, 512, 60, 40.0, "32,32"
+QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS, QUICK_SECONDS, QUICK_HIDDEN = 200, 512, 1000, 30.0, "32,32"
 
 
 def _hidden(text: str) -> tuple[int, ...]:

@@ -11,7 +11,7 @@ import numpy as np
 
 from skytool.errors import SkytoolError
 from skytool.io.atomic import atomic_path
-from skytool.neural.encoding import ENCODINGS, encode_torch, gamma_torch, sky_row
+from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
 from skytool.neural.model import NeuralSkyModel
 
 OPSET = 18
@@ -61,66 +61,83 @@ def torch_module(model: NeuralSkyModel) -> Any:
 def fast_module(model: NeuralSkyModel) -> Any:
     """The module that is exported: the same function, arranged for onnxruntime.
 
-    The sky-state features and the first layer's bias become one (1, H) row, added inside the first
-    Gemm; the feature scale 1/pi of gamma is folded into the first layer's weights, and the output
-    standardisation into the last layer's, so no per-pixel operation is spent on constants.
+    * Feature-major layout: every per-pixel quantity is a row (1, N) or a block (K, N), and the layers
+      are ``W @ H``. onnxruntime broadcasts over short inner dimensions slowly (a (N, 1) by scalar
+      multiply took 35 times as long as the same on (N,)), and long contiguous rows avoid that.
+    * The view's components and its products with the sun are one matrix product (k, 3) x (3, N).
+    * The sky-state features and the first bias become one (H, 1) column, computed once per call.
+    * Constant scales are folded into weights: 2/pi of gamma = 2 asin(|v - s| / 2) into the first
+      layer, the output standardisation into the last.
     """
     import torch
 
-    act = getattr(torch.nn, _ACTIVATIONS[model.activation])
+    activation: Any = {"silu": torch.nn.functional.silu, "tanh": torch.tanh, "relu": torch.relu}[model.activation]
     n_view = ENCODINGS[model.encoding][0]
+    capture = model.encoding == "capture"
     w0, b0 = (np.asarray(a, dtype=np.float64) for a in model.weights[0])
     w_view = w0[:, :n_view].copy()
-    w_view[:, 3] /= np.pi  # gamma / pi
-    w_sky = w0[:, n_view:]
+    w_view[:, 3] *= 2.0 / np.pi
     w_last, b_last = (np.asarray(a, dtype=np.float64) for a in model.weights[-1])
-    w_last = w_last * model.out_std[:, None]
-    b_last = b_last * model.out_std + model.out_mean
-    rest: list[Any] = []
-    for w, b in model.weights[1:-1]:
-        rest += [act(), _linear(w, b)]
-    if len(model.weights) > 1:
-        rest.append(act())
-    single = len(model.weights) == 1
+    if len(model.weights) == 1:  # no hidden layer: the first layer is the last
+        w_view = w_view * model.out_std[:, None]
+        w_sky = w0[:, n_view:] * model.out_std[:, None]
+        b0 = b0 * model.out_std + model.out_mean
+    else:
+        w_sky = w0[:, n_view:]
+        w_last = w_last * model.out_std[:, None]
+        b_last = b_last * model.out_std + model.out_mean
+    hidden = [(np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)) for w, b in model.weights[1:-1]]
+
+    def f32(a: np.ndarray) -> Any:
+        return torch.tensor(np.asarray(a), dtype=torch.float32)
 
     class FastSkyNet(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.register_buffer("w_view_t", torch.tensor(w_view.T, dtype=torch.float32))
-            self.register_buffer("w_sky_t", torch.tensor(w_sky.T, dtype=torch.float32))
-            self.register_buffer("b0", torch.tensor(b0[None, :], dtype=torch.float32))
-            self.rest = torch.nn.Sequential(*rest)
-            self.register_buffer("w_last_t", torch.tensor(w_last.T, dtype=torch.float32))
-            self.register_buffer("b_last", torch.tensor(b_last[None, :], dtype=torch.float32))
-            self.register_buffer("eps", torch.tensor(model.eps, dtype=torch.float32))
-            self.register_buffer("mean", torch.tensor(model.out_mean, dtype=torch.float32))
-            self.register_buffer("std", torch.tensor(model.out_std, dtype=torch.float32))
+            self.register_buffer("axes", f32(np.eye(3)))
+            self.register_buffer("w_view", f32(w_view))
+            self.register_buffer("w_sky", f32(w_sky))
+            self.register_buffer("b_first", f32(b0[:, None]))
+            for i, (w, b) in enumerate(hidden):
+                self.register_buffer(f"w_hidden{i}", f32(w))
+                self.register_buffer(f"b_hidden{i}", f32(b[:, None]))
+            self.register_buffer("w_last", f32(w_last))
+            self.register_buffer("b_last", f32(b_last[:, None]))
+            self.register_buffer("eps", f32(np.asarray(model.eps)[:, None]))
 
         def forward(self, view: Any, sky: Any) -> Any:
             sun = sky[:, 0:3]
             zero = torch.zeros_like(sun[:, 0:1])
-            columns = [sun, torch.cat([sun[:, 0:2], zero], dim=1)]
-            if model.encoding == "capture":
-                columns.append(torch.cat([sun[:, 1:2], -sun[:, 0:1], zero], dim=1))
-            products = view @ torch.cat(columns, dim=0).transpose(0, 1)
-            vz = view[:, 2:3]
-            cg = torch.clamp(products[:, 0:1], -1.0, 1.0)
-            feats = [vz, torch.sqrt(torch.relu(vz)), cg, gamma_torch(view, sun), products[:, 1:2]]
+            rows = [self.axes, sun, torch.cat([sun[:, 0:2], zero], dim=1)]
+            if capture:
+                rows.append(torch.cat([sun[:, 1:2], -sun[:, 0:1], zero], dim=1))
+            p = torch.cat(rows, dim=0) @ view.transpose(0, 1)  # vx, vy, vz, cos gamma, hdot[, hcross]
+            d = p[0:3] - sun.transpose(0, 1)
+            half = torch.sqrt(torch.sum(d * d, dim=0, keepdim=True)) * 0.5
+            vz = p[2:3]
+            feats = [
+                vz,
+                torch.sqrt(torch.relu(vz)),
+                torch.clamp(p[3:4], -1.0, 1.0),
+                torch.asin(torch.clamp(half, max=1.0)),
+                p[4:5],
+            ]
             elevation = torch.asin(torch.clamp(sun[:, 2:3], -1.0, 1.0)) / float(np.pi / 2)
-            if model.encoding == "analytic":
-                state = torch.cat([elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0], dim=1)
-            else:
-                feats += [products[:, 2:3], view[:, 0:2]]
+            if capture:
+                feats += [p[5:6], p[0:2]]
                 state = elevation
-            w_sky_t: Any = self.w_sky_t
-            w_view_t: Any = self.w_view_t
-            bias = state @ w_sky_t + self.b0  # (1, H): once per call
-            h = torch.addmm(bias, torch.cat(feats, dim=1), w_view_t)
-            if single:
-                return torch.relu(torch.exp(h * self.std + self.mean) - self.eps)  # type: ignore[operator]
-            w_last_t: Any = self.w_last_t
-            b_last: Any = self.b_last
-            return torch.relu(torch.exp(torch.addmm(b_last, self.rest(h), w_last_t)) - self.eps)  # type: ignore[operator]
+            else:
+                state = torch.cat([elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0], dim=1)
+            w_sky_: Any = self.w_sky
+            w_view_: Any = self.w_view
+            h = w_view_ @ torch.cat(feats, dim=0) + (w_sky_ @ state.transpose(0, 1) + self.b_first)
+            if len(model.weights) > 1:
+                for i in range(len(hidden)):
+                    w_h: Any = getattr(self, f"w_hidden{i}")
+                    h = w_h @ activation(h) + getattr(self, f"b_hidden{i}")
+                w_last_: Any = self.w_last
+                h = w_last_ @ activation(h) + self.b_last
+            return torch.relu(torch.exp(h) - self.eps).transpose(0, 1)  # type: ignore[operator]
 
     return FastSkyNet().eval()
 
