@@ -22,6 +22,7 @@ def variant():
     for name in ("llvm_ad_rgb", "scalar_rgb"):
         try:
             mi.set_variant(name)
+            np.array(mi.Float(1.0) + 1.0)  # the LLVM variants need libLLVM at the first kernel
             return name
         except Exception:
             continue

@@ -48,6 +48,7 @@ def _mitsuba_eval(width: int) -> Callable[[], Any] | None:
         import mitsuba as mi
 
         mi.set_variant("llvm_ad_rgb")
+        np.array(mi.Float(1.0) + 1.0)  # fails here without libLLVM
     except Exception:
         return None
     proj = LatLong(width)

@@ -68,6 +68,8 @@ def run(
         scores = summarise(evaluate_states(model.forward, test.states, test.source))
         data = export_bytes(model)
         onnx_s = _render_time(OnnxEvaluator(data), model.header)
+        # Hosek again beside each row: this machine's speed drifts over minutes, ratios must not.
+        hosek_now = median_time(lambda: render_sky(hosek, LatLong(2048), sun_from_angles(30.0, 120.0), sun_disk=False))
         numpy_s = _render_time(model.forward, model.header)
         rows.append(
             {
@@ -78,6 +80,7 @@ def run(
                 "rel_rmse_max": scores["rel_rmse_max"],
                 "irradiance_error": scores["irradiance_error_mean"],
                 "onnx_s": onnx_s,
+                "hosek_s": hosek_now,
                 "numpy_s": numpy_s,
                 "epochs": log["epochs_run"],
             }
@@ -93,13 +96,14 @@ def _print(rows: list[dict[str, Any]], header: bool, baseline: float) -> None:
     if header:
         print(
             f"{'model':<16}{'params':>8}{'bytes':>8}{'relRMSE':>9}{'worst':>8}{'irrad.':>8}"
-            f"{'onnx [s]':>10}{'/hosek':>8}{'numpy [s]':>11}"
+            f"{'onnx [s]':>10}{'/hosek':>8}{'numpy [s]':>11}{'hosek [s]':>11}"
         )
         print(f"{'Hosek numpy':<16}{0:>8}{0:>8}{0:>9.2%}{0:>8.2%}{0:>8.2%}{'':>10}{'':>8}{baseline:>11.4f}")
     for r in rows:
         print(
             f"{r['model']:<16}{r['parameters']:>8}{r['bytes']:>8}{r['rel_rmse']:>9.2%}{r['rel_rmse_max']:>8.2%}"
-            f"{r['irradiance_error']:>8.2%}{r['onnx_s']:>10.4f}{r['onnx_s'] / baseline:>8.2f}{r['numpy_s']:>11.4f}"
+            f"{r['irradiance_error']:>8.2%}{r['onnx_s']:>10.4f}{r['onnx_s'] / r['hosek_s']:>8.2f}{r['numpy_s']:>11.4f}"
+            f"{r['hosek_s']:>11.4f}"
         )
 
 
