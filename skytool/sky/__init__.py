@@ -9,8 +9,8 @@ import numpy as np
 from skytool.errors import ParameterError
 
 
-class SkyModel(Protocol):
-    """A clear-sky model for one sun state: linear sRGB radiance of view directions above the horizon."""
+class _SkyState(Protocol):
+    """What every sky model for one sun state records and offers the renderer."""
 
     @property
     def name(self) -> str: ...
@@ -29,36 +29,23 @@ class SkyModel(Protocol):
         """Model units per Hosek radiometric unit, for the solar disc (None: no disc)."""
         ...
 
-    def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
-        """(..., 3) radiance for view zenith cosines and view-sun cosines (broadcast)."""
-        ...
-
     def params(self) -> dict[str, Any]:
         """The model's name and parameters, as recorded in the artefacts."""
         ...
 
 
-class DirectionalSky(Protocol):
+class SkyModel(_SkyState, Protocol):
+    """A clear-sky model for one sun state: linear sRGB radiance of view directions above the horizon."""
+
+    def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
+        """(..., 3) radiance for view zenith cosines and view-sun cosines (broadcast)."""
+        ...
+
+
+class DirectionalSky(_SkyState, Protocol):
     """A sky model of whole view directions (the neural sky): radiance (N, 3) of unit vectors (N, 3)."""
 
-    @property
-    def name(self) -> str: ...
-
-    @property
-    def units(self) -> str: ...
-
-    @property
-    def turbidity(self) -> float: ...
-
-    @property
-    def albedo(self) -> float: ...
-
-    @property
-    def solar_scale(self) -> float | None: ...
-
     def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray: ...
-
-    def params(self) -> dict[str, Any]: ...
 
 
 Sky = SkyModel | DirectionalSky
