@@ -378,3 +378,23 @@ def test_disc_direction_round_trip():
     disc = disc_samples(sun, 2.0, 1.0)
     theta, _ = angles_from_direction(disc.directions)
     assert np.all(np.abs(np.degrees(theta) - 30) < 0.26)
+
+
+def test_output_folders_are_created(runner, tmp_path):
+    out = tmp_path / "new" / "deeper" / "sky.exr"
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--width",
+            "16",
+            "--sun-elevation",
+            "20",
+            "-o",
+            str(out),
+            "--preview",
+            str(tmp_path / "previews" / "sky.png"),
+        ],
+    )
+    assert res.exit_code == 0, res.output
+    assert out.is_file() and (tmp_path / "previews" / "sky.png").is_file()

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from pathlib import Path
+
 import click
 
 from skytool.cli.options import frame_path, resolve_suns, sun_options
@@ -114,6 +116,9 @@ def render_envmap(
             )
         else:
             sky = make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
+        for target in (out, prev):
+            if target:
+                Path(target).parent.mkdir(parents=True, exist_ok=True)
         result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)
         write_envmap(
             result, out, half=half, clamp_half=clamp_half, compression=compression, preview=prev, exposure=exposure
