@@ -245,22 +245,11 @@ def test_render_with_the_network_matches_numpy_and_refuses_extrapolation(tmp_pat
         ],
     )
     assert res.exit_code == 2 and "--turbidity" in res.output
-    res = invoke(
-        runner,
-        [
-            "render-envmap",
-            "--model",
-            str(tmp_path / "m.onnx"),
-            "--width",
-            "32",
-            "--sun-elevation",
-            "80",
-            "--allow-extrapolation",
-            "-o",
-            str(tmp_path / "x.exr"),
-        ],
-    )
+    args = ["render-envmap", "--model", str(tmp_path / "m.onnx"), "--width", "32", "--sun-elevation", "80"]
+    with pytest.warns(UserWarning, match=r"extrapolating: sun_elevation_deg 80 is outside the trained range"):
+        res = invoke(runner, [*args, "--allow-extrapolation", "-o", str(tmp_path / "x.exr")])
     assert res.exit_code == 0
+    assert read_image(tmp_path / "x.exr").metadata["sun_elevation_deg"] == 80.0
 
 
 def test_parse_range():
