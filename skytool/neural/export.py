@@ -12,40 +12,29 @@ import numpy as np
 from skytool.errors import SkytoolError
 from skytool.io.atomic import atomic_path
 from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
+from skytool.neural.fit import build_torch
 from skytool.neural.model import NeuralSkyModel
 
 OPSET = 18
 OUTPUT_NAME = "radiance"
 
 
-def _linear(w: np.ndarray, b: np.ndarray | None) -> Any:
-    import torch
-
-    layer = torch.nn.Linear(w.shape[1], w.shape[0], bias=b is not None)
-    with torch.no_grad():
-        layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
-        if b is not None:
-            layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
-    return layer
-
-
-_ACTIVATIONS = {"silu": "SiLU", "tanh": "Tanh", "relu": "ReLU"}
-
-
 def torch_module(model: NeuralSkyModel) -> Any:
     """The reference torch module: ``view`` (N, 3) and ``sky`` (1, 5) to radiance (N, 3), written
-    plainly (the shared encoding, then the layers as trained, then the output transform)."""
+    plainly (the shared encoding, then the network as trained, then the output transform)."""
     import torch
 
-    act = getattr(torch.nn, _ACTIVATIONS[model.activation])
-    layers: list[Any] = []
-    for i, (w, b) in enumerate(model.weights):
-        layers += ([act()] if i else []) + [_linear(w, b)]
+    mlp = build_torch(model.encoding, tuple(model.hidden), model.activation)
+    linears = [m for m in mlp if isinstance(m, torch.nn.Linear)]
+    with torch.no_grad():
+        for layer, (w, b) in zip(linears, model.weights, strict=True):
+            layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
+            layer.bias.copy_(torch.from_numpy(np.asarray(b, dtype=np.float32)))
 
     class ReferenceSkyNet(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.mlp = torch.nn.Sequential(*layers)
+            self.mlp = mlp
             self.register_buffer("mean", torch.tensor(model.out_mean, dtype=torch.float32))
             self.register_buffer("std", torch.tensor(model.out_std, dtype=torch.float32))
             self.register_buffer("eps", torch.tensor(model.eps, dtype=torch.float32))
