@@ -113,6 +113,62 @@ def test_interrupt_keeps_the_best_model(tiny_samples, monkeypatch):
     assert all(np.all(np.isfinite(w)) for w, _ in model.weights)
 
 
+@pytest.mark.parametrize("architecture", ["mlp", "hyper"])
+@pytest.mark.parametrize("encoding", ["analytic", "capture"])
+def test_numpy_torch_and_onnx_give_the_same_function(tiny_samples, architecture, encoding):
+    """The numpy forward pass, the plain torch reference, the rearranged (exported) torch module and
+    onnxruntime are four implementations of one function; they must agree, per state and per row."""
+    from skytool.neural.export import export_bytes, fast_module, torch_module, verify
+    from skytool.neural.runtime import OnnxEvaluator
+
+    config = FitConfig(hidden=(8, 8), architecture=architecture, pixel_hidden=6, epochs=2, batch=1024, progress=False)
+    model, _ = fit_model(tiny_samples, encoding, config)
+    model.header.update(input_ranges=tiny_samples.input_ranges, source=tiny_samples.source)
+    assert model.describe() == ("hyper 2x8 -> 6 silu" if architecture == "hyper" else "2x8 silu")
+    data = export_bytes(model)
+    assert verify(data, model)["max_rel_diff"] <= 1e-5
+    rows = np.arange(0, tiny_samples.view.shape[0], 7)
+    view, sky = tiny_samples.view[rows], tiny_samples.sky[rows]  # many sky states, one per row
+    ref = model.forward(view, sky).astype(np.float64)
+    scale = np.maximum(ref, model.eps)
+    got = OnnxEvaluator(data)(view, sky)
+    assert np.max(np.abs(got - ref) / scale) < 1e-5
+    one = sky[:1]
+    with torch.no_grad():
+        plain = torch_module(model).double()(torch.from_numpy(view).double(), torch.from_numpy(one).double()).numpy()
+        fast = fast_module(model)(torch.from_numpy(view), torch.from_numpy(one)).numpy()
+    per_state = model.forward(view, one)
+    for other in (plain, fast):
+        assert np.max(np.abs(other - per_state) / np.maximum(per_state, model.eps)) < 1e-5
+
+
+def test_hyper_network_costs_the_pixel_net_per_pixel(tiny_samples):
+    model, _ = fit_model(
+        tiny_samples, "analytic", FitConfig(hidden=(32, 32), pixel_hidden=16, epochs=1, progress=False)
+    )
+    # 5 view features -> 16 -> 3 per pixel, whatever the width of the state network
+    assert model.per_pixel_macs == 16 * 5 + 3 * 16
+    assert model.n_parameters > 32 * 32  # the state network's parameters are there, run once per image
+    wide, _ = fit_model(
+        tiny_samples, "analytic", FitConfig(hidden=(64, 64), architecture="mlp", epochs=1, progress=False)
+    )
+    assert wide.per_pixel_macs == 8 * 64 + 64 * 64 + 64 * 3
+
+
+def test_hyper_model_round_trip_keeps_its_architecture(tmp_path, tiny_model):
+    assert tiny_model.architecture == "hyper"
+    tiny_model.save(tmp_path / "m.npz")
+    back = load_model(tmp_path / "m.npz")
+    assert (back.architecture, back.pixel_hidden) == ("hyper", tiny_model.pixel_hidden)
+    arrays = dict(np.load(tmp_path / "m.npz"))
+    header = json.loads(str(arrays["__skytool__"]))
+    header["pixel_hidden"] = tiny_model.pixel_hidden + 1  # the weights no longer fit the header
+    arrays["__skytool__"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "wrong.npz", **arrays)
+    with pytest.raises(ArtefactError, match=r"wrong\.npz"):
+        load_model(tmp_path / "wrong.npz")
+
+
 def test_model_npz_round_trip_and_refusals(tmp_path, tiny_model):
     path = tmp_path / "m.npz"
     tiny_model.save(path)

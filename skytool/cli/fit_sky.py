@@ -42,7 +42,26 @@ def _hidden(text: str) -> tuple[int, ...]:
     show_default=True,
     help="View directions per sun state, or pixels per capture.",
 )
-@click.option("--hidden", default="64,64", show_default=True, help="Hidden layer widths, e.g. 256 (the thesis).")
+@click.option(
+    "--architecture",
+    type=click.Choice(["hyper", "mlp"]),
+    default="hyper",
+    show_default=True,
+    help="hyper: a state network gives the weights of a small per-pixel network; mlp: one MLP on all inputs.",
+)
+@click.option(
+    "--hidden",
+    default="64,64",
+    show_default=True,
+    help="Hidden layer widths (of the state network for hyper), e.g. 256 with --architecture mlp (the thesis).",
+)
+@click.option(
+    "--pixel-hidden",
+    type=click.IntRange(min=1),
+    default=16,
+    show_default=True,
+    help="Hidden units of the per-pixel network (hyper): the per-pixel cost.",
+)
 @click.option("--activation", type=click.Choice(["silu", "tanh", "relu"]), default="silu", show_default=True)
 @click.option("--epochs", type=click.IntRange(min=1), default=400, show_default=True)
 @click.option("--batch", type=click.IntRange(min=16), default=8192, show_default=True)
@@ -85,7 +104,9 @@ def fit_sky(
     lon: float | None,
     states: int,
     views: int,
+    architecture: str,
     hidden: str,
+    pixel_hidden: int,
     activation: str,
     epochs: int,
     batch: int,
@@ -100,11 +121,12 @@ def fit_sky(
     output: str,
     no_progress: bool,
 ) -> None:
-    """Fit the neural sky model (a small MLP) and write a self-describing model.npz.
+    """Fit the neural sky model (a small network) and write a self-describing model.npz.
 
     \b
     Examples:
       skytool fit-sky --source hosek --turbidity 1:10 --albedo 0:1 --sun-elevation 0:90 -o model.npz
+      skytool fit-sky --architecture mlp --hidden 256 --activation tanh -o thesis.npz
       skytool fit-sky --source envmaps day/*.exr --cv 9 -o day_model.npz
     """
     from skytool.io.atomic import atomic_path
@@ -117,6 +139,8 @@ def fit_sky(
         max_time, hidden = QUICK_SECONDS, QUICK_HIDDEN
     config = FitConfig(
         hidden=_hidden(hidden),
+        architecture=architecture,
+        pixel_hidden=pixel_hidden,
         activation=activation,
         epochs=epochs,
         batch=batch,

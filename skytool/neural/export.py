@@ -12,8 +12,8 @@ import numpy as np
 from skytool.errors import SkytoolError
 from skytool.io.atomic import atomic_path
 from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
-from skytool.neural.fit import build_torch
-from skytool.neural.model import NeuralSkyModel
+from skytool.neural.fit import build_torch, linear_layers
+from skytool.neural.model import NeuralSkyModel, unpack_pixel_net
 
 OPSET = 18
 OUTPUT_NAME = "radiance"
@@ -24,8 +24,8 @@ def torch_module(model: NeuralSkyModel) -> Any:
     plainly (the shared encoding, then the network as trained, then the output transform)."""
     import torch
 
-    mlp = build_torch(model.encoding, tuple(model.hidden), model.activation)
-    linears = [m for m in mlp if isinstance(m, torch.nn.Linear)]
+    mlp = build_torch(model.encoding, tuple(model.hidden), model.activation, model.architecture, model.pixel_hidden)
+    linears = linear_layers(mlp)
     with torch.no_grad():
         for layer, (w, b) in zip(linears, model.weights, strict=True):
             layer.weight.copy_(torch.from_numpy(np.asarray(w, dtype=np.float32)))
@@ -47,25 +47,69 @@ def torch_module(model: NeuralSkyModel) -> Any:
     return ReferenceSkyNet().eval()
 
 
+def _fast_features(view: Any, sky: Any, capture: bool) -> tuple[Any, Any, Any]:
+    """The encoding rearranged for onnxruntime.
+
+    Returns ``base`` (5, N) = [vx, vy, vz, sqrt(max(vz, 0)), asin(|v - s| / 2)], the basis (Fv, 5)
+    that gives the encoding's view features as ``basis @ base`` (every feature but two is linear in the
+    view, so its coefficients depend on the sun alone), and the sky-state features (1, Fs). The basis
+    is folded into the first layer's weights once per call, so the per-pixel work is this short chain
+    and one (H, 5) x (5, N) product. The clamp of cos gamma to [-1, 1] is left out: for unit vectors
+    it moves cos gamma by a rounding error, not more.
+    """
+    import torch
+
+    sun = sky[:, 0:3]
+    sx, sy, sz = sun[:, 0:1], sun[:, 1:2], sun[:, 2:3]
+    zero, one = torch.zeros_like(sx), torch.ones_like(sx)
+    rows = [
+        torch.cat([zero, zero, one, zero, zero], dim=1),  # cos theta
+        torch.cat([zero, zero, zero, one, zero], dim=1),  # sqrt(max(cos theta, 0))
+        torch.cat([sx, sy, sz, zero, zero], dim=1),  # cos gamma
+        torch.cat([zero, zero, zero, zero, one * float(2.0 / np.pi)], dim=1),  # gamma / pi
+        torch.cat([sx, sy, zero, zero, zero], dim=1),  # horizontal view . sun
+    ]
+    if capture:
+        rows += [
+            torch.cat([sy, -sx, zero, zero, zero], dim=1),  # horizontal cross term
+            torch.cat([one, zero, zero, zero, zero], dim=1),  # vx
+            torch.cat([zero, one, zero, zero, zero], dim=1),  # vy
+        ]
+    basis = torch.cat(rows, dim=0)
+    # (3, N) as a product, not a Transpose: onnxruntime's layout optimiser pushes a Transpose through
+    # the element-wise ops that follow, back into (N, 3) with (1, 3) broadcasts, 10x slower here.
+    v = (torch.cat([torch.eye(3, dtype=view.dtype), sun], dim=0) @ view.transpose(0, 1))[0:3]
+    d = v - sun.transpose(0, 1)
+    d2 = d * d
+    half = torch.sqrt(d2[0:1] + d2[1:2] + d2[2:3]) * 0.5
+    base = torch.cat([v, torch.sqrt(torch.relu(v[2:3])), torch.asin(torch.clamp(half, max=1.0))], dim=0)
+    elevation = torch.asin(torch.clamp(sz, -1.0, 1.0)) / float(np.pi / 2)
+    atmosphere = [(sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0]
+    state = elevation if capture else torch.cat([elevation, *atmosphere], dim=1)
+    return base, basis, state
+
+
 def fast_module(model: NeuralSkyModel) -> Any:
     """The module that is exported: the same function, arranged for onnxruntime.
 
     * Feature-major layout: every per-pixel quantity is a row (1, N) or a block (K, N), and the layers
       are ``W @ H``. onnxruntime broadcasts over short inner dimensions slowly (a (N, 1) by scalar
       multiply took 35 times as long as the same on (N,)), and long contiguous rows avoid that.
-    * The view's components and its products with the sun are one matrix product (k, 3) x (3, N).
-    * The sky-state features and the first bias become one (H, 1) column, computed once per call.
-    * Constant scales are folded into weights: 2/pi of gamma = 2 asin(|v - s| / 2) into the first
-      layer, the output standardisation into the last.
+    * Whatever depends on the sky state alone is computed once per call: for an MLP, the sky-state
+      features and the first bias become one (H, 1) column; for a hyper network, the state network
+      gives the per-pixel network's weights.
+    * The view features that are linear in the view are folded into the first layer (see
+      :func:`_fast_features`), and the output standardisation into the last.
     """
+    if model.architecture == "hyper":
+        return _fast_hyper_module(model)
     import torch
 
     activation: Any = {"silu": torch.nn.functional.silu, "tanh": torch.tanh, "relu": torch.relu}[model.activation]
     n_view = ENCODINGS[model.encoding][0]
     capture = model.encoding == "capture"
     w0, b0 = (np.asarray(a, dtype=np.float64) for a in model.weights[0])
-    w_view = w0[:, :n_view].copy()
-    w_view[:, 3] *= 2.0 / np.pi
+    w_view = w0[:, :n_view]
     w_last, b_last = (np.asarray(a, dtype=np.float64) for a in model.weights[-1])
     if len(model.weights) == 1:  # no hidden layer: the first layer is the last
         w_view = w_view * model.out_std[:, None]
@@ -77,49 +121,24 @@ def fast_module(model: NeuralSkyModel) -> Any:
         b_last = b_last * model.out_std + model.out_mean
     hidden = [(np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)) for w, b in model.weights[1:-1]]
 
-    def f32(a: np.ndarray) -> Any:
-        return torch.tensor(np.asarray(a), dtype=torch.float32)
-
     class FastSkyNet(torch.nn.Module):
         def __init__(self) -> None:
             super().__init__()
-            self.register_buffer("axes", f32(np.eye(3)))
-            self.register_buffer("w_view", f32(w_view))
-            self.register_buffer("w_sky", f32(w_sky))
-            self.register_buffer("b_first", f32(b0[:, None]))
+            self.register_buffer("w_view", _f32(w_view))
+            self.register_buffer("w_sky", _f32(w_sky))
+            self.register_buffer("b_first", _f32(b0[:, None]))
             for i, (w, b) in enumerate(hidden):
-                self.register_buffer(f"w_hidden{i}", f32(w))
-                self.register_buffer(f"b_hidden{i}", f32(b[:, None]))
-            self.register_buffer("w_last", f32(w_last))
-            self.register_buffer("b_last", f32(b_last[:, None]))
-            self.register_buffer("eps", f32(np.asarray(model.eps)[:, None]))
+                self.register_buffer(f"w_hidden{i}", _f32(w))
+                self.register_buffer(f"b_hidden{i}", _f32(b[:, None]))
+            self.register_buffer("w_last", _f32(w_last))
+            self.register_buffer("b_last", _f32(b_last[:, None]))
+            self.register_buffer("eps", _f32(np.asarray(model.eps)[:, None]))
 
         def forward(self, view: Any, sky: Any) -> Any:
-            sun = sky[:, 0:3]
-            zero = torch.zeros_like(sun[:, 0:1])
-            rows = [self.axes, sun, torch.cat([sun[:, 0:2], zero], dim=1)]
-            if capture:
-                rows.append(torch.cat([sun[:, 1:2], -sun[:, 0:1], zero], dim=1))
-            p = torch.cat(rows, dim=0) @ view.transpose(0, 1)  # vx, vy, vz, cos gamma, hdot[, hcross]
-            d = p[0:3] - sun.transpose(0, 1)
-            half = torch.sqrt(torch.sum(d * d, dim=0, keepdim=True)) * 0.5
-            vz = p[2:3]
-            feats = [
-                vz,
-                torch.sqrt(torch.relu(vz)),
-                torch.clamp(p[3:4], -1.0, 1.0),
-                torch.asin(torch.clamp(half, max=1.0)),
-                p[4:5],
-            ]
-            elevation = torch.asin(torch.clamp(sun[:, 2:3], -1.0, 1.0)) / float(np.pi / 2)
-            if capture:
-                feats += [p[5:6], p[0:2]]
-                state = elevation
-            else:
-                state = torch.cat([elevation, (sky[:, 3:4] - 5.5) / 4.5, 2.0 * sky[:, 4:5] - 1.0], dim=1)
+            base, basis, state = _fast_features(view, sky, capture)
             w_sky_: Any = self.w_sky
             w_view_: Any = self.w_view
-            h = w_view_ @ torch.cat(feats, dim=0) + (w_sky_ @ state.transpose(0, 1) + self.b_first)
+            h = (w_view_ @ basis) @ base + (w_sky_ @ state.transpose(0, 1) + self.b_first)
             if len(model.weights) > 1:
                 for i in range(len(hidden)):
                     w_h: Any = getattr(self, f"w_hidden{i}")
@@ -129,6 +148,51 @@ def fast_module(model: NeuralSkyModel) -> Any:
             return torch.relu(torch.exp(h) - self.eps).transpose(0, 1)  # type: ignore[operator]
 
     return FastSkyNet().eval()
+
+
+def _f32(a: np.ndarray) -> Any:
+    import torch
+
+    return torch.tensor(np.asarray(a), dtype=torch.float32)
+
+
+def _fast_hyper_module(model: NeuralSkyModel) -> Any:
+    """:func:`fast_module` for a hyper network: the state network runs once on the (1, Fs) state row,
+    and each pixel costs W1 @ F + b1, the activation, and W2 @ h + b2, on (K, N) blocks."""
+    import torch
+
+    activation: Any = {"silu": torch.nn.functional.silu, "tanh": torch.tanh, "relu": torch.relu}[model.activation]
+    n_view = ENCODINGS[model.encoding][0]
+    capture = model.encoding == "capture"
+    n_pix = model.pixel_hidden
+    layers = [(np.asarray(w, dtype=np.float64), np.asarray(b, dtype=np.float64)) for w, b in model.weights]
+
+    class FastHyperSkyNet(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            for i, (w, b) in enumerate(layers):
+                self.register_buffer(f"w{i}", _f32(w.T))
+                self.register_buffer(f"b{i}", _f32(b[None, :]))
+            self.register_buffer("std", _f32(model.out_std[:, None]))
+            self.register_buffer("mean", _f32(model.out_mean[:, None]))
+            self.register_buffer("eps", _f32(np.asarray(model.eps)[:, None]))
+
+        def forward(self, view: Any, sky: Any) -> Any:
+            base, basis, state = _fast_features(view, sky, capture)
+            p = state
+            for i in range(len(layers)):
+                p = p @ getattr(self, f"w{i}") + getattr(self, f"b{i}")
+                if i < len(layers) - 1:
+                    p = activation(p)
+            w1, b1, w2, b2 = unpack_pixel_net(p, n_view, n_pix)
+            std: Any = self.std
+            w1 = w1[0] @ basis
+            w2 = w2[0] * std
+            b2 = b2.transpose(0, 1) * std + self.mean
+            h = activation(w1 @ base + b1.transpose(0, 1))
+            return torch.relu(torch.exp(w2 @ h + b2) - self.eps).transpose(0, 1)  # type: ignore[operator]
+
+    return FastHyperSkyNet().eval()
 
 
 def _export_proto(model: NeuralSkyModel) -> Any:

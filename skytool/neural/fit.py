@@ -11,16 +11,19 @@ import numpy as np
 
 from skytool.errors import SkytoolError
 from skytool.neural.data import SkySamples
-from skytool.neural.encoding import encode_numpy, n_features
-from skytool.neural.model import NeuralSkyModel
+from skytool.neural.encoding import ENCODINGS, encode_numpy, n_features
+from skytool.neural.model import NeuralSkyModel, pixel_net_size, unpack_pixel_net
 
 
 @dataclass
 class FitConfig:
-    """Hyperparameters of one fit. ``hidden`` lists the widths of the hidden layers."""
+    """Hyperparameters of one fit. ``hidden`` lists the widths of the hidden layers (of the state
+    network, for ``architecture="hyper"``); ``pixel_hidden`` is the per-pixel network's width."""
 
     hidden: tuple[int, ...] = (64, 64)
     activation: str = "silu"
+    architecture: str = "hyper"
+    pixel_hidden: int = 16
     epochs: int = 300
     batch: int = 8192
     lr: float = 3e-3
@@ -32,18 +35,51 @@ class FitConfig:
     progress: bool = True
 
 
-def build_torch(encoding: str, hidden: tuple[int, ...], activation: str) -> Any:
-    """The MLP on encoded features: Linear/activation layers ending in 3 outputs."""
+def _sequential(fan_in: int, hidden: tuple[int, ...], fan_out: int, activation: str) -> Any:
     import torch
 
     acts = {"silu": torch.nn.SiLU, "tanh": torch.nn.Tanh, "relu": torch.nn.ReLU}
     layers: list[Any] = []
-    fan_in = n_features(encoding)
     for width in hidden:
         layers += [torch.nn.Linear(fan_in, width), acts[activation]()]
         fan_in = width
-    layers.append(torch.nn.Linear(fan_in, 3))
+    layers.append(torch.nn.Linear(fan_in, fan_out))
     return torch.nn.Sequential(*layers)
+
+
+def build_torch(
+    encoding: str, hidden: tuple[int, ...], activation: str, architecture: str = "mlp", pixel_hidden: int = 16
+) -> Any:
+    """The network on encoded features (B, F) -> (B, 3), as :mod:`skytool.neural.model` describes it.
+
+    ``mlp``: Linear/activation layers ending in 3 outputs. ``hyper``: the same on the sky-state
+    features, ending in the weights of a per-pixel network on the view features.
+    """
+    import torch
+
+    if architecture == "mlp":
+        return _sequential(n_features(encoding), hidden, 3, activation)
+    n_view, n_sky = ENCODINGS[encoding]
+    act: Any = {"silu": torch.nn.functional.silu, "tanh": torch.tanh, "relu": torch.relu}[activation]
+
+    class HyperSkyNet(torch.nn.Module):
+        def __init__(self) -> None:
+            super().__init__()
+            self.state_net = _sequential(n_sky, hidden, pixel_net_size(n_view, pixel_hidden), activation)
+
+        def forward(self, f: Any) -> Any:
+            w1, b1, w2, b2 = unpack_pixel_net(self.state_net(f[:, n_view:]), n_view, pixel_hidden)
+            h = act(torch.einsum("bhk,bk->bh", w1, f[:, :n_view]) + b1)
+            return torch.einsum("bch,bh->bc", w2, h) + b2
+
+    return HyperSkyNet()
+
+
+def linear_layers(net: Any) -> list[Any]:
+    """The Linear layers of a network from :func:`build_torch`, in order."""
+    import torch
+
+    return [m for m in net.modules() if isinstance(m, torch.nn.Linear)]
 
 
 def output_transform(target: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
@@ -107,7 +143,7 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     x_tr, y_tr, w_tr = (torch.from_numpy(a[train]) for a in (feats, y, wt))
     x_va, y_va, w_va = (torch.from_numpy(a[val]) for a in (feats, y, wt))
     batch = max(256, min(config.batch, x_tr.shape[0] // 64))  # at least ~64 steps per epoch
-    net = build_torch(encoding, config.hidden, config.activation)
+    net = build_torch(encoding, config.hidden, config.activation, config.architecture, config.pixel_hidden)
     opt = torch.optim.Adam(net.parameters(), lr=config.lr)
     sched = torch.optim.lr_scheduler.ReduceLROnPlateau(opt, factor=0.5, patience=max(2, config.patience // 4))
     gen = torch.Generator().manual_seed(config.seed)
@@ -159,11 +195,21 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     if best_state is None:
         raise SkytoolError(f"training {stop_reason}; no usable model (try a lower --lr)")
     net.load_state_dict(best_state)
-    weights = []
-    for layer in net:
-        if isinstance(layer, torch.nn.Linear):
-            weights.append((layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy()))
-    model = NeuralSkyModel(encoding, config.activation, weights, mean, std, eps)
+    weights = [
+        (layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy())
+        for layer in linear_layers(net)
+    ]
+    pixel_hidden = config.pixel_hidden if config.architecture == "hyper" else 0
+    model = NeuralSkyModel(
+        encoding,
+        config.activation,
+        weights,
+        mean,
+        std,
+        eps,
+        architecture=config.architecture,
+        pixel_hidden=pixel_hidden,
+    )
     if not all(np.all(np.isfinite(w)) for w, _ in weights):
         raise SkytoolError("training produced non-finite weights; try a lower --lr")
     log = {

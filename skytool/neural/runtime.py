@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import os
 import warnings
+from concurrent.futures import ThreadPoolExecutor
 from pathlib import Path
 from typing import Any
 
@@ -20,13 +21,23 @@ BATCH_ROWS = 65536
 
 class OnnxEvaluator:
     """An onnxruntime session over an exported model: inputs ``view`` (N, 3) and ``sky`` (1, 5), output
-    ``radiance`` (N, 3)."""
+    ``radiance`` (N, 3).
 
-    def __init__(self, model_bytes_or_path: bytes | str) -> None:
+    Large inputs run as blocks of :data:`BATCH_ROWS` rows, one single-threaded ``run`` per block on a
+    pool of ``threads`` (onnxruntime releases the GIL and a session may run concurrently). On 2 cores
+    this took 0.75 of the time of onnxruntime's own intra-op threads over the same blocks: the graph is
+    a chain of light element-wise kernels, and splitting each of them over threads costs more than it
+    gains. Each block writes its own rows, so the result does not depend on the thread count.
+    """
+
+    def __init__(self, model_bytes_or_path: bytes | str, threads: int | None = None) -> None:
         import onnxruntime as ort
 
+        self.threads = max(1, threads or os.cpu_count() or 1)
+        self._pool: ThreadPoolExecutor | None = None
         opts = ort.SessionOptions()
-        opts.intra_op_num_threads = os.cpu_count() or 1
+        opts.intra_op_num_threads = 1
+        opts.inter_op_num_threads = 1
         opts.log_severity_level = 3
         opts.add_session_config_entry("session.set_denormal_as_zero", "1")  # denormals stall x86 cores
         try:
@@ -41,14 +52,30 @@ class OnnxEvaluator:
                 f"expected inputs view and sky, found {', '.join(names)}"
             )
 
-    def __call__(self, view: np.ndarray, sky: np.ndarray) -> np.ndarray:
+    def __call__(self, view: np.ndarray, sky: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Radiance (N, 3) float32; ``out``, a float32 (N, 3) array, receives it without a copy."""
         view = np.ascontiguousarray(view, dtype=np.float32)
         sky = np.ascontiguousarray(sky, dtype=np.float32)
-        out = np.empty((view.shape[0], 3), dtype=np.float32)
+        if out is None:
+            out = np.empty((view.shape[0], 3), dtype=np.float32)
+        elif out.shape != (view.shape[0], 3) or out.dtype != np.float32:
+            raise ValueError(f"out must be float32 ({view.shape[0]}, 3), got {out.dtype} {out.shape}")
         if sky.shape[0] == 1:
-            for start in range(0, view.shape[0], BATCH_ROWS):
-                block = slice(start, start + BATCH_ROWS)
+            n = view.shape[0]
+            rows = max(1024, min(BATCH_ROWS, -(-n // self.threads)))
+            blocks = [slice(a, min(a + rows, n)) for a in range(0, n, rows)]
+
+            def run(block: slice) -> None:
                 out[block] = self.session.run(None, {"view": view[block], "sky": sky})[0]
+
+            if len(blocks) <= 1 or self.threads == 1:
+                for block in blocks:
+                    run(block)
+            else:
+                if self._pool is None:
+                    self._pool = ThreadPoolExecutor(self.threads, thread_name_prefix="skytool-onnx")
+                for future in [self._pool.submit(run, b) for b in blocks]:
+                    future.result()
         else:  # one sky state per row: evaluate each state's rows together
             states, inverse = np.unique(sky, axis=0, return_inverse=True)
             for k, state in enumerate(states):
@@ -126,10 +153,16 @@ class NeuralSky:
             out.update(turbidity=self.turbidity, albedo=self.albedo)
         return out
 
-    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
-        """Radiance (N, 3) of view directions (N, 3) for the sun direction (3,)."""
+    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Radiance (N, 3) of view directions (N, 3) for the sun direction (3,), into ``out`` if given."""
         sky = sky_row(sun_dir, self.turbidity, self.albedo)
-        return np.asarray(self.evaluate(view, sky))
+        if out is not None and isinstance(self.evaluate, OnnxEvaluator):
+            return self.evaluate(view, sky, out=out)
+        result = np.asarray(self.evaluate(view, sky))
+        if out is not None:
+            out[...] = result
+            return out
+        return result
 
 
 _OPTION = {"sun_elevation_deg": "sun_elevation", "sun_azimuth_deg": "sun_azimuth"}

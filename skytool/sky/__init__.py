@@ -45,7 +45,9 @@ class SkyModel(_SkyState, Protocol):
 class DirectionalSky(_SkyState, Protocol):
     """A sky model of whole view directions (the neural sky): radiance (N, 3) of unit vectors (N, 3)."""
 
-    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray) -> np.ndarray: ...
+    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        """Radiance (N, 3) of views (N, 3); written into ``out`` (N, 3) float32 when it is given."""
+        ...
 
 
 Sky = SkyModel | DirectionalSky
