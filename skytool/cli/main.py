@@ -22,6 +22,7 @@ _COMMANDS = {
     "fit-sky": ("skytool.cli.fit_sky", "fit_sky"),
     "export-onnx": ("skytool.cli.export_onnx", "export_onnx"),
     "info": ("skytool.cli.info", "info"),
+    "make-clouds": ("skytool.cli.make_clouds", "make_clouds"),
     "bench": ("skytool.cli.bench", "bench"),
 }
 

@@ -1,4 +1,4 @@
-"""``skytool render-envmap``: clear-sky environment maps from the analytic models."""
+"""``skytool render-envmap``: environment maps from the analytic or neural sky models, with clouds."""
 
 from __future__ import annotations
 
@@ -40,8 +40,20 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 @click.option(
     "--allow-extrapolation", is_flag=True, help="Evaluate a neural model outside its trained ranges (with a warning)."
 )
+@click.option("--scene", type=click.Path(dir_okay=False), help="A scene file (TOML); options given here override it.")
+@click.option("--clouds", multiple=True, type=click.Path(dir_okay=False), help="A clouds.npz volume (repeatable).")
+@click.option("--spp", type=click.IntRange(min=1), default=16, show_default=True, help="Cloud samples per pixel.")
+@click.option(
+    "--max-bounces", type=click.IntRange(min=1), default=1024, show_default=True, help="Scattering events per path."
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cloud path tracer.")
+@click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
+@click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
+@click.option("--channels", default="", help="Extra EXR channels: label,transmittance,distance.")
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
+@click.pass_context
 def render_envmap(
+    ctx: click.Context,
     model: str,
     turbidity: float,
     albedo: float,
@@ -65,23 +77,67 @@ def render_envmap(
     clamp_half: bool,
     compression: str,
     allow_extrapolation: bool,
+    scene: str | None,
+    clouds: tuple[str, ...],
+    spp: int,
+    max_bounces: int,
+    seed: int,
+    sun_light: bool,
+    curved: bool,
+    channels: str,
     verbose: bool,
 ) -> None:
-    """Render a clear-sky environment map to a self-describing float32 EXR.
+    """Render an environment map (clear, or with cloud volumes) to a self-describing float32 EXR.
 
     \b
     Examples:
       skytool render-envmap --sun-elevation 30 --sun-azimuth 120 -o sky.exr --preview sky.png
       skytool render-envmap --time 2024-06-21T04:00+02:00/2024-06-21T20:00+02:00/PT1H \\
           --lat 30.04 --lon 31.24 -o day/sky_##.exr
+      skytool render-envmap --clouds cumulus.npz --sun-elevation 30 --spp 64 -o cloudy.exr
+      skytool render-envmap --scene scene.toml -o cloudy.exr
     """
     from skytool.errors import ParameterError, SkytoolError
     from skytool.geometry import Fisheye, LatLong
     from skytool.render.envmap import render_sky, write_envmap
     from skytool.sky import Sky, make_sky
 
+    if scene:
+        from skytool.render.scene import load_scene
+
+        given = {k for k in ctx.params if ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE}
+        for key, value in load_scene(scene).items():
+            if key not in given:
+                ctx.params[key] = value
+        p = ctx.params
+        model, turbidity, albedo = p["model"], p["turbidity"], p["albedo"]
+        sun_elevation, sun_azimuth, time_, lat, lon = (
+            p[k] for k in ("sun_elevation", "sun_azimuth", "time_", "lat", "lon")
+        )
+        width, projection, fisheye_mapping = p["width"], p["projection"], p["fisheye_mapping"]
+        fisheye_rotation, fisheye_flip, sun_disk, ground = (
+            p[k] for k in ("fisheye_rotation", "fisheye_flip", "sun_disk", "ground")
+        )
+        samples, clouds, spp, max_bounces, seed = (p[k] for k in ("samples", "clouds", "spp", "max_bounces", "seed"))
+        sun_light, curved, channels = p["sun_light"], p["curved"], p["channels"]
+        _check_choice("projection", projection, ("latlong", "fisheye"))
+        _check_choice("fisheye_mapping", fisheye_mapping, ("equidistant", "equisolid"))
+        _check_choice("ground", ground, ("black", "lambert"))
     if clamp_half and not half:
         raise click.UsageError("--clamp-half is used with --half")
+    extra = tuple(c.strip() for c in channels.split(",") if c.strip())
+    for c in extra:
+        _check_choice("channels", c, ("label", "transmittance", "distance"))
+    volumes = []
+    if clouds:
+        from skytool.clouds.volume import load_volume
+        from skytool.render.volume.render import CloudSettings
+
+        volumes = [load_volume(f) for f in clouds]
+        cloud_settings = CloudSettings(spp=spp, max_bounces=max_bounces, seed=seed, sun_light=sun_light, curved=curved)
+        for f, v in zip(clouds, volumes, strict=True):
+            if v.is_empty():
+                click.echo(f"{f}: the cloud volume is empty; nothing to trace", err=True)
     proj = (
         LatLong(width)
         if projection == "latlong"
@@ -119,7 +175,24 @@ def render_envmap(
         for target in (out, prev):
             if target:
                 Path(target).parent.mkdir(parents=True, exist_ok=True)
-        result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)
+        if volumes or extra:
+            from skytool.render.cloudy import render_cloudy
+            from skytool.render.volume.render import CloudSettings
+
+            result = render_cloudy(
+                sky,
+                proj,
+                sun,
+                volumes,
+                cloud_settings if volumes else CloudSettings(),
+                names=list(clouds),
+                samples=samples,
+                sun_disk=sun_disk,
+                ground=ground,
+                channels=extra,
+            )
+        else:
+            result = render_sky(sky, proj, sun, samples=samples, sun_disk=sun_disk, ground=ground)
         write_envmap(
             result, out, half=half, clamp_half=clamp_half, compression=compression, preview=prev, exposure=exposure
         )
@@ -130,3 +203,10 @@ def render_envmap(
             click.echo(f"{out}: sun {sun.elevation_deg:.2f}/{sun.azimuth_deg:.2f} deg; {stages}", err=True)
     if written == 0:
         raise SkytoolError(f"{output}: no frame written, the sun is below the horizon at every time of {time_}")
+
+
+def _check_choice(param: str, value: str, choices: tuple[str, ...]) -> None:
+    from skytool.errors import ParameterError
+
+    if value not in choices:
+        raise ParameterError(param, f"must be one of {', '.join(choices)}, got {value!r}")

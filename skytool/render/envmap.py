@@ -28,6 +28,8 @@ class EnvmapResult:
     pixels: np.ndarray
     metadata: dict[str, Any]
     timings: dict[str, float] = field(default_factory=dict)
+    #: Extra single-channel outputs (H, W), written after R, G, B under their names.
+    extra: dict[str, np.ndarray] = field(default_factory=dict)
 
 
 def strata(samples: int) -> list[tuple[float, float]]:
@@ -49,16 +51,23 @@ def horizontal_sky_irradiance(sky: Sky, sun_dir: np.ndarray, n_theta: int = 90, 
     return np.tensordot(np.broadcast_to(weight, rad.shape[:2]), rad, axes=([0, 1], [0, 1]))
 
 
-def model_radiance(sky: Sky, theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
+def model_radiance(
+    sky: Sky, theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray, out: np.ndarray | None = None
+) -> np.ndarray:
     """The sky's radiance (..., 3) at zenith angles and azimuths (broadcast) for the sun direction.
 
     Analytic models need only cos(theta) and cos(gamma), and keep theta-only arrays at their size; a
-    model of whole directions (a neural sky) gets the unit vectors.
+    model of whole directions (a neural sky) gets the unit vectors, and writes straight into ``out``
+    (a C-contiguous float32 array of the result's shape) when it is given.
     """
     directional = getattr(sky, "radiance_directions", None)
     if directional is not None:
         dirs = direction_from_angles(theta, phi, dtype=np.float32)
-        return np.asarray(directional(dirs.reshape(-1, 3), sun_dir)).reshape(*dirs.shape[:-1], 3)
+        flat = dirs.reshape(-1, 3)
+        if out is not None and out.dtype == np.float32 and out.flags.c_contiguous and out.size == flat.size:
+            directional(flat, sun_dir, out=out.reshape(-1, 3))
+            return out
+        return np.asarray(directional(flat, sun_dir)).reshape(*dirs.shape[:-1], 3)
     analytic = cast(SkyModel, sky)
     return analytic.radiance(np.cos(theta), _cos_gamma(theta, phi, sun_dir))
 
@@ -118,10 +127,22 @@ def _sky_and_ground(
         # Row-separable mapping (lat-long): evaluate the model on the sky rows only, with theta-only
         # terms worked on per row.
         rows = np.nonzero(above[:, 0])[0]
-        out[~above[:, 0]] = ground_rgb
+        below = np.nonzero(~above[:, 0])[0]
+        if below.size and below[-1] - below[0] + 1 == below.size:
+            out[below[0] : below[-1] + 1] = ground_rgb  # a slice: 10x faster than a boolean mask
+        else:
+            out[below] = ground_rgb
+
+        contiguous = rows.size > 0 and rows[-1] - rows[0] + 1 == rows.size
 
         def row_block(sl: slice) -> None:
-            out[rows[sl]] = model_radiance(sky, theta[rows[sl]], phi, sun_dir)
+            if contiguous:
+                target = out[rows[0] + sl.start : rows[0] + min(sl.stop, rows.size)]
+                result = model_radiance(sky, theta[rows[sl]], phi, sun_dir, out=target)
+                if result is not target:
+                    target[...] = result
+            else:
+                out[rows[sl]] = model_radiance(sky, theta[rows[sl]], phi, sun_dir)
 
         per_block = max(1, BLOCK_PIXELS // w) if _threaded(sky) else rows.size
         _in_blocks(rows.size, per_block, row_block)
@@ -294,7 +315,12 @@ def write_envmap(
     if preview is not None:
         exposure = auto_exposure(result.pixels) if exposure is None else float(exposure)
         header["preview_exposure_ev"] = exposure
-    write_exr(output, result.pixels, header, half=half, clamp_half=clamp_half, compression=compression)
+    pixels, channels = result.pixels, None
+    if result.extra:
+        pixels = np.concatenate([result.pixels, *(v[..., None] for v in result.extra.values())], axis=2)
+        channels = ["R", "G", "B", *result.extra]
+        header["extra_channels"] = list(result.extra)
+    write_exr(output, pixels, header, channels=channels, half=half, clamp_half=clamp_half, compression=compression)
     if preview is not None:
         write_preview(preview, result.pixels, exposure)
     return header

@@ -1,0 +1,86 @@
+"""``skytool make-clouds``: procedural cloud volumes (clouds.npz), seeded and reproducible."""
+
+from __future__ import annotations
+
+import json
+
+import click
+
+
+@click.command("make-clouds")
+@click.option(
+    "--type",
+    "kind",
+    type=click.Choice(["cumulus", "stratocumulus", "cirrus", "stratus", "overcast"]),
+    default="cumulus",
+    show_default=True,
+    help="Cloud type (overcast is stratus).",
+)
+@click.option("--coverage", type=click.FloatRange(0.0, 1.0), help="Fraction of the area under cloud [0, 1].")
+@click.option("--base", type=click.FloatRange(min=0.0), help="Cloud base height above the ground [m].")
+@click.option("--thickness", type=click.FloatRange(min=1.0), help="Layer thickness [m].")
+@click.option("--extinction", type=click.FloatRange(min=0.0), help="Peak extinction coefficient [m-1].")
+@click.option("--extent", type=click.FloatRange(min=100.0), help="Half width of the field around the observer [m].")
+@click.option("--voxel", type=click.FloatRange(min=1.0), help="Horizontal voxel size [m].")
+@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("-o", "--output", required=True, help="Output clouds.npz.")
+def make_clouds(
+    kind: str,
+    coverage: float | None,
+    base: float | None,
+    thickness: float | None,
+    extinction: float | None,
+    extent: float | None,
+    voxel: float | None,
+    seed: int,
+    output: str,
+) -> None:
+    """Write a procedural cloud field with physically plausible heights and optics.
+
+    \b
+    Defaults per type (base, thickness, extinction): cumulus 1200 m, 1200 m, 0.08 m-1;
+    stratocumulus 1500 m, 400 m, 0.062 m-1; cirrus 9000 m, 1500 m, 4e-4 m-1;
+    stratus 500 m, 500 m, 0.04 m-1.
+
+    \b
+    Example:
+      skytool make-clouds --type cumulus --coverage 0.4 --seed 7 -o cumulus.npz
+    """
+    from pathlib import Path
+
+    from skytool.clouds.procedural import make_clouds as build
+    from skytool.errors import ParameterError
+
+    try:
+        volume = build(
+            kind,
+            coverage=coverage,
+            base=base,
+            thickness=thickness,
+            extinction=extinction,
+            extent=extent,
+            voxel=voxel,
+            seed=seed,
+        )
+    except ValueError as exc:
+        name = str(exc).split(" ")[0]
+        raise ParameterError(
+            name if name in ("coverage", "thickness", "extent", "voxel") else "type", str(exc)
+        ) from None
+    Path(output).parent.mkdir(parents=True, exist_ok=True)
+    volume.save(output)
+    e = volume.extinction
+    column = e.max(axis=0) > 0
+    tau = e.sum(axis=0) * volume.voxel[2]
+    summary = {
+        "output": output,
+        "type": volume.header["generator"]["type"],
+        "shape_zyx": list(volume.shape),
+        "voxel_m": list(volume.voxel),
+        "height_range_m": list(volume.height_range),
+        "coverage": float(column.mean()),
+        "median_vertical_optical_depth": float(sorted(tau[column].ravel())[column.sum() // 2]) if column.any() else 0.0,
+    }
+    if not column.any():
+        click.echo(f"{output}: coverage 0, the volume is empty", err=True)
+    click.echo(json.dumps(summary, indent=2))

@@ -1,0 +1,1 @@
+"""Clouds: cloud types and their optics, cloud volumes (``clouds.npz``) and procedural cloud fields."""

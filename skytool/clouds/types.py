@@ -1,0 +1,99 @@
+"""Cloud types, their label ids and their optical properties.
+
+Label ids are shared by everything that labels pixels (the renderer's label channel, ``classify``):
+0 clear, 1 cumulus, 2 stratocumulus, 3 cirrus, 4 overcast (stratus), 255 masked.
+
+Optics (``../shared/docs/DOMAIN.md``): water droplets scatter with a Henyey-Greenstein + Draine blend
+whose parameters follow from the droplet diameter d (Jendersie & d'Eon 2023, "An approximate Mie
+scattering function for fog and cloud rendering", fit for 5 um <= d <= 50 um); their single-scattering
+albedo at 550 nm is 0.9999996, and the extinction per liquid water content is 0.157 m-1 per g m-3 at
+r_eff = 10 um. Ice (cirrus) scatters with one Henyey-Greenstein lobe of g = 0.78 (crystals, not
+spheres; the literature's 0.75-0.8) and has an optical depth of 0.03-3.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+from typing import Any
+
+CLEAR, CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS, MASKED = 0, 1, 2, 3, 4, 255
+LABEL_NAMES = {
+    CLEAR: "clear",
+    CUMULUS: "cumulus",
+    STRATOCUMULUS: "stratocumulus",
+    CIRRUS: "cirrus",
+    STRATUS: "overcast",
+}
+
+PHASE_HG, PHASE_MIE = 0, 1
+PHASES = {"hg": PHASE_HG, "mie": PHASE_MIE}
+
+
+def mie_blend(diameter_um: float) -> dict[str, float]:
+    """HG + Draine blend parameters for water droplets of diameter ``diameter_um`` (5-50 um)."""
+    d = float(diameter_um)
+    if not 5.0 <= d <= 50.0:
+        raise ValueError(f"droplet diameter {d:g} um is outside the fit's range [5, 50] um")
+    return {
+        "g_hg": math.exp(-0.0990567 / (d - 1.67154)),
+        "g_draine": math.exp(-2.20679 / (d + 3.91029) - 0.428934),
+        "alpha": math.exp(3.62489 - 8.29288 / (d + 5.52825)),
+        "w_draine": math.exp(-0.599085 / (d - 0.641583) - 0.665888),
+    }
+
+
+@dataclass(frozen=True)
+class CloudType:
+    """One cloud type: its label id, its optics and its typical geometry (used by ``make-clouds``).
+
+    ``extinction`` [m-1] is the typical extinction coefficient inside the cloud; ``base`` and
+    ``thickness`` [m] are above the curved ground.
+    """
+
+    name: str
+    label: int
+    phase: str  # "hg" or "mie"
+    g: float  # HG asymmetry (phase "hg")
+    droplet_diameter_um: float  # phase "mie"
+    single_scattering_albedo: float
+    extinction: float
+    base: float
+    thickness: float
+
+    def optics(self) -> dict[str, Any]:
+        """What the renderer needs: phase kind and parameters, single-scattering albedo."""
+        out: dict[str, Any] = {
+            "name": self.name,
+            "label": self.label,
+            "phase": self.phase,
+            "single_scattering_albedo": self.single_scattering_albedo,
+        }
+        if self.phase == "mie":
+            out["droplet_diameter_um"] = self.droplet_diameter_um
+            out.update(mie_blend(self.droplet_diameter_um))
+        else:
+            out["g"] = self.g
+        return out
+
+    def describe(self) -> dict[str, Any]:
+        return asdict(self)
+
+
+TYPES: dict[str, CloudType] = {
+    # LWC about 0.5 g m-3 at r_eff 10 um: 0.08 m-1 (DOMAIN.md: 80-160 km-1)
+    "cumulus": CloudType("cumulus", CUMULUS, "mie", 0.0, 20.0, 0.9999996, 0.08, 1200.0, 1200.0),
+    # a 400 m layer of optical depth about 25 (DOMAIN.md: about 62 km-1)
+    "stratocumulus": CloudType("stratocumulus", STRATOCUMULUS, "mie", 0.0, 20.0, 0.9999996, 0.062, 1500.0, 400.0),
+    # optical depth about 0.6 over 1.5 km (DOMAIN.md: 0.03-3; heights 7-20 km)
+    "cirrus": CloudType("cirrus", CIRRUS, "hg", 0.78, 0.0, 0.9999, 4.0e-4, 9000.0, 1500.0),
+    # a continuous low layer, optical depth about 20, r_eff 8 um
+    "stratus": CloudType("stratus", STRATUS, "mie", 0.0, 16.0, 0.9999996, 0.04, 500.0, 500.0),
+}
+
+
+def cloud_type(name: str) -> CloudType:
+    key = "stratus" if name == "overcast" else name
+    if key not in TYPES:
+        raise ValueError(f"unknown cloud type {name!r}; known: {', '.join(TYPES)}")
+    return TYPES[key]

@@ -1,0 +1,119 @@
+"""Cloud volumes as data: ``clouds.npz`` (kind ``clouds``).
+
+A volume is a grid of extinction coefficients [m-1] in a local frame around the observer: voxel
+(k, j, i) covers x in [x0 + i dx, x0 + (i+1) dx] (east), y in [y0 + j dy, ...] (north) and height
+h in [h0 + k dz, ...] above the ground. With ``curved`` (the default) heights are above the curved
+Earth of radius 6371 km: a point p of the observer's ENU frame (origin on the ground) is at height
+``|p + R z| - R`` and at horizontal grid coordinates (p_x, p_y). A ray at a low elevation therefore meets
+a layer at the distance that spherical geometry gives. Without ``curved``, h = p_z (a flat box, as
+Mitsuba's grids are).
+
+Each voxel also has a type index into ``types``: per type, its optics (phase function and parameters,
+single-scattering albedo) and its label id (:mod:`skytool.clouds.types`). Extinction is looked up
+with trilinear interpolation between voxel centres (or ``nearest``); the type with nearest lookup.
+"""
+
+from __future__ import annotations
+
+import os
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ArtefactError
+from skytool.io.artefacts import read_npz, write_npz
+
+KIND = "clouds"
+EARTH_RADIUS_M = 6371.0e3
+INTERPOLATIONS = ("trilinear", "nearest")
+UNITS = "extinction [m-1]; lengths [m]; ENU frame around the observer; heights above the ground"
+
+
+@dataclass
+class CloudVolume:
+    extinction: np.ndarray  # (nz, ny, nx) float32 [m-1]
+    type_index: np.ndarray  # (nz, ny, nx) uint8, into types
+    origin: tuple[float, float, float]  # x0, y0, h0 [m]
+    voxel: tuple[float, float, float]  # dx, dy, dz [m]
+    types: list[dict[str, Any]]
+    curved: bool = True
+    interpolation: str = "trilinear"
+    header: dict[str, Any] = field(default_factory=dict)
+
+    def __post_init__(self) -> None:
+        self.extinction = np.ascontiguousarray(self.extinction, dtype=np.float32)
+        self.type_index = np.ascontiguousarray(self.type_index, dtype=np.uint8)
+        if self.extinction.ndim != 3:
+            raise ValueError(f"extinction must be a 3D grid (nz, ny, nx), got shape {self.extinction.shape}")
+        if self.type_index.shape != self.extinction.shape:
+            raise ValueError(f"type_index {self.type_index.shape} does not match extinction {self.extinction.shape}")
+        if not np.all(np.isfinite(self.extinction)) or np.any(self.extinction < 0):
+            raise ValueError("extinction must be finite and non-negative")
+        if min(self.voxel) <= 0:
+            raise ValueError(f"voxel sizes must be positive, got {self.voxel}")
+        if not self.types:
+            raise ValueError("a cloud volume needs at least one cloud type")
+        if self.type_index.size and int(self.type_index.max()) >= len(self.types):
+            raise ValueError(f"type_index refers to type {int(self.type_index.max())} of {len(self.types)}")
+        if self.interpolation not in INTERPOLATIONS:
+            raise ValueError(f"interpolation must be one of {', '.join(INTERPOLATIONS)}")
+        self.origin = tuple(float(v) for v in self.origin)  # type: ignore[assignment]
+        self.voxel = tuple(float(v) for v in self.voxel)  # type: ignore[assignment]
+
+    @property
+    def shape(self) -> tuple[int, int, int]:
+        nz, ny, nx = self.extinction.shape
+        return nz, ny, nx
+
+    @property
+    def height_range(self) -> tuple[float, float]:
+        return self.origin[2], self.origin[2] + self.shape[0] * self.voxel[2]
+
+    def bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        """(lower, upper) corners in grid coordinates (x, y, h) [m]."""
+        lo = np.array(self.origin)
+        nz, ny, nx = self.shape
+        return lo, lo + np.array([nx, ny, nz]) * np.array(self.voxel)
+
+    def is_empty(self) -> bool:
+        return not bool(np.any(self.extinction > 0))
+
+    def save(self, path: str | os.PathLike[str], **header_fields: Any) -> dict[str, Any]:
+        fields = {k: v for k, v in self.header.items() if k not in _PROVENANCE_KEYS}
+        fields.update(header_fields)
+        fields.update(
+            origin_m=list(self.origin),
+            voxel_m=list(self.voxel),
+            shape_zyx=list(self.shape),
+            types=self.types,
+            curved=self.curved,
+            earth_radius_m=EARTH_RADIUS_M,
+            interpolation=self.interpolation,
+            units=UNITS,
+        )
+        arrays = {"extinction": self.extinction, "type_index": self.type_index}
+        self.header = write_npz(path, KIND, arrays, **fields)
+        return self.header
+
+
+_PROVENANCE_KEYS = ("kind", "schema_version", "skytool_version", "command", "created_utc", "conventions")
+
+
+def load_volume(path: str | os.PathLike[str]) -> CloudVolume:
+    """Read a ``clouds.npz``; a foreign, truncated or inconsistent file is refused with one line."""
+    header, arrays = read_npz(path, KIND)
+    try:
+        volume = CloudVolume(
+            extinction=arrays["extinction"],
+            type_index=arrays["type_index"],
+            origin=tuple(header["origin_m"]),
+            voxel=tuple(header["voxel_m"]),
+            types=list(header["types"]),
+            curved=bool(header.get("curved", True)),
+            interpolation=str(header.get("interpolation", "trilinear")),
+            header=header,
+        )
+    except (KeyError, ValueError, TypeError) as exc:
+        raise ArtefactError(f"{path}: not a usable cloud volume ({exc})") from None
+    return volume

@@ -1,0 +1,112 @@
+"""Environment maps with clouds: the clear-sky render, then the clouds traced over it where needed.
+
+Only what the scene calls for is built: without cloud volumes (or with empty ones) nothing is traced
+and the result is the clear-sky render, bit for bit; only pixels whose rays can meet a volume are
+traced; the sun lights the clouds only when it is above the horizon, switched on and of known
+radiance; ``max_bounces = 1`` is single scattering.
+"""
+
+from __future__ import annotations
+
+import time
+from typing import Any
+
+import numpy as np
+
+from skytool.clouds.types import LABEL_NAMES, MASKED
+from skytool.clouds.volume import CloudVolume
+from skytool.geometry import LatLong
+from skytool.geometry.projection import Projection
+from skytool.geometry.sun import SunPosition
+from skytool.render.envmap import EnvmapResult, render_sky
+from skytool.sky import Sky
+
+CHANNELS = ("label", "transmittance", "distance")
+
+
+def sky_table(sky: Sky, sun: SunPosition, width: int) -> np.ndarray:
+    """The sky's radiance over the upper hemisphere as a lat-long table (width/4, width, 3), no disc:
+    the light that paths escaping the clouds pick up (the sun is a light of its own)."""
+    table = render_sky(sky, LatLong(width), sun, sun_disk=False, ground="black").pixels
+    return np.ascontiguousarray(table[: table.shape[0] // 2], dtype=np.float64)
+
+
+def render_cloudy(
+    sky: Sky,
+    projection: Projection,
+    sun: SunPosition,
+    volumes: list[CloudVolume],
+    settings: Any,
+    *,
+    names: list[str] | None = None,
+    samples: int = 1,
+    sun_disk: bool = True,
+    ground: str = "black",
+    channels: tuple[str, ...] = (),
+) -> EnvmapResult:
+    """Render ``sky`` with ``volumes`` (a :class:`skytool.render.volume.render.CloudSettings` in ``settings``)."""
+    result = render_sky(sky, projection, sun, samples=samples, sun_disk=sun_disk, ground=ground)
+    live = [v for v in volumes if not v.is_empty()]
+    result.metadata["clouds"] = [
+        {"file": n, "empty": v.is_empty(), "height_range_m": list(v.height_range)}
+        for n, v in zip(names or [""] * len(volumes), volumes, strict=True)
+    ]
+    h, w = projection.height, projection.width
+    if not live:  # nothing to trace: the clear render, untouched
+        if channels:
+            result.extra.update(_clear_channels(projection, channels))
+        return result
+    from skytool.render.volume.render import SKY_TABLE_WIDTH, render_clouds
+    from skytool.sky.sun_disc import disc_samples
+
+    t0 = time.perf_counter()
+    table = sky_table(sky, sun, SKY_TABLE_WIDTH)
+    solar_scale = getattr(sky, "solar_scale", None)
+    dni = None
+    if solar_scale is not None and sun.elevation_deg > 0.0:
+        dni = disc_samples(sun.direction, sky.turbidity, solar_scale, n_rings=16).irradiance
+    result.timings["sky_table"] = time.perf_counter() - t0
+    live_names = [
+        n for n, v in zip(names or [str(i) for i in range(len(volumes))], volumes, strict=True) if not v.is_empty()
+    ]
+    clouds = render_clouds(
+        result.pixels, projection, live, table, sun, dni, sky.turbidity,
+        sky.albedo if ground == "lambert" else 0.0, settings, live_names,
+    )  # fmt: skip
+    result.pixels = clouds.pixels.astype(np.float32)
+    result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})
+    effects = result.metadata["effects"].split(",") + clouds.effects
+    result.metadata.update(
+        effects=",".join(effects),
+        cloud_spp=settings.spp,
+        cloud_max_bounces=settings.max_bounces,
+        cloud_seed=settings.seed,
+        cloud_curved_earth=settings.curved,
+        cloud_traced_pixels=clouds.traced_pixels,
+        cloud_labels={str(k): v for k, v in {**LABEL_NAMES, MASKED: "masked"}.items()},
+    )
+    for name in channels:
+        if name == "label":
+            result.extra["label"] = clouds.label.astype(np.float32)
+        elif name == "transmittance":
+            result.extra["transmittance"] = clouds.transmittance
+        else:
+            result.extra["distance"] = clouds.distance
+    assert result.pixels.shape == (h, w, 3)
+    return result
+
+
+def _clear_channels(projection: Projection, channels: tuple[str, ...]) -> dict[str, np.ndarray]:
+    from skytool.render.volume.render import pixel_rays
+
+    _, _, _, above = pixel_rays(projection)
+    above = above.reshape(projection.height, projection.width)
+    out = {}
+    for name in channels:
+        if name == "label":
+            out["label"] = np.where(above, 0.0, float(MASKED)).astype(np.float32)
+        elif name == "transmittance":
+            out["transmittance"] = np.ones(above.shape, dtype=np.float32)
+        else:
+            out["distance"] = np.zeros(above.shape, dtype=np.float32)
+    return out

@@ -1,0 +1,115 @@
+"""Scene files (TOML) for ``render-envmap --scene``: sky, sun, clouds, ground and quality settings.
+
+Example::
+
+    [sky]
+    model = "hosek"          # hosek, preetham, or a neural model file (.onnx / .npz)
+    turbidity = 3.0
+    albedo = 0.3
+
+    [sun]
+    elevation = 30.0         # or: time = "2024-06-21T12:00+02:00", lat = 30.04, lon = 31.24
+    azimuth = 120.0
+    disk = true              # draw the solar disc
+    light = true             # light the clouds with the sun (next-event estimation)
+
+    [clouds]
+    files = ["cumulus.npz", "cirrus.npz"]   # relative to this file
+    curved = true            # heights above the curved Earth
+    spp = 16                 # samples per pixel (the quality knob)
+    max_bounces = 32         # 1: single scattering
+    seed = 0
+
+    [ground]
+    type = "lambert"         # or black; a Lambertian ground also bounces light up into the clouds
+
+    [render]
+    width = 1024
+    projection = "latlong"   # or fisheye (then fisheye_mapping, fisheye_rotation, fisheye_flip)
+    samples = 1              # clear-sky directions per pixel
+    channels = ["label", "transmittance", "distance"]
+
+Every key is optional; an unknown table or key, or a value of the wrong type, is an error that names
+it. Options given on the command line override the scene's values.
+"""
+
+from __future__ import annotations
+
+import tomllib
+from pathlib import Path
+from typing import Any
+
+from skytool.errors import ParameterError
+
+CHANNELS = ("label", "transmittance", "distance")
+
+#: table -> key -> (accepted types, the render-envmap option it sets)
+SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
+    "sky": {"model": ((str,), "model"), "turbidity": ((int, float), "turbidity"), "albedo": ((int, float), "albedo")},
+    "sun": {
+        "elevation": ((int, float), "sun_elevation"),
+        "azimuth": ((int, float), "sun_azimuth"),
+        "time": ((str,), "time_"),
+        "lat": ((int, float), "lat"),
+        "lon": ((int, float), "lon"),
+        "disk": ((bool,), "sun_disk"),
+        "light": ((bool,), "sun_light"),
+    },
+    "clouds": {
+        "files": ((list,), "clouds"),
+        "curved": ((bool,), "curved"),
+        "spp": ((int,), "spp"),
+        "max_bounces": ((int,), "max_bounces"),
+        "seed": ((int,), "seed"),
+    },
+    "ground": {"type": ((str,), "ground")},
+    "render": {
+        "width": ((int,), "width"),
+        "projection": ((str,), "projection"),
+        "fisheye_mapping": ((str,), "fisheye_mapping"),
+        "fisheye_rotation": ((int, float), "fisheye_rotation"),
+        "fisheye_flip": ((bool,), "fisheye_flip"),
+        "samples": ((int,), "samples"),
+        "channels": ((list,), "channels"),
+    },
+}
+
+
+def load_scene(path: str) -> dict[str, Any]:
+    """The scene as render-envmap parameter values; paths of cloud files resolved against the scene's folder."""
+    p = Path(path)
+    if not p.is_file():
+        raise ParameterError("scene", f"{p}: no such file")
+    try:
+        data = tomllib.loads(p.read_text())
+    except (tomllib.TOMLDecodeError, UnicodeDecodeError) as exc:
+        raise ParameterError("scene", f"{p}: not valid TOML ({exc})") from None
+    values: dict[str, Any] = {}
+    for table, entries in data.items():
+        if table not in SCHEMA:
+            raise ParameterError("scene", f"{p}: unknown table [{table}]; known: {', '.join(SCHEMA)}")
+        if not isinstance(entries, dict):
+            raise ParameterError("scene", f"{p}: [{table}] must be a table")
+        for key, value in entries.items():
+            if key not in SCHEMA[table]:
+                known = ", ".join(SCHEMA[table])
+                raise ParameterError("scene", f"{p}: unknown key {table}.{key}; known in [{table}]: {known}")
+            types, option = SCHEMA[table][key]
+            if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
+                names = " or ".join(t.__name__ for t in types)
+                raise ParameterError("scene", f"{p}: {table}.{key} must be {names}, got {value!r}")
+            values[option] = value
+    if "clouds" in values:
+        files = values["clouds"]
+        if not all(isinstance(f, str) for f in files):
+            raise ParameterError("scene", f"{p}: clouds.files must be a list of file names")
+        values["clouds"] = tuple(str((p.parent / f) if not Path(f).is_absolute() else Path(f)) for f in files)
+    if "channels" in values:
+        bad = [c for c in values["channels"] if c not in CHANNELS]
+        if bad:
+            raise ParameterError("scene", f"{p}: render.channels has unknown {bad}; known: {', '.join(CHANNELS)}")
+        values["channels"] = ",".join(values["channels"])
+    model = values.get("model")
+    if isinstance(model, str) and model.lower().endswith((".onnx", ".npz")) and not Path(model).is_absolute():
+        values["model"] = str(p.parent / model)
+    return values

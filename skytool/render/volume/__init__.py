@@ -1,0 +1,1 @@
+"""The volumetric path tracer for cloud media (compiled with numba; imported only when clouds are rendered)."""

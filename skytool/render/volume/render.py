@@ -1,0 +1,296 @@
+"""Rendering clouds into an envmap: what is traced, what is evaluated analytically, and the composite.
+
+The clear sky (the analytic or neural model, the solar disc, the ground) is rendered as without
+clouds. Then only the pixels whose rays can meet a cloud volume's bounding box (a cone test over the
+pixel's footprint) are path-traced, with the sky model tabulated as the light of escaping paths and the
+sun as a directional light of the irradiance that reaches each scattering point's height. Each traced
+pixel becomes ``L_scattered + T * L_clear``: the scattered light plus the clear sky behind the clouds,
+seen through their transmittance. Pixels below the horizon keep the clear-sky ground.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from skytool.clouds.types import LABEL_NAMES, MASKED, PHASES
+from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
+from skytool.errors import ParameterError
+from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.projection import Projection
+from skytool.geometry.sun import SunPosition
+
+#: Coarse majorant cells span this many voxels per axis.
+MAJORANT_CELL = 4
+#: A pixel is labelled with a cloud type when the clouds hide at least this fraction of the sky behind.
+LABEL_OPACITY = 0.05
+#: Scale heights [m] of molecules (Rayleigh) and aerosols, for the sunlight at cloud height.
+H_RAYLEIGH, H_AEROSOL = 8000.0, 1200.0
+#: Effective wavelengths [um] of linear sRGB R, G, B.
+RGB_WAVELENGTHS_UM = (0.612, 0.549, 0.465)
+SKY_TABLE_WIDTH = 512
+
+
+@dataclass
+class CloudSettings:
+    """The quality knobs and switches of a cloudy render."""
+
+    spp: int = 16
+    max_bounces: int = 1024
+    seed: int = 0
+    sun_light: bool = True  # next-event estimation of the sun
+    ground_bounce: bool = False  # paths may bounce off a Lambertian ground of the sky's albedo
+    curved: bool = True  # heights above the curved Earth (False: a flat Earth, as in Mitsuba)
+    camera_height: float = 1.0  # [m] above the ground
+    solid_ground: bool = True  # False: no ground at all (furnace tests), paths escape downwards too
+
+    def __post_init__(self) -> None:
+        if self.spp < 1:
+            raise ParameterError("spp", f"must be at least 1, got {self.spp}")
+        if self.max_bounces < 1:
+            raise ParameterError("max_bounces", f"must be at least 1, got {self.max_bounces}")
+        if not math.isfinite(self.camera_height) or self.camera_height < 0:
+            raise ParameterError("camera_height", f"must be finite and >= 0, got {self.camera_height}")
+
+
+@dataclass
+class PackedClouds:
+    """Cloud volumes packed into the flat arrays of :mod:`skytool.render.volume.kernels`."""
+
+    ext: np.ndarray
+    typ: np.ndarray
+    maj: np.ndarray
+    gi: np.ndarray
+    gf: np.ndarray
+    tp: np.ndarray
+    boxes: list[tuple[np.ndarray, np.ndarray]] = field(default_factory=list)
+    type_names: list[str] = field(default_factory=list)
+
+
+def _flat_box(volume: CloudVolume, curved: bool) -> tuple[np.ndarray, np.ndarray]:
+    """The observer-frame (ENU) box that holds every point where the volume's lookup can be non-zero."""
+    lo, hi = volume.bounds()
+    half = 0.5 * np.array(volume.voxel)  # trilinear support reaches half a voxel beyond the centres
+    lo, hi = lo - half, hi + half
+    if not curved:
+        return lo, hi
+    xs, ys = np.array([lo[0], hi[0]]), np.array([lo[1], hi[1]])
+    r_max = float(np.sqrt(np.max(xs**2) + np.max(ys**2)))
+    r_min = float(np.hypot(np.clip(0.0, lo[0], hi[0]), np.clip(0.0, lo[1], hi[1])))
+    r = EARTH_RADIUS_M
+    z_lo = math.sqrt(max((r + lo[2]) ** 2 - r_max**2, 0.0)) - r if (r + lo[2]) > r_max else -r
+    z_hi = math.sqrt((r + hi[2]) ** 2 - r_min**2) - r
+    return np.array([lo[0], lo[1], z_lo]), np.array([hi[0], hi[1], z_hi])
+
+
+def pack(volumes: list[CloudVolume], curved: bool, names: list[str] | None = None) -> PackedClouds:
+    """Pack the volumes and build their majorant grids; their boxes must not overlap."""
+    from skytool.render.volume.kernels import R_EARTH
+    from skytool.render.volume.majorant import build_majorant
+
+    assert abs(R_EARTH - EARTH_RADIUS_M) < 1e-6
+    ext_parts, typ_parts, maj_parts = [], [], []
+    gi_rows, gf_rows, tp_rows, boxes, type_names = [], [], [], [], []
+    offset = maj_offset = type_offset = 0
+    for v in volumes:
+        nz, ny, nx = v.shape
+        lo, hi = _flat_box(v, curved)
+        cell = np.array(v.voxel) * MAJORANT_CELL
+        cell[2] = max(cell[2], (hi[2] - lo[2]) / 4096.0)
+        dims = np.maximum(1, np.ceil((hi - lo) / cell).astype(np.int64))
+        maj = build_majorant(
+            v.extinction,
+            np.array(v.origin),
+            np.array(v.voxel),
+            lo,
+            cell,
+            dims,
+            int(curved),
+            int(v.interpolation == "trilinear"),
+        )
+        gi_rows.append(
+            [offset, nx, ny, nz, int(curved), int(v.interpolation == "trilinear"), type_offset, maj_offset, *dims]
+        )
+        gf_rows.append([*v.origin, *v.voxel, *lo, *cell, *lo, *(lo + dims * cell)])
+        boxes.append((lo, lo + dims * cell))
+        ext_parts.append(v.extinction.reshape(-1))
+        typ_parts.append(v.type_index.reshape(-1))
+        maj_parts.append(maj.reshape(-1))
+        offset += v.extinction.size
+        maj_offset += maj.size
+        for t in v.types:
+            phase = PHASES[t["phase"]]
+            if phase == PHASES["hg"]:
+                row = [phase, t["single_scattering_albedo"], t["g"], 0.0, 0.0, 0.0, t["label"]]
+            else:
+                row = [
+                    phase,
+                    t["single_scattering_albedo"],
+                    t["g_hg"],
+                    t["g_draine"],
+                    t["alpha"],
+                    t["w_draine"],
+                    t["label"],
+                ]
+            tp_rows.append(row)
+            type_names.append(str(t["name"]))
+        type_offset += len(v.types)
+    for a in range(len(boxes)):
+        for b in range(a + 1, len(boxes)):
+            (alo, ahi), (blo, bhi) = boxes[a], boxes[b]
+            if np.all(alo < bhi) and np.all(blo < ahi):
+                which = f"{names[a]} and {names[b]}" if names else f"volumes {a} and {b}"
+                raise ParameterError("clouds", f"{which} overlap; cloud volumes must occupy separate layers or areas")
+    return PackedClouds(
+        ext=np.ascontiguousarray(np.concatenate(ext_parts), dtype=np.float32),
+        typ=np.ascontiguousarray(np.concatenate(typ_parts), dtype=np.uint8),
+        maj=np.ascontiguousarray(np.concatenate(maj_parts), dtype=np.float32),
+        gi=np.array(gi_rows, dtype=np.int64),
+        gf=np.array(gf_rows, dtype=np.float64),
+        tp=np.array(tp_rows, dtype=np.float64),
+        boxes=boxes,
+        type_names=type_names,
+    )
+
+
+def air_mass(elevation_deg: float) -> float:
+    """Relative optical air mass (Kasten & Young 1989)."""
+    e = max(elevation_deg, 0.0)
+    return 1.0 / (math.sin(math.radians(e)) + 0.50572 * (e + 6.07995) ** -1.6364)
+
+
+def sun_vector(sun: SunPosition, dni_ground: np.ndarray | None, turbidity: float, enabled: bool) -> np.ndarray:
+    """The kernel's sun row: direction, on/off, ground DNI and the optical depths that set how much
+    brighter (and less reddened) the sunlight is at a height h: the Rayleigh optical depth
+    0.008735 lambda^-4.08 and the aerosol one beta lambda^-1.3 with beta = 0.04608 T - 0.04586
+    (Preetham et al. 1999), with scale heights of 8 km and 1.2 km."""
+    lam = np.array(RGB_WAVELENGTHS_UM)
+    tau_r = 0.008735 * lam**-4.08
+    beta = max(0.04608 * turbidity - 0.04586, 0.0)
+    tau_a = beta * lam**-1.3
+    on = enabled and dni_ground is not None and sun.elevation_deg > 0.0
+    e0 = np.zeros(3) if dni_ground is None else np.asarray(dni_ground, dtype=np.float64)
+    return np.array(
+        [*sun.direction, float(on), *e0, air_mass(sun.elevation_deg), *tau_r, *tau_a, H_RAYLEIGH, H_AEROSOL]
+    )
+
+
+def pixel_rays(projection: Projection) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """Per pixel: centre direction, the direction change across the pixel in x and in y, and whether
+    the pixel is valid and above the horizon; (H*W, 3) arrays and an (H*W,) mask."""
+
+    def dirs(dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:
+        theta, phi, valid = projection.angles(dx, dy)
+        t, p = np.broadcast_arrays(theta, phi)
+        ok = np.ones(t.shape, dtype=bool) if valid is None else np.broadcast_to(valid, t.shape)
+        return direction_from_angles(t, p).reshape(-1, 3), ok.reshape(-1)
+
+    centre, valid = dirs(0.5, 0.5)
+    du = dirs(1.0, 0.5)[0] - dirs(0.0, 0.5)[0]
+    dv = dirs(0.5, 1.0)[0] - dirs(0.5, 0.0)[0]
+    above = valid & (centre[:, 2] > 0.0)
+    return centre, du, dv, above
+
+
+def rays_meet_boxes(centre: np.ndarray, du: np.ndarray, dv: np.ndarray, camera: np.ndarray, boxes: list) -> np.ndarray:
+    """Whether any ray through each pixel's footprint can meet one of the boxes (a conservative cone test)."""
+    half_angle = 0.5 * (np.linalg.norm(du, axis=1) + np.linalg.norm(dv, axis=1)) + 1e-9
+    hit = np.zeros(centre.shape[0], dtype=bool)
+    for lo, hi in boxes:
+        corners = np.array([[x, y, z] for x in (lo[0], hi[0]) for y in (lo[1], hi[1]) for z in (lo[2], hi[2])])
+        reach = float(np.max(np.linalg.norm(corners - camera, axis=1)))
+        margin = (reach * np.tan(np.minimum(half_angle, 1.0)))[:, None]
+        blo, bhi = lo[None, :] - margin - camera, hi[None, :] + margin - camera
+        with np.errstate(divide="ignore", invalid="ignore"):
+            inv = 1.0 / centre
+            ta, tb = blo * inv, bhi * inv
+        ta = np.where(np.isnan(ta), -np.inf, ta)
+        tb = np.where(np.isnan(tb), np.inf, tb)
+        t0 = np.max(np.minimum(ta, tb), axis=1)
+        t1 = np.min(np.maximum(ta, tb), axis=1)
+        hit |= np.maximum(t0, 0.0) <= t1
+    return hit
+
+
+@dataclass
+class CloudRender:
+    pixels: np.ndarray  # (H, W, 3)
+    transmittance: np.ndarray  # (H, W)
+    distance: np.ndarray  # (H, W) [m], 0 where nothing scatters
+    label: np.ndarray  # (H, W) uint8 label ids
+    traced_pixels: int
+    timings: dict[str, float]
+    effects: list[str]
+
+
+def render_clouds(
+    clear: np.ndarray,
+    projection: Projection,
+    volumes: list[CloudVolume],
+    sky_table: np.ndarray,
+    sun: SunPosition,
+    dni_ground: np.ndarray | None,
+    turbidity: float,
+    ground_albedo: float,
+    settings: CloudSettings,
+    names: list[str] | None = None,
+) -> CloudRender:
+    """Composite the clouds over the clear render ``clear`` (H, W, 3)."""
+    from skytool.render.volume.kernels import render_pixels
+
+    timings: dict[str, float] = {}
+    h, w = projection.height, projection.width
+    t0 = time.perf_counter()
+    live = [v for v in volumes if not v.is_empty()]
+    centre, du, dv, above = pixel_rays(projection)
+    camera = np.array([0.0, 0.0, settings.camera_height])
+    trans = np.ones(h * w)
+    dist = np.zeros(h * w)
+    label = np.where(above, 0, MASKED).astype(np.uint8)
+    out = np.array(clear, dtype=np.float32, copy=True).reshape(-1, 3)
+    effects: list[str] = []
+    traced = 0
+    if live:
+        packed = pack(live, settings.curved, names)
+        todo = np.nonzero(above & rays_meet_boxes(centre, du, dv, camera, packed.boxes))[0]
+        sun_row = sun_vector(sun, dni_ground, turbidity, settings.sun_light)
+        bounce = float(settings.ground_bounce and ground_albedo > 0)
+        ground = np.array([ground_albedo] * 3 + [bounce, float(settings.curved), float(settings.solid_ground)])
+        timings["pack"] = time.perf_counter() - t0
+        traced = int(todo.size)
+        if traced:
+            t1 = time.perf_counter()
+            n_labels = max(LABEL_NAMES) + 1
+            radiance = np.zeros((traced, 3))
+            tr = np.zeros(traced)
+            di = np.zeros(traced)
+            lab = np.zeros((traced, n_labels))
+            render_pixels(
+                packed.ext, packed.typ, packed.maj, packed.gi, packed.gf, packed.tp, n_labels,
+                np.ascontiguousarray(sky_table, dtype=np.float64), sun_row, ground, camera,
+                np.ascontiguousarray(centre[todo]), np.ascontiguousarray(du[todo]), np.ascontiguousarray(dv[todo]),
+                todo.astype(np.int64), settings.spp, settings.max_bounces, settings.seed, radiance, tr, di, lab,
+            )  # fmt: skip
+            timings["trace"] = time.perf_counter() - t1
+            out[todo] = radiance + tr[:, None] * out[todo]
+            trans[todo] = tr
+            dist[todo] = di
+            opacity = 1.0 - tr
+            label[todo] = np.where(opacity >= LABEL_OPACITY, np.argmax(lab, axis=1), 0).astype(np.uint8)
+        effects = ["clouds", "single_scattering" if settings.max_bounces == 1 else "multiple_scattering"]
+        if sun_row[3]:
+            effects.append("cloud_sun_light")
+        if ground[3]:
+            effects.append("cloud_ground_bounce")
+    return CloudRender(
+        pixels=out.reshape(h, w, 3),
+        transmittance=trans.reshape(h, w).astype(np.float32),
+        distance=dist.reshape(h, w).astype(np.float32),
+        label=label.reshape(h, w),
+        traced_pixels=traced,
+        timings=timings,
+        effects=effects,
+    )

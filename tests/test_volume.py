@@ -1,0 +1,448 @@
+"""The volumetric path tracer against known answers, and its hard cases."""
+
+from __future__ import annotations
+
+import math
+import time
+
+import numpy as np
+import pytest
+from conftest import invoke
+
+pytest.importorskip("numba")
+
+import itertools
+
+from skytool.clouds.types import CIRRUS, CUMULUS, TYPES, mie_blend
+from skytool.clouds.volume import CloudVolume, load_volume
+from skytool.render.volume import kernels as K
+from skytool.render.volume.render import CloudSettings, pack
+
+R = 6371.0e3
+
+
+def _type(g: float | None = None, ssa: float = 1.0, mie: bool = False) -> dict:
+    t = dict(TYPES["cumulus"].optics() if mie else TYPES["cirrus"].optics())
+    if g is not None:
+        t["g"] = g
+    t["single_scattering_albedo"] = ssa
+    return t
+
+
+def slab(sigma: float, z0: float, z1: float, half: float = 5000.0, n: int = 8, **kw) -> CloudVolume:
+    nz = 4
+    ext = np.full((nz, n, n), sigma, np.float32)
+    return CloudVolume(
+        ext,
+        np.zeros(ext.shape, np.uint8),
+        (-half, -half, z0),
+        (2 * half / n, 2 * half / n, (z1 - z0) / nz),
+        [kw.pop("optics", _type())],
+        curved=kw.pop("curved", False),
+        interpolation=kw.pop("interpolation", "nearest"),
+    )
+
+
+def _sun_row(elevation: float, azimuth: float = 0.0, e0: float = 1.0, on: bool = True) -> np.ndarray:
+    from skytool.geometry.frames import sun_direction
+
+    d = sun_direction(elevation, azimuth)
+    return np.array([*d, float(on), e0, e0, e0, 1.0, 0, 0, 0, 0, 0, 0, 8000.0, 1200.0])
+
+
+def _trace(
+    volumes, dirs, spp, sun, sky_value=0.0, max_bounces=1024, seed=0, camera=(0, 0, 0), solid=False, curved=False
+):
+    p = pack(volumes, curved)
+    n = len(dirs)
+    out = np.zeros((n, 3))
+    tr, di = np.zeros(n), np.zeros(n)
+    lab = np.zeros((n, 5))
+    dirs = np.asarray(dirs, dtype=np.float64)
+    dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+    zero = np.zeros_like(dirs)
+    sky = np.full((16, 64, 3), float(sky_value))
+    ground = np.array([0, 0, 0, 0, float(curved), float(solid)])
+    K.render_pixels(
+        p.ext, p.typ, p.maj, p.gi, p.gf, p.tp, 5, sky, sun, ground, np.array(camera, float), dirs, zero, zero,
+        np.arange(n, dtype=np.int64), spp, max_bounces, seed, out, tr, di, lab,
+    )  # fmt: skip
+    return out, tr, di, lab
+
+
+# -- tracking ---------------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("interpolation", ["nearest", "trilinear"])
+@pytest.mark.parametrize("majorant_scale", [1.0, 1000.0])
+def test_ratio_and_delta_tracking_give_beer_lambert(interpolation, majorant_scale):
+    sigma, z0, z1 = 2e-3, 1000.0, 1600.0  # optical depth 1.2 vertically
+    v = slab(sigma, z0, z1, half=50e3, interpolation=interpolation)
+    p = pack([v], curved=False)
+    p.maj *= majorant_scale  # a loose majorant must not bias ratio tracking, only slow it
+    state = K.seed_state(1, 2)
+    acc = np.zeros(2)
+    o = np.array([0.0, 0.0, 0.0])
+    for elevation in (90.0, 40.0):
+        e = math.radians(elevation)
+        d = np.array([0.0, math.cos(e), math.sin(e)])
+        exact = math.exp(-sigma * (z1 - z0) / math.sin(e))
+        n = 3000
+        est = np.array([K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc) for _ in range(n)])
+        se = est.std() / math.sqrt(n) + 1e-12
+        assert abs(est.mean() - exact) < 4 * se + 1e-9, (est.mean(), exact, se)
+        escaped = np.mean(
+            [K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc)[0] == math.inf for _ in range(n)]
+        )
+        assert abs(escaped - exact) < 4 * math.sqrt(exact * (1 - exact) / n)
+
+
+def test_empty_and_zero_majorant_regions_cost_nothing_and_transmit_everything():
+    v = slab(0.0, 1000.0, 2000.0)
+    v.extinction[2:] = 0.0
+    p = pack([v], curved=False)
+    assert p.maj.max() == 0.0
+    state = K.seed_state(0, 0)
+    acc = np.zeros(2)
+    o, d = np.zeros(3), np.array([0.0, 0.0, 1.0])
+    assert K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc) == 1.0
+    assert K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc)[0] == math.inf
+
+
+def test_majorant_bounds_every_lookup_over_the_curved_earth():
+    from skytool.clouds.procedural import make_clouds
+
+    v = make_clouds("cumulus", seed=2, extent=8000.0, voxel=200.0)
+    p = pack([v], curved=True)
+    rng = np.random.default_rng(0)
+    lo, hi = p.gf[0, 12:15], p.gf[0, 15:18]
+    pts = rng.uniform(lo, hi, size=(20000, 3))
+    m0, mc = p.gf[0, 6:9], p.gf[0, 9:12]
+    mnx, mny = p.gi[0, 8], p.gi[0, 9]
+    worst = 0.0
+    for x, y, z in pts:
+        sigma, _ = K.lookup(p.ext, p.typ, p.gi, p.gf, 0, x, y, z)
+        c = np.floor((np.array([x, y, z]) - m0) / mc).astype(int)
+        mu = p.maj[(c[2] * mny + c[1]) * mnx + c[0]]
+        worst = max(worst, sigma - mu)
+    assert worst <= 1e-7
+    assert p.maj.max() > 0
+
+
+def test_a_low_ray_meets_a_layer_at_the_spherical_distance():
+    h, elevation = 1000.0, 2.0
+    ext = np.zeros((3, 400, 400), np.float32)
+    ext[1] = 5.0  # a thin opaque sheet at 1005-1010 m
+    v = CloudVolume(
+        ext,
+        np.zeros(ext.shape, np.uint8),
+        (-40e3, -40e3, h),
+        (200.0, 200.0, 5.0),
+        [_type()],
+        curved=True,
+        interpolation="nearest",
+    )
+    p = pack([v], curved=True)
+    e = math.radians(elevation)
+    d = np.array([0.0, math.cos(e), math.sin(e)])
+    state = K.seed_state(0, 0)
+    t, _ = K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, np.zeros(3), d, state, np.zeros(2))
+    sheet = h + 5.0
+    spherical = math.sqrt((R + sheet) ** 2 - (R * math.cos(e)) ** 2) - R * math.sin(e)
+    flat = sheet / math.sin(e)
+    assert abs(t - spherical) < 250.0  # within a few mean free paths and a voxel
+    assert abs(flat - spherical) > 1000.0  # the flat answer would be far off
+
+
+# -- phase functions --------------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("g", [0.0, 0.3, -0.3, 0.9, -0.9, 0.99])
+def test_hg_is_normalised(g):
+    from scipy.integrate import quad
+
+    total, _ = quad(lambda mu: 2 * math.pi * K.hg_eval(mu, g), -1, 1, points=[1.0 if g > 0 else -1.0], limit=200)
+    assert total == pytest.approx(1.0, rel=1e-6)
+
+
+def test_hg_draine_blend_is_normalised():
+    from scipy.integrate import quad
+
+    t = np.array([[1.0, 1.0, *[mie_blend(20.0)[k] for k in ("g_hg", "g_draine", "alpha", "w_draine")], 1.0]])
+    total, _ = quad(lambda mu: 2 * math.pi * K.phase_eval(t, 0, mu), -1, 1, points=[0.99, 0.999], limit=400)
+    assert total == pytest.approx(1.0, rel=1e-5)
+
+
+@pytest.mark.parametrize("kind", ["hg 0.5", "hg -0.7", "hg 0.95", "mie"])
+def test_phase_sampling_passes_a_chi_square_test(kind):
+    from scipy.integrate import quad
+    from scipy.stats import chisquare
+
+    if kind == "mie":
+        b = mie_blend(20.0)
+        tp = np.array([[1.0, 1.0, b["g_hg"], b["g_draine"], b["alpha"], b["w_draine"], 1.0]])
+    else:
+        tp = np.array([[0.0, 1.0, float(kind.split()[1]), 0, 0, 0, 1.0]])
+    state = K.seed_state(3, 0)
+    n = 100_000
+    mu = np.array([K.phase_sample_cos(tp, 0, state) for _ in range(n)])
+    # bins equally spaced in the angle, so the forward peak is resolved
+    edges = np.cos(np.linspace(np.pi, 0, 41))
+    counts, _ = np.histogram(mu, bins=edges)
+    probs = np.array(
+        [quad(lambda m: 2 * math.pi * K.phase_eval(tp, 0, m), a, b, limit=200)[0] for a, b in itertools.pairwise(edges)]
+    )
+    expected = probs / probs.sum() * n
+    keep = expected > 5
+    stat = chisquare(counts[keep], expected[keep] * counts[keep].sum() / expected[keep].sum())
+    assert stat.pvalue > 1e-3, stat
+
+
+@pytest.mark.parametrize("g", [0.0, 1e-6, -1e-6, 0.999, -0.999, 1.0, -1.0])
+@pytest.mark.parametrize("u", [0.0, 0.5, 1.0])
+def test_hg_sampling_and_evaluation_never_give_nan(g, u):
+    mu = K.hg_sample_cos(g, u)
+    assert math.isfinite(mu) and -1.0 <= mu <= 1.0
+    for m in (-1.0, 0.0, mu, 1.0):
+        value = K.hg_eval(m, g)
+        assert math.isfinite(value) and value >= 0.0
+    out = np.empty(3)
+    K.rotate_about(np.array([0.0, 0.0, -1.0]), mu, 2 * math.pi * u, out)
+    assert np.all(np.isfinite(out)) and abs(np.linalg.norm(out) - 1) < 1e-12
+
+
+# -- light transport --------------------------------------------------------------------------------------
+
+
+def test_furnace_a_white_medium_under_a_unit_sky_is_one_everywhere():
+    v = slab(0.01, 0.0, 1000.0, half=4000.0)  # optical depth 10 vertically; the camera is inside it
+    rng = np.random.default_rng(1)
+    dirs = rng.normal(size=(24, 3))
+    L, *_ = _trace([v], dirs, 256, _sun_row(30, on=False), sky_value=1.0, camera=(0, 0, 500.0))
+    assert np.all(np.abs(L - 1.0) < 0.08)
+    assert abs(L.mean() - 1.0) < 0.01
+
+
+def test_single_scattering_matches_quadrature():
+    from scipy.integrate import quad
+
+    sigma, z0, z1, g, e_sun = 2e-3, 1000.0, 1500.0, 0.6, 40.0
+    v = slab(sigma, z0, z1, half=200e3, optics=_type(g=g))
+    sun = _sun_row(e_sun, 0.0)
+    s = sun[:3]
+    dirs = np.array([[0.0, 0.0, 1.0], [0.0, 0.5, 1.0], [0.3, -0.8, 1.0]])
+    dirs /= np.linalg.norm(dirs, axis=1, keepdims=True)
+    runs = [_trace([v], dirs, 2048, sun, max_bounces=1, seed=k)[0][:, 1] for k in range(6)]
+    got, se = np.mean(runs, axis=0), np.std(runs, axis=0) / math.sqrt(len(runs))
+    for d, value, err in zip(dirs, got, se, strict=True):
+        ta, tb = z0 / d[2], z1 / d[2]
+        cos_t = float(d @ s)
+
+        def f(t, d=d, cos_t=cos_t, ta=ta):
+            z = t * d[2]
+            return sigma * math.exp(-sigma * (t - ta)) * K.hg_eval(cos_t, g) * math.exp(-sigma * (z1 - z) / s[2])
+
+        exact, _ = quad(f, ta, tb)
+        assert abs(value - exact) < 4 * err + 0.01 * exact, (value, exact, err)
+
+
+def test_a_very_dense_cloud_finishes_in_bounded_time_with_finite_output():
+    v = slab(1.0, 1000.0, 3000.0, half=8000.0, optics=_type(ssa=0.9999996, mie=True))  # 1 m-1 over 2 km
+    dirs = np.array([[0.0, 0.0, 1.0], [0.1, 0.2, 1.0], [0.0, 1.0, 0.5]])
+    t0 = time.perf_counter()
+    L, T, dist, _ = _trace([v], dirs, 4, _sun_row(30.0), sky_value=1.0, max_bounces=1024)
+    assert time.perf_counter() - t0 < 120.0
+    assert np.all(np.isfinite(L)) and np.all(L >= 0) and np.all(T < 1e-6)
+    assert np.all(np.abs(dist[:2] - 1000.0 / (dirs[:2, 2] / np.linalg.norm(dirs[:2], axis=1))) < 20.0)
+
+
+def test_same_seed_same_image_for_any_thread_count():
+    import numba
+
+    v = slab(0.01, 1000.0, 1500.0)
+    dirs = np.random.default_rng(2).normal(size=(16, 3)) * [1, 1, 0] + [0, 0, 1.5]
+    a = _trace([v], dirs, 8, _sun_row(30.0), sky_value=0.5)[0]
+    before = numba.get_num_threads()
+    numba.set_num_threads(1)
+    try:
+        b = _trace([v], dirs, 8, _sun_row(30.0), sky_value=0.5)[0]
+    finally:
+        numba.set_num_threads(before)
+    np.testing.assert_array_equal(a, b)
+    c = _trace([v], dirs, 8, _sun_row(30.0), sky_value=0.5, seed=1)[0]
+    assert not np.array_equal(a, c)
+
+
+def test_sunlight_at_cloud_height_is_brighter_and_bluer_than_at_the_ground():
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.volume.render import sun_vector
+
+    row = sun_vector(sun_from_angles(20.0, 0.0), np.ones(3), 3.0, True)
+    out = np.empty(3)
+    K.sun_at(0.0, row, out)
+    np.testing.assert_allclose(out, 1.0)
+    K.sun_at(2000.0, row, out)
+    assert np.all(out > 1.0) and out[2] > out[1] > out[0]
+    K.sun_at(1e6, row, out)  # above the atmosphere: the extraterrestrial value, finite
+    assert np.all(np.isfinite(out)) and np.all(out < 10)
+
+
+# -- the renderer and its CLI -----------------------------------------------------------------------------
+
+
+@pytest.fixture(scope="module")
+def cumulus(tmp_path_factory):
+    from skytool.clouds.procedural import make_clouds
+
+    path = tmp_path_factory.mktemp("clouds") / "cu.npz"
+    make_clouds("cumulus", seed=4, coverage=0.4, extent=8000.0, voxel=200.0).save(path)
+    return path
+
+
+def test_make_clouds_is_reproducible_and_plausible(tmp_path, runner):
+    args = ["make-clouds", "--type", "stratocumulus", "--coverage", "0.6", "--seed", "5", "--extent", "4000"]
+    assert invoke(runner, [*args, "-o", str(tmp_path / "a.npz")]).exit_code == 0
+    assert invoke(runner, [*args, "-o", str(tmp_path / "b.npz")]).exit_code == 0
+    a, b = load_volume(tmp_path / "a.npz"), load_volume(tmp_path / "b.npz")
+    np.testing.assert_array_equal(a.extinction, b.extinction)
+    assert a.header["kind"] == "clouds" and a.header["generator"]["seed"] == 5
+    assert abs((a.extinction.max(axis=0) > 0).mean() - 0.6) < 0.05
+    lo, hi = a.height_range
+    assert lo == pytest.approx(1500.0) and hi < 2100.0
+    res = invoke(runner, ["make-clouds", "--type", "cirrus", "--coverage", "1.5", "-o", str(tmp_path / "c.npz")])
+    assert res.exit_code == 2 and "--coverage" in res.output
+
+
+def test_no_clouds_or_empty_clouds_is_the_clear_render_bit_for_bit(tmp_path, runner):
+    from skytool.clouds.procedural import make_clouds
+    from skytool.io.exr import read_image
+
+    make_clouds("cumulus", coverage=0.0, extent=2000.0).save(tmp_path / "empty.npz")
+    base = ["render-envmap", "--width", "64", "--sun-elevation", "30", "--sun-azimuth", "100"]
+    assert invoke(runner, [*base, "-o", str(tmp_path / "clear.exr")]).exit_code == 0
+    res = invoke(runner, [*base, "--clouds", str(tmp_path / "empty.npz"), "-o", str(tmp_path / "e.exr")])
+    assert res.exit_code == 0 and "empty" in res.output
+    a, b = read_image(tmp_path / "clear.exr"), read_image(tmp_path / "e.exr")
+    np.testing.assert_array_equal(a.pixels, b.pixels)
+    assert "clouds" not in b.metadata["effects"]
+
+
+def test_cloudy_render_labels_transmittance_and_effects(tmp_path, runner, cumulus):
+    from skytool.io.exr import read_image
+
+    out = tmp_path / "c.exr"
+    res = invoke(
+        runner,
+        [
+            "render-envmap", "--width", "96", "--sun-elevation", "35", "--sun-azimuth", "120", "--clouds", str(cumulus),
+            "--spp", "4", "--channels", "label,transmittance,distance", "-v", "-o", str(out),
+        ],
+    )  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "clouds_trace" in res.output
+    img = read_image(out)
+    ch = {n: i for i, n in enumerate(img.channels)}
+    label, trans, dist = (img.pixels[..., ch[k]] for k in ("label", "transmittance", "distance"))
+    sky = slice(0, 24)
+    assert set(np.unique(label[sky])) <= {0.0, float(CUMULUS)} and np.any(label[sky] == CUMULUS)
+    assert np.all(label[24:] == 255)  # below the horizon: masked
+    cloudy = label[sky] == CUMULUS
+    assert np.all(trans[sky][cloudy] < 0.96) and np.all(trans[sky][~cloudy] > 0.94)
+    assert np.all(dist[sky][cloudy] > 1000.0)
+    assert np.all(np.isfinite(img.pixels))
+    effects = img.metadata["effects"].split(",")
+    assert {"clouds", "multiple_scattering", "cloud_sun_light"} <= set(effects)
+    assert img.metadata["cloud_spp"] == 4
+
+
+def test_single_scattering_and_sun_switches_are_recorded(tmp_path, runner, cumulus):
+    from skytool.io.exr import read_image
+
+    base = ["render-envmap", "--width", "32", "--sun-elevation", "35", "--clouds", str(cumulus), "--spp", "1"]
+    assert invoke(runner, [*base, "--max-bounces", "1", "--no-sun-light", "-o", str(tmp_path / "a.exr")]).exit_code == 0
+    effects = read_image(tmp_path / "a.exr").metadata["effects"].split(",")
+    assert "single_scattering" in effects and "cloud_sun_light" not in effects
+
+
+def test_scene_file_drives_the_render_and_unknown_keys_are_named(tmp_path, runner, cumulus):
+    from skytool.io.exr import read_image
+
+    scene = tmp_path / "scene.toml"
+    scene.write_text(
+        f'[sky]\nmodel = "hosek"\nturbidity = 4.0\n[sun]\nelevation = 25.0\nazimuth = 200.0\n'
+        f'[clouds]\nfiles = ["{cumulus}"]\nspp = 2\n[render]\nwidth = 32\nchannels = ["label"]\n'
+    )
+    res = invoke(runner, ["render-envmap", "--scene", str(scene), "-o", str(tmp_path / "s.exr")])
+    assert res.exit_code == 0, res.output
+    img = read_image(tmp_path / "s.exr")
+    assert img.metadata["sun_elevation_deg"] == 25.0 and img.width == 32 and "label" in img.channels
+    assert img.metadata["cloud_spp"] == 2
+    # an option on the command line overrides the scene
+    res = invoke(
+        runner, ["render-envmap", "--scene", str(scene), "--sun-elevation", "10", "-o", str(tmp_path / "t.exr")]
+    )
+    assert read_image(tmp_path / "t.exr").metadata["sun_elevation_deg"] == 10.0
+    for text, name in (
+        ("[sky]\nmodle = 'hosek'\n", "sky.modle"),
+        ("[camera]\nx = 1\n", "[camera]"),
+        ("[clouds]\nspp = 'many'\n", "clouds.spp"),
+    ):
+        scene.write_text(text)
+        res = invoke(runner, ["render-envmap", "--scene", str(scene), "-o", str(tmp_path / "u.exr")])
+        assert res.exit_code == 2 and name in res.output and "--scene" in res.output, res.output
+
+
+def test_overlapping_volumes_and_foreign_files_are_refused(tmp_path, runner, cumulus):
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--width",
+            "16",
+            "--sun-elevation",
+            "30",
+            "--clouds",
+            str(cumulus),
+            "--clouds",
+            str(cumulus),
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
+    assert res.exit_code == 2 and "overlap" in res.output
+    np.savez(tmp_path / "foreign.npz", x=np.zeros(2))
+    res = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--width",
+            "16",
+            "--sun-elevation",
+            "30",
+            "--clouds",
+            str(tmp_path / "foreign.npz"),
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
+    assert res.exit_code == 1 and "foreign.npz" in res.output
+
+
+def test_thin_cirrus_is_labelled_and_lets_the_sky_through(tmp_path):
+    from skytool.clouds.procedural import make_clouds
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.sky import make_sky
+
+    v = make_clouds("cirrus", seed=1, coverage=0.6, extent=20000.0, voxel=500.0)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=40.0)
+    res = render_cloudy(
+        sky, LatLong(64), sun_from_angles(40.0, 0.0), [v], CloudSettings(spp=4), channels=("label", "transmittance")
+    )
+    label, trans = res.extra["label"][:16], res.extra["transmittance"][:16]
+    assert np.any(label == CIRRUS)
+    high = np.zeros_like(label, dtype=bool)
+    high[:8] = True  # within 45 deg of the zenith; near the horizon the slant path is long
+    assert trans[high & (label == CIRRUS)].min() > 0.2  # optical depth 0.03-3: thin
+    assert np.all(np.isfinite(res.pixels))
