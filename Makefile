@@ -11,6 +11,7 @@ DEMO_LAT   := 30.0444
 DEMO_LON   := 31.2357
 DEMO_TIMES := 2026-06-21T05:00+03:00/2026-06-21T20:00+03:00/PT1H
 DEMO_NOON  := 2026-06-21T12:00+03:00
+DEMO_CLOUDY_TIMES := 2026-06-21T07:00+03:00/2026-06-21T19:00+03:00/PT6H
 
 .PHONY: setup demo test test-fast lint format bench peer-setup clean
 
@@ -37,6 +38,17 @@ demo: setup
 	$(BIN)/skytool export-onnx $(OUT)/neural_quick.npz -o $(OUT)/neural_quick.onnx
 	$(BIN)/skytool render-envmap --model $(OUT)/neural_quick.onnx --time $(DEMO_TIMES) --lat $(DEMO_LAT) \
 		--lon $(DEMO_LON) --width 1024 --ground lambert -o $(OUT)/cairo_neural_##.exr --preview $(OUT)/cairo_neural_##.png
+	# Clouds: procedural cumulus under cirrus, path-traced over the curved Earth at three times of the day,
+	# and a labelled fisheye (the synthetic training data of cloud classification).
+	$(BIN)/skytool make-clouds --type cumulus --coverage 0.35 --seed 1 -o $(OUT)/cumulus.npz
+	$(BIN)/skytool make-clouds --type cirrus --coverage 0.5 --seed 1 -o $(OUT)/cirrus.npz
+	cp data_samples/cloudy_scene.toml $(OUT)/cloudy_scene.toml
+	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml -o $(OUT)/cloudy_scene.exr \
+		--preview $(OUT)/cloudy_scene.png -v
+	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml --time $(DEMO_CLOUDY_TIMES) --lat $(DEMO_LAT) \
+		--lon $(DEMO_LON) -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png -v
+	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml --projection fisheye --width 512 --spp 2 \
+		-o $(OUT)/cloudy_fisheye.exr --preview $(OUT)/cloudy_fisheye.png -v
 	@echo "demo outputs in $(OUT)/"
 
 test: setup
@@ -64,6 +76,7 @@ bench: peer-setup
 	mkdir -p $(OUT)
 	$(BIN)/skytool bench envmap
 	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
+	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

@@ -19,6 +19,7 @@ from skytool.render.volume import kernels as K
 from skytool.render.volume.render import CloudSettings, pack
 
 R = 6371.0e3
+NR = (np.empty((0, 3)), np.zeros(1, dtype=np.int64))  # no record of tentative collisions
 
 
 def _type(g: float | None = None, ssa: float = 1.0, mie: bool = False) -> dict:
@@ -88,11 +89,11 @@ def test_ratio_and_delta_tracking_give_beer_lambert(interpolation, majorant_scal
         d = np.array([0.0, math.cos(e), math.sin(e)])
         exact = math.exp(-sigma * (z1 - z0) / math.sin(e))
         n = 3000
-        est = np.array([K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc) for _ in range(n)])
+        est = np.array([K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) for _ in range(n)])
         se = est.std() / math.sqrt(n) + 1e-12
         assert abs(est.mean() - exact) < 4 * se + 1e-9, (est.mean(), exact, se)
         escaped = np.mean(
-            [K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc)[0] == math.inf for _ in range(n)]
+            [K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf for _ in range(n)]
         )
         assert abs(escaped - exact) < 4 * math.sqrt(exact * (1 - exact) / n)
 
@@ -105,8 +106,8 @@ def test_empty_and_zero_majorant_regions_cost_nothing_and_transmit_everything():
     state = K.seed_state(0, 0)
     acc = np.zeros(2)
     o, d = np.zeros(3), np.array([0.0, 0.0, 1.0])
-    assert K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc) == 1.0
-    assert K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc)[0] == math.inf
+    assert K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) == 1.0
+    assert K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf
 
 
 def test_majorant_bounds_every_lookup_over_the_curved_earth():
@@ -146,7 +147,7 @@ def test_a_low_ray_meets_a_layer_at_the_spherical_distance():
     e = math.radians(elevation)
     d = np.array([0.0, math.cos(e), math.sin(e)])
     state = K.seed_state(0, 0)
-    t, _ = K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, np.zeros(3), d, state, np.zeros(2))
+    t, _ = K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, np.zeros(3), d, state, np.zeros(2), *NR)
     sheet = h + 5.0
     spherical = math.sqrt((R + sheet) ** 2 - (R * math.cos(e)) ** 2) - R * math.sin(e)
     flat = sheet / math.sin(e)

@@ -34,3 +34,14 @@ def bench_sky(budget: float, plot: str) -> None:
     from skytool.bench.neural import run
 
     run(budget_s=budget, plot=plot)
+
+
+@bench.command("clouds")
+@click.option("--width", type=int, default=512, show_default=True, help="Lat-long width of the benchmark scene.")
+@click.option("--plot", default="bench_clouds.png", show_default=True, help="Where to write the PNG plot.")
+@click.option("--no-mitsuba", is_flag=True, help="Skip the comparison with Mitsuba 3.")
+def bench_clouds(width: int, plot: str, no_mitsuba: bool) -> None:
+    """Cloud path tracer: error against time over samples per pixel and max bounces; against Mitsuba 3."""
+    from skytool.bench.clouds import run
+
+    run(width=width, plot=plot, mitsuba=not no_mitsuba)

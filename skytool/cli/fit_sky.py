@@ -63,7 +63,13 @@ def _hidden(text: str) -> tuple[int, ...]:
     help="Hidden units of the per-pixel network (hyper): the per-pixel cost.",
 )
 @click.option("--activation", type=click.Choice(["silu", "tanh", "relu"]), default="silu", show_default=True)
-@click.option("--epochs", type=click.IntRange(min=1), default=400, show_default=True)
+@click.option(
+    "--epochs",
+    type=click.IntRange(min=1),
+    default=150,
+    show_default=True,
+    help="Training epochs (a fit limited by epochs, not time, gives the same model on a busy machine).",
+)
 @click.option("--batch", type=click.IntRange(min=16), default=8192, show_default=True)
 @click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=3e-3, show_default=True)
 @click.option(
@@ -83,9 +89,9 @@ def _hidden(text: str) -> tuple[int, ...]:
 @click.option(
     "--max-time",
     type=click.FloatRange(min=1),
-    default=300.0,
+    default=540.0,
     show_default=True,
-    help="Stop training after this many seconds [s].",
+    help="Stop training after this many seconds [s], whatever --epochs says.",
 )
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")

@@ -106,7 +106,15 @@ def render_envmap(
         from skytool.render.scene import load_scene
 
         given = {k for k in ctx.params if ctx.get_parameter_source(k) == click.core.ParameterSource.COMMANDLINE}
-        for key, value in load_scene(scene).items():
+        values = load_scene(scene)
+        # a sun given on the command line replaces the scene's, whichever way either gives it
+        if given & {"time_", "lat", "lon"}:
+            for key in ("sun_elevation", "sun_azimuth"):
+                values.pop(key, None)
+        if given & {"sun_elevation", "sun_azimuth"}:
+            for key in ("time_", "lat", "lon"):
+                values.pop(key, None)
+        for key, value in values.items():
             if key not in given:
                 ctx.params[key] = value
         p = ctx.params

@@ -12,7 +12,7 @@ import numpy as np
 from skytool.errors import SkytoolError
 from skytool.neural.data import SkySamples
 from skytool.neural.encoding import ENCODINGS, encode_numpy, n_features
-from skytool.neural.model import NeuralSkyModel, pixel_net_size, unpack_pixel_net
+from skytool.neural.model import NeuralSkyModel, pixel_net_size
 
 
 @dataclass
@@ -68,9 +68,14 @@ def build_torch(
             self.state_net = _sequential(n_sky, hidden, pixel_net_size(n_view, pixel_hidden), activation)
 
         def forward(self, f: Any) -> Any:
-            w1, b1, w2, b2 = unpack_pixel_net(self.state_net(f[:, n_view:]), n_view, pixel_hidden)
-            h = act(torch.einsum("bhk,bk->bh", w1, f[:, :n_view]) + b1)
-            return torch.einsum("bch,bh->bc", w2, h) + b2
+            # split, not slices: the gradient of a split is one concatenation, that of four slices is four
+            # zero-filled copies of the whole output (a fifth of a training step here)
+            h_, b = pixel_hidden, f.shape[0]
+            w1, b1, w2, b2 = self.state_net(f[:, n_view:]).split([h_ * n_view, h_, 3 * h_, 3], dim=1)
+            w1, w2 = w1.reshape(b, h_, n_view), w2.reshape(b, 3, h_)
+            # per-row products as broadcast multiply-and-sum: batched matmuls of 16x5 matrices are slow
+            h = act((w1 * f[:, None, :n_view]).sum(dim=2) + b1)
+            return (w2 * h[:, None, :]).sum(dim=2) + b2
 
     return HyperSkyNet()
 

@@ -28,6 +28,8 @@ INV_4PI = 1.0 / (4.0 * math.pi)
 MAX_STEPS = 1 << 24  # a safety bound on tracking steps per call (a majorant far above the medium)
 # ratio tracking: below this transmittance, Russian roulette (survive with 1/2, weight doubled)
 RATIO_RR = 0.05
+#: Tentative collisions recorded along a primary ray for its single-scattering estimate.
+RECORDS = 512
 
 # -- random numbers: splitmix64 per pixel, one state per pixel -------------------------------------------
 
@@ -222,6 +224,17 @@ def lookup(
     return total, (gi[g, 6] + best) if best >= 0 else -1
 
 
+@njit(cache=True, inline="always")
+def _axis(o: float, d: float, t: float, m0: float, mc: float, n: int) -> tuple:
+    """DDA set-up along one axis: (cell, step, t of the next cell boundary, t per cell)."""
+    c = min(max(math.floor((o + t * d - m0) / mc), 0), n - 1)
+    if d > 0.0:
+        return c, 1, (m0 + (c + 1) * mc - o) / d, mc / d
+    if d < 0.0:
+        return c, -1, (m0 + c * mc - o) / d, -mc / d
+    return c, 0, math.inf, math.inf
+
+
 @njit(cache=True)
 def track(
     ext: np.ndarray,
@@ -238,6 +251,8 @@ def track(
     state: np.ndarray,
     acc: np.ndarray,
     t_init: float,
+    rec: np.ndarray,
+    nrec: np.ndarray,
 ) -> tuple:
     """Delta tracking (``ratio`` False) or ratio tracking through grid ``g`` between t_start and t_end.
 
@@ -246,7 +261,8 @@ def track(
     distance and type of the first real collision (t = inf if none); for ratio tracking the
     transmittance T, starting from ``t_init`` (that of the grids before this one). Ratio tracking
     also adds to ``acc``: acc[0] += p t and acc[1 + type] += p, where p = T sigma / majorant is the
-    probability that the first collision is this tentative one.
+    probability that the first collision is this tentative one, and records (t, p, type) in ``rec``
+    while there is room (``nrec[0]`` counts them; -1 once it overflowed).
     """
     lo = gf[g, 12:15]
     hi = gf[g, 15:18]
@@ -255,42 +271,23 @@ def track(
     if t0 >= t1:
         return math.inf, -1, t_init
     moff, mnx, mny, mnz = gi[g, 7], gi[g, 8], gi[g, 9], gi[g, 10]
-    m0 = gf[g, 6:9]
-    mc = gf[g, 9:12]
-    # the starting cell, from a point just inside the box
+    # the starting cell, from a point just inside the box (scalars, not arrays: no heap allocation)
     tp = t0 + 1.0e-9 * (t1 - t0)
-    cell = np.empty(3, dtype=np.int64)
-    step = np.empty(3, dtype=np.int64)
-    tmax = np.empty(3)
-    tdel = np.empty(3)
-    dims = (mnx, mny, mnz)
-    for a in range(3):
-        c = math.floor((o[a] + tp * d[a] - m0[a]) / mc[a])
-        c = min(max(c, 0), dims[a] - 1)
-        cell[a] = c
-        if d[a] > 0.0:
-            step[a] = 1
-            tmax[a] = (m0[a] + (c + 1) * mc[a] - o[a]) / d[a]
-            tdel[a] = mc[a] / d[a]
-        elif d[a] < 0.0:
-            step[a] = -1
-            tmax[a] = (m0[a] + c * mc[a] - o[a]) / d[a]
-            tdel[a] = -mc[a] / d[a]
-        else:
-            step[a] = 0
-            tmax[a] = math.inf
-            tdel[a] = math.inf
+    cx, sx, tmx, tdx = _axis(o[0], d[0], tp, gf[g, 6], gf[g, 9], mnx)
+    cy, sy, tmy, tdy = _axis(o[1], d[1], tp, gf[g, 7], gf[g, 10], mny)
+    cz, sz, tmz, tdz = _axis(o[2], d[2], tp, gf[g, 8], gf[g, 11], mnz)
     t = t0
     T = t_init
     steps = 0
     while t < t1:
-        a = 0
-        if tmax[1] < tmax[a]:
-            a = 1
-        if tmax[2] < tmax[a]:
-            a = 2
-        t_cell = min(tmax[a], t1)
-        mu = float(maj[moff + (cell[2] * mny + cell[1]) * mnx + cell[0]])
+        if tmx <= tmy and tmx <= tmz:
+            a, t_next = 0, tmx
+        elif tmy <= tmz:
+            a, t_next = 1, tmy
+        else:
+            a, t_next = 2, tmz
+        t_cell = min(t_next, t1)
+        mu = float(maj[moff + (cz * mny + cy) * mnx + cx])
         if mu > 0.0:
             while True:
                 steps += 1
@@ -307,6 +304,13 @@ def track(
                     acc[0] += p * t
                     if tt >= 0:
                         acc[1 + tt] += p
+                    if rec.shape[0] > 0 and nrec[0] >= 0:
+                        k = nrec[0]
+                        if k < rec.shape[0]:
+                            rec[k, 0], rec[k, 1], rec[k, 2] = t, p, float(tt)
+                            nrec[0] = k + 1
+                        else:
+                            nrec[0] = -1
                     T *= max(0.0, 1.0 - sigma / mu)
                     if T < RATIO_RR:
                         if T <= 0.0 or rand(state) >= 0.5:
@@ -317,10 +321,21 @@ def track(
         t = t_cell
         if t >= t1:
             break
-        cell[a] += step[a]
-        if cell[a] < 0 or cell[a] >= dims[a]:
-            break
-        tmax[a] += tdel[a]
+        if a == 0:
+            cx += sx
+            tmx += tdx
+            if cx < 0 or cx >= mnx:
+                break
+        elif a == 1:
+            cy += sy
+            tmy += tdy
+            if cy < 0 or cy >= mny:
+                break
+        else:
+            cz += sz
+            tmz += tdz
+            if cz < 0 or cz >= mnz:
+                break
     return math.inf, -1, T
 
 
@@ -337,7 +352,7 @@ def _next_grid(gf: np.ndarray, o: np.ndarray, d: np.ndarray, t_from: float) -> t
 
 
 @njit(cache=True)
-def free_flight(ext, typ, maj, gi, gf, o, d, state, acc):
+def free_flight(ext, typ, maj, gi, gf, o, d, state, acc, rec, nrec):
     """The first real collision along the ray through all grids, in the order the ray meets them
     (their boxes do not overlap): (t, type), t = inf if none."""
     t_from = 0.0
@@ -345,7 +360,7 @@ def free_flight(ext, typ, maj, gi, gf, o, d, state, acc):
         g, t0, t1 = _next_grid(gf, o, d, t_from)
         if g < 0:
             break
-        t, tt, _ = track(ext, typ, maj, gi, gf, g, o, d, t0, t1, False, state, acc, 1.0)
+        t, tt, _ = track(ext, typ, maj, gi, gf, g, o, d, t0, t1, False, state, acc, 1.0, rec, nrec)
         if t < math.inf:
             return t, tt
         t_from = t1 * (1.0 + 1.0e-12) + 1.0e-9
@@ -353,7 +368,7 @@ def free_flight(ext, typ, maj, gi, gf, o, d, state, acc):
 
 
 @njit(cache=True)
-def transmittance(ext, typ, maj, gi, gf, o, d, state, acc):
+def transmittance(ext, typ, maj, gi, gf, o, d, state, acc, rec, nrec):
     """Ratio-tracked transmittance along the ray through all grids, in the order the ray meets them."""
     T = 1.0
     t_from = 0.0
@@ -361,7 +376,7 @@ def transmittance(ext, typ, maj, gi, gf, o, d, state, acc):
         g, t0, t1 = _next_grid(gf, o, d, t_from)
         if g < 0:
             break
-        _, _, T = track(ext, typ, maj, gi, gf, g, o, d, t0, t1, True, state, acc, T)
+        _, _, T = track(ext, typ, maj, gi, gf, g, o, d, t0, t1, True, state, acc, T, rec, nrec)
         if T <= 0.0:
             return 0.0
         t_from = t1 * (1.0 + 1.0e-12) + 1.0e-9
@@ -455,6 +470,11 @@ def render_pixels(
         acc = np.zeros(1 + n_types)
         dummy = np.zeros(1 + n_types)
         nrm = np.empty(3)
+        xs = np.empty(3)
+        rec = np.empty((RECORDS, 3))
+        nrec = np.zeros(1, dtype=np.int64)
+        none = np.empty((0, 3))
+        nnone = np.zeros(1, dtype=np.int64)
         sum_l = np.zeros(3)
         sum_t = 0.0
         for _s in range(spp):
@@ -465,12 +485,63 @@ def render_pixels(
             for c in range(3):
                 d[c] /= norm
                 o[c] = camera[c]
-            sum_t += transmittance(ext, typ, maj, gi, gf, o, d, state, acc)
+            nrec[0] = 0
+            sum_t += transmittance(ext, typ, maj, gi, gf, o, d, state, acc, rec, nrec)
+            # Single scattering of sunlight along the primary ray from the ratio-tracked collision
+            # probabilities: every tentative collision adds p ssa phase E T_sun, an estimator of the
+            # first event's sunlight with far less noise in thin cloud than one delta-tracked event.
+            # The delta-tracked path then leaves out the sun at its first event. If the record
+            # overflowed, the path's own first event takes the sun instead.
+            ratio_sun = sun[3] != 0.0 and nrec[0] >= 0
+            if ratio_sun:
+                nd[0], nd[1], nd[2] = sun[0], sun[1], sun[2]
+                cos_s = d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2]
+                for k in range(nrec[0]):
+                    tk, pk, typek = rec[k, 0], rec[k, 1], int(rec[k, 2])
+                    if typek < 0:
+                        continue
+                    for c in range(3):
+                        xs[c] = o[c] + tk * d[c]
+                    ts = transmittance(ext, typ, maj, gi, gf, xs, nd, state, dummy, none, nnone)
+                    if ts > 0.0:
+                        w = pk * tp[typek, 1] * phase_eval(tp, typek, cos_s) * ts
+                        sun_at(height_of(xs[0], xs[1], xs[2], int(ground[4])), sun, esun)
+                        for c in range(3):
+                            sum_l[c] += w * esun[c]
             thr[0], thr[1], thr[2] = 1.0, 1.0, 1.0
+            # Forced first collision: pick one recorded tentative collision with probability p_k / P
+            # and weight the path by P = sum p_k, the probability that the ray scatters at all. Every
+            # sample then scatters (unbiased: the expectation is that of the collision estimator),
+            # instead of thin cloud scattering in a few samples out of many, as delta tracking has it.
+            pending = False
+            t_first, tt_first = math.inf, -1
+            if nrec[0] >= 0:
+                total = 0.0
+                for k in range(nrec[0]):
+                    if rec[k, 2] >= 0.0:
+                        total += rec[k, 1]
+                if total <= 0.0:
+                    continue
+                pick = rand(state) * total
+                run = 0.0
+                for k in range(nrec[0]):
+                    if rec[k, 2] < 0.0:
+                        continue
+                    run += rec[k, 1]
+                    t_first, tt_first = rec[k, 0], int(rec[k, 2])
+                    if run >= pick:
+                        break
+                for c in range(3):
+                    thr[c] = total
+                pending = True
             events = 0
             primary = True
             while True:
-                t, tt = free_flight(ext, typ, maj, gi, gf, o, d, state, dummy)
+                if pending:
+                    t, tt = t_first, tt_first
+                    pending = False
+                else:
+                    t, tt = free_flight(ext, typ, maj, gi, gf, o, d, state, dummy, none, nnone)
                 if t == math.inf:
                     if primary:
                         break
@@ -499,7 +570,7 @@ def render_pixels(
                         cs = nx * sun[0] + ny * sun[1] + nz * sun[2]
                         if sun[3] != 0.0 and cs > 0.0:
                             nd[0], nd[1], nd[2] = sun[0], sun[1], sun[2]
-                            ts = transmittance(ext, typ, maj, gi, gf, o, nd, state, dummy)
+                            ts = transmittance(ext, typ, maj, gi, gf, o, nd, state, dummy, none, nnone)
                             if ts > 0.0:
                                 sun_at(0.0, sun, esun)
                                 for c in range(3):
@@ -518,13 +589,14 @@ def render_pixels(
                     break
                 for c in range(3):
                     o[c] = o[c] + t * d[c]
+                first = primary
                 primary = False
                 ssa = tp[tt, 1]
                 for c in range(3):
                     thr[c] *= ssa
-                if sun[3] != 0.0:
+                if sun[3] != 0.0 and not (first and ratio_sun):
                     nd[0], nd[1], nd[2] = sun[0], sun[1], sun[2]
-                    ts = transmittance(ext, typ, maj, gi, gf, o, nd, state, dummy)
+                    ts = transmittance(ext, typ, maj, gi, gf, o, nd, state, dummy, none, nnone)
                     if ts > 0.0:
                         ph = phase_eval(tp, tt, d[0] * sun[0] + d[1] * sun[1] + d[2] * sun[2])
                         sun_at(height_of(o[0], o[1], o[2], int(ground[4])), sun, esun)

@@ -25,6 +25,8 @@ from skytool.geometry.sun import SunPosition
 
 #: Coarse majorant cells span this many voxels per axis.
 MAJORANT_CELL = 4
+#: Tentative collisions per majorant cell at least (see :func:`pack`).
+MIN_TENTATIVE_PER_CELL = 4.0
 #: A pixel is labelled with a cloud type when the clouds hide at least this fraction of the sky behind.
 LABEL_OPACITY = 0.05
 #: Scale heights [m] of molecules (Rayleigh) and aerosols, for the sunlight at cloud height.
@@ -111,6 +113,11 @@ def pack(volumes: list[CloudVolume], curved: bool, names: list[str] | None = Non
             int(curved),
             int(v.interpolation == "trilinear"),
         )
+        # A floor on non-zero majorants, so that a ray draws a few tentative collisions per cell: ratio
+        # tracking multiplies by (1 - sigma / majorant) at each, and with a majorant as thin as the
+        # medium one draw takes nearly all of the transmittance, which makes it as noisy as a hit-or-miss.
+        floor = MIN_TENTATIVE_PER_CELL / float(np.linalg.norm(cell))
+        maj = np.where(maj > 0, np.maximum(maj, floor), 0.0).astype(np.float32)
         gi_rows.append(
             [offset, nx, ny, nz, int(curved), int(v.interpolation == "trilinear"), type_offset, maj_offset, *dims]
         )
