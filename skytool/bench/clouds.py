@@ -48,7 +48,7 @@ def _render(width: int, spp: int, max_bounces: int, seed: int) -> tuple[np.ndarr
 
 
 def _err(image: np.ndarray, reference: np.ndarray) -> float:
-    return float(relative_rmse(image, reference))
+    return float(relative_rmse(image, reference, LatLong(image.shape[1])))
 
 
 def quality(width: int = 512, spps: tuple[int, ...] = (1, 2, 4, 8), reference_spp: int = 32) -> list[dict[str, Any]]:
