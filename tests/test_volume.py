@@ -52,9 +52,10 @@ def _sun_row(elevation: float, azimuth: float = 0.0, e0: float = 1.0, on: bool =
 
 
 def _trace(
-    volumes, dirs, spp, sun, sky_value=0.0, max_bounces=1024, seed=0, camera=(0, 0, 0), solid=False, curved=False
-):
-    p = pack(volumes, curved)
+    volumes, dirs, spp, sun, sky_value=0.0, max_bounces=1024, seed=0, camera=(0, 0, 0), solid=False, curved=False,
+    peak="exact",
+):  # fmt: skip
+    p = pack(volumes, curved, forward_peak=peak)
     n = len(dirs)
     out = np.zeros((n, 3))
     tr, di = np.zeros(n), np.zeros(n)
@@ -215,11 +216,14 @@ def test_hg_sampling_and_evaluation_never_give_nan(g, u):
 # -- light transport --------------------------------------------------------------------------------------
 
 
-def test_furnace_a_white_medium_under_a_unit_sky_is_one_everywhere():
-    v = slab(0.01, 0.0, 1000.0, half=4000.0)  # optical depth 10 vertically; the camera is inside it
+@pytest.mark.parametrize(("mie", "peak"), [(False, "exact"), (True, "exact"), (True, "delta")])
+def test_furnace_a_white_medium_under_a_unit_sky_is_one_everywhere(mie, peak):
+    # optical depth 10 vertically; the camera is inside it
+    v = slab(0.01, 0.0, 1000.0, half=4000.0, optics=_type(mie=mie, ssa=1.0))
     rng = np.random.default_rng(1)
     dirs = rng.normal(size=(24, 3))
-    L, *_ = _trace([v], dirs, 256, _sun_row(30, on=False), sky_value=1.0, camera=(0, 0, 500.0))
+    L, T, *_ = _trace([v], dirs, 256, _sun_row(30, on=False), sky_value=1.0, camera=(0, 0, 500.0), peak=peak)
+    L = L + T[:, None]  # the scattered light plus the unit sky seen through the medium
     assert np.all(np.abs(L - 1.0) < 0.08)
     assert abs(L.mean() - 1.0) < 0.01
 
@@ -447,3 +451,42 @@ def test_thin_cirrus_is_labelled_and_lets_the_sky_through(tmp_path):
     high[:8] = True  # within 45 deg of the zenith; near the horizon the slant path is long
     assert trans[high & (label == CIRRUS)].min() > 0.2  # optical depth 0.03-3: thin
     assert np.all(np.isfinite(res.pixels))
+
+
+def test_pixels_whose_rays_miss_every_volume_are_the_analytic_sky_exactly():
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    ext = np.full((4, 8, 8), 0.01, np.float32)  # a small cloud 5-6 km east of the observer
+    v = CloudVolume(ext, np.zeros(ext.shape, np.uint8), (5000.0, -500.0, 1000.0), (125.0, 125.0, 100.0), [_type()])
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=30.0)
+    sun = sun_from_angles(30.0, 200.0)
+    clear = render_sky(sky, LatLong(64), sun).pixels
+    res = render_cloudy(sky, LatLong(64), sun, [v], CloudSettings(spp=2))
+    traced = res.metadata["cloud_traced_pixels"]
+    assert 0 < traced < 64 * 16 // 8
+    changed = np.any(res.pixels != clear, axis=2)
+    assert changed.sum() <= traced and changed[:16, 16].any()  # column 16 looks east
+    np.testing.assert_array_equal(res.pixels[:, 40:], clear[:, 40:])  # looking west: untouched
+
+
+def test_delta_scaling_keeps_the_diffuse_light_and_passes_the_peak_as_transmittance():
+    # The similarity transform takes the forward lobe's share off the extinction: more light passes
+    # unscattered, while the total radiance (scattered plus transmitted) stays that of the exact phase
+    # function. Under a uniform sky with some absorption there are no fireflies to hide a difference.
+    from skytool.clouds.types import mie_blend
+
+    v = slab(0.004, 1000.0, 1500.0, half=100e3, optics=_type(mie=True, ssa=0.95))
+    sun = _sun_row(40.0, 0.0, on=False)
+    dirs = np.array([[0.0, -0.3, 1.0], [0.4, -0.2, 1.0], [0.0, 0.0, 1.0]])
+    total = {}
+    trans = {}
+    for peak in ("exact", "delta"):
+        L, T, *_ = _trace([v], dirs, 4096, sun, sky_value=1.0, peak=peak)
+        total[peak], trans[peak] = L[:, 1] + T, T
+    np.testing.assert_allclose(total["delta"], total["exact"], rtol=0.03)
+    f = 1.0 - mie_blend(20.0)["w_draine"]
+    np.testing.assert_allclose(np.log(trans["delta"]) / np.log(trans["exact"]), 1.0 - f * 0.95, rtol=0.05)

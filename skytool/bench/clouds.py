@@ -41,8 +41,10 @@ def _scene(width: int) -> tuple[Any, Any, CloudVolume]:
 def _render(width: int, spp: int, max_bounces: int, seed: int) -> tuple[np.ndarray, float]:
     sky, sun, volume = _scene(width)
     t0 = time.perf_counter()
+    # no solar disc: its 1e5 times brighter pixels would make the error that of the transmittance
+    # in front of the sun alone
     result = render_cloudy(
-        sky, LatLong(width), sun, [volume], CloudSettings(spp=spp, max_bounces=max_bounces, seed=seed)
+        sky, LatLong(width), sun, [volume], CloudSettings(spp=spp, max_bounces=max_bounces, seed=seed), sun_disk=False
     )
     return result.pixels, time.perf_counter() - t0
 

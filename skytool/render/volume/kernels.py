@@ -28,6 +28,9 @@ INV_4PI = 1.0 / (4.0 * math.pi)
 MAX_STEPS = 1 << 24  # a safety bound on tracking steps per call (a majorant far above the medium)
 # ratio tracking: below this transmittance, Russian roulette (survive with 1/2, weight doubled)
 RATIO_RR = 0.05
+#: Russian roulette threshold of camera rays (those with a record): their transmittance multiplies the
+#: clear sky behind, the solar disc included (1e5 times the sky), so it is tracked almost to the end.
+PRIMARY_RR = 1.0e-7
 #: Tentative collisions recorded along a primary ray for its single-scattering estimate.
 RECORDS = 512
 
@@ -312,7 +315,8 @@ def track(
                         else:
                             nrec[0] = -1
                     T *= max(0.0, 1.0 - sigma / mu)
-                    if T < RATIO_RR:
+                    threshold = RATIO_RR if rec.shape[0] == 0 else PRIMARY_RR
+                    if T < threshold:  # noqa: SIM300 (T is the transmittance, not a constant)
                         if T <= 0.0 or rand(state) >= 0.5:
                             return math.inf, -1, 0.0
                         T *= 2.0
@@ -500,6 +504,10 @@ def render_pixels(
                     tk, pk, typek = rec[k, 0], rec[k, 1], int(rec[k, 2])
                     if typek < 0:
                         continue
+                    if pk < 1.0e-3:  # roulette: deep inside a cloud, most records weigh next to nothing
+                        if rand(state) * 1.0e-3 >= pk:
+                            continue
+                        pk = 1.0e-3
                     for c in range(3):
                         xs[c] = o[c] + tk * d[c]
                     ts = transmittance(ext, typ, maj, gi, gf, xs, nd, state, dummy, none, nnone)

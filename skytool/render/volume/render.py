@@ -48,12 +48,15 @@ class CloudSettings:
     curved: bool = True  # heights above the curved Earth (False: a flat Earth, as in Mitsuba)
     camera_height: float = 1.0  # [m] above the ground
     solid_ground: bool = True  # False: no ground at all (furnace tests), paths escape downwards too
+    forward_peak: str = "delta"  # water clouds' diffraction peak as unscattered light, or "exact"
 
     def __post_init__(self) -> None:
         if self.spp < 1:
             raise ParameterError("spp", f"must be at least 1, got {self.spp}")
         if self.max_bounces < 1:
             raise ParameterError("max_bounces", f"must be at least 1, got {self.max_bounces}")
+        if self.forward_peak not in ("delta", "exact"):
+            raise ParameterError("forward_peak", f"must be delta or exact, got {self.forward_peak!r}")
         if not math.isfinite(self.camera_height) or self.camera_height < 0:
             raise ParameterError("camera_height", f"must be finite and >= 0, got {self.camera_height}")
 
@@ -88,8 +91,38 @@ def _flat_box(volume: CloudVolume, curved: bool) -> tuple[np.ndarray, np.ndarray
     return np.array([lo[0], lo[1], z_lo]), np.array([hi[0], hi[1], z_hi])
 
 
-def pack(volumes: list[CloudVolume], curved: bool, names: list[str] | None = None) -> PackedClouds:
-    """Pack the volumes and build their majorant grids; their boxes must not overlap."""
+def _type_rows(v: CloudVolume, forward_peak: str) -> tuple[list[list[float]], np.ndarray]:
+    """Kernel rows of the volume's types, and the factor on each type's extinction.
+
+    With ``forward_peak="delta"`` the narrow Henyey-Greenstein lobe of the water-cloud blend (g about
+    0.995: half its power within 0.24 deg of straight on, narrower than the solar disc and than a
+    pixel of any envmap here) is treated as unscattered light, the similarity (delta-scaling)
+    transform: extinction times (1 - f ssa), albedo ssa (1 - f) / (1 - f ssa), and the Draine lobe
+    alone as the phase function, f = 1 - w_draine being the lobe's share. Next-event estimation of the
+    sun through a 0.24 deg lobe is otherwise all fireflies, and paths take twice as many events.
+    """
+    rows, scale = [], np.ones(len(v.types))
+    for k, t in enumerate(v.types):
+        phase = PHASES[t["phase"]]
+        ssa = float(t["single_scattering_albedo"])
+        if phase == PHASES["hg"]:
+            rows.append([phase, ssa, t["g"], 0.0, 0.0, 0.0, t["label"]])
+            continue
+        w = float(t["w_draine"])
+        if forward_peak == "delta":
+            f = 1.0 - w
+            scale[k] = 1.0 - f * ssa
+            ssa, w = ssa * (1.0 - f) / (1.0 - f * ssa), 1.0
+        rows.append([phase, ssa, t["g_hg"], t["g_draine"], t["alpha"], w, t["label"]])
+    return rows, scale
+
+
+def pack(
+    volumes: list[CloudVolume], curved: bool, names: list[str] | None = None, forward_peak: str = "exact"
+) -> PackedClouds:
+    """Pack the volumes and build their majorant grids; their boxes must not overlap.
+
+    ``forward_peak`` is ``exact`` or ``delta`` (see :func:`_type_rows`)."""
     from skytool.render.volume.kernels import R_EARTH
     from skytool.render.volume.majorant import build_majorant
 
@@ -100,11 +133,15 @@ def pack(volumes: list[CloudVolume], curved: bool, names: list[str] | None = Non
     for v in volumes:
         nz, ny, nx = v.shape
         lo, hi = _flat_box(v, curved)
+        rows, scale = _type_rows(v, forward_peak)
+        extinction = v.extinction
+        if np.any(scale != 1.0):
+            extinction = (v.extinction * scale.astype(np.float32)[v.type_index]).astype(np.float32)
         cell = np.array(v.voxel) * MAJORANT_CELL
         cell[2] = max(cell[2], (hi[2] - lo[2]) / 4096.0)
         dims = np.maximum(1, np.ceil((hi - lo) / cell).astype(np.int64))
         maj = build_majorant(
-            v.extinction,
+            extinction,
             np.array(v.origin),
             np.array(v.voxel),
             lo,
@@ -123,27 +160,13 @@ def pack(volumes: list[CloudVolume], curved: bool, names: list[str] | None = Non
         )
         gf_rows.append([*v.origin, *v.voxel, *lo, *cell, *lo, *(lo + dims * cell)])
         boxes.append((lo, lo + dims * cell))
-        ext_parts.append(v.extinction.reshape(-1))
+        ext_parts.append(extinction.reshape(-1))
         typ_parts.append(v.type_index.reshape(-1))
         maj_parts.append(maj.reshape(-1))
         offset += v.extinction.size
         maj_offset += maj.size
-        for t in v.types:
-            phase = PHASES[t["phase"]]
-            if phase == PHASES["hg"]:
-                row = [phase, t["single_scattering_albedo"], t["g"], 0.0, 0.0, 0.0, t["label"]]
-            else:
-                row = [
-                    phase,
-                    t["single_scattering_albedo"],
-                    t["g_hg"],
-                    t["g_draine"],
-                    t["alpha"],
-                    t["w_draine"],
-                    t["label"],
-                ]
-            tp_rows.append(row)
-            type_names.append(str(t["name"]))
+        tp_rows.extend(rows)
+        type_names.extend(str(t["name"]) for t in v.types)
         type_offset += len(v.types)
     for a in range(len(boxes)):
         for b in range(a + 1, len(boxes)):
@@ -261,7 +284,7 @@ def render_clouds(
     effects: list[str] = []
     traced = 0
     if live:
-        packed = pack(live, settings.curved, names)
+        packed = pack(live, settings.curved, names, settings.forward_peak)
         todo = np.nonzero(above & rays_meet_boxes(centre, du, dv, camera, packed.boxes))[0]
         sun_row = sun_vector(sun, dni_ground, turbidity, settings.sun_light)
         bounce = float(settings.ground_bounce and ground_albedo > 0)
