@@ -57,7 +57,7 @@ def quality(width: int = 512, spps: tuple[int, ...] = (1, 2, 4, 8), reference_sp
     """Rows of (spp or max_bounces, relative RMSE, time) for the benchmark scene."""
     _render(32, 1, 4, 0)  # compile (or load) the kernels outside the timings
     reference, ref_s = _render(width, reference_spp, 1024, 1000)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for spp in spps:
         image, seconds = _render(width, spp, 1024, 0)
         err = _err(image, reference)
@@ -136,7 +136,7 @@ def versus_mitsuba(
     theirs(1, 0)  # compile both outside the timings
     ref_ours, ref_theirs = ours(reference_spp, 999), theirs(reference_spp, 999)
     reference = 0.5 * (ref_ours + ref_theirs)
-    rows = []
+    rows: list[dict[str, Any]] = []
     for name, fn in (("skytool", ours), (f"Mitsuba {variant} volpath", theirs)):
         for spp in spps:
             t0 = time.perf_counter()
@@ -146,7 +146,7 @@ def versus_mitsuba(
             rows.append(
                 {"renderer": name, "spp": spp, "rel_rmse": err, "seconds": seconds, "c": err * math.sqrt(seconds)}
             )
-    c_ours = float(np.median([r["c"] for r in rows if r["renderer"] == "skytool"]))
+    c_ours = float(np.median([r["c"] for r in rows if r["renderer"] == "skytool"]))  # error * sqrt(time)
     c_mi = float(np.median([r["c"] for r in rows if r["renderer"] != "skytool"]))
     same_spp = [
         a["seconds"] / b["seconds"]

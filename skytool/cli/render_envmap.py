@@ -49,6 +49,13 @@ COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cloud path tracer.")
 @click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
 @click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
+@click.option(
+    "--forward-peak",
+    type=click.Choice(["delta", "exact"]),
+    default="delta",
+    show_default=True,
+    help="Water clouds' diffraction peak: as unscattered light (delta scaling), or traced as it is.",
+)
 @click.option("--channels", default="", help="Extra EXR channels: label,transmittance,distance.")
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
 @click.pass_context
@@ -84,6 +91,7 @@ def render_envmap(
     seed: int,
     sun_light: bool,
     curved: bool,
+    forward_peak: str,
     channels: str,
     verbose: bool,
 ) -> None:
@@ -127,7 +135,8 @@ def render_envmap(
             p[k] for k in ("fisheye_rotation", "fisheye_flip", "sun_disk", "ground")
         )
         samples, clouds, spp, max_bounces, seed = (p[k] for k in ("samples", "clouds", "spp", "max_bounces", "seed"))
-        sun_light, curved, channels = p["sun_light"], p["curved"], p["channels"]
+        sun_light, curved, channels, forward_peak = p["sun_light"], p["curved"], p["channels"], p["forward_peak"]
+        _check_choice("forward_peak", forward_peak, ("delta", "exact"))
         _check_choice("projection", projection, ("latlong", "fisheye"))
         _check_choice("fisheye_mapping", fisheye_mapping, ("equidistant", "equisolid"))
         _check_choice("ground", ground, ("black", "lambert"))
@@ -142,7 +151,9 @@ def render_envmap(
         from skytool.render.volume.render import CloudSettings
 
         volumes = [load_volume(f) for f in clouds]
-        cloud_settings = CloudSettings(spp=spp, max_bounces=max_bounces, seed=seed, sun_light=sun_light, curved=curved)
+        cloud_settings = CloudSettings(
+            spp=spp, max_bounces=max_bounces, seed=seed, sun_light=sun_light, curved=curved, forward_peak=forward_peak
+        )
         for f, v in zip(clouds, volumes, strict=True):
             if v.is_empty():
                 click.echo(f"{f}: the cloud volume is empty; nothing to trace", err=True)

@@ -19,6 +19,7 @@ Example::
     spp = 16                 # samples per pixel (the quality knob)
     max_bounces = 32         # 1: single scattering
     seed = 0
+    forward_peak = "delta"   # or exact: the water-cloud diffraction peak traced as it is
 
     [ground]
     type = "lambert"         # or black; a Lambertian ground also bounces light up into the clouds
@@ -61,6 +62,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
         "spp": ((int,), "spp"),
         "max_bounces": ((int,), "max_bounces"),
         "seed": ((int,), "seed"),
+        "forward_peak": ((str,), "forward_peak"),
     },
     "ground": {"type": ((str,), "ground")},
     "render": {

@@ -13,6 +13,7 @@ from __future__ import annotations
 import math
 import time
 from dataclasses import dataclass, field
+from typing import Any
 
 import numpy as np
 
@@ -127,8 +128,14 @@ def pack(
     from skytool.render.volume.majorant import build_majorant
 
     assert abs(R_EARTH - EARTH_RADIUS_M) < 1e-6
-    ext_parts, typ_parts, maj_parts = [], [], []
-    gi_rows, gf_rows, tp_rows, boxes, type_names = [], [], [], [], []
+    ext_parts: list[np.ndarray] = []
+    typ_parts: list[np.ndarray] = []
+    maj_parts: list[np.ndarray] = []
+    gi_rows: list[list[Any]] = []
+    gf_rows: list[list[Any]] = []
+    tp_rows: list[list[float]] = []
+    boxes: list[tuple[np.ndarray, np.ndarray]] = []
+    type_names: list[str] = []
     offset = maj_offset = type_offset = 0
     for v in volumes:
         nz, ny, nx = v.shape
