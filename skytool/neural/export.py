@@ -225,6 +225,12 @@ def _export_proto(model: NeuralSkyModel) -> Any:
     if program is None:
         raise SkytoolError("torch.onnx.export returned no program")
     proto = program.model_proto
+    # The exporter annotates every node with its FX node, name scopes and Python stack trace: 45 KB of
+    # text in a 110 KB file. They are debugging aids, not the model; the file keeps the graph only.
+    for node in proto.graph.node:
+        del node.metadata_props[:]
+        node.doc_string = ""
+    del proto.graph.value_info[:]
     header = {k: v for k, v in model.header.items()}
     header.setdefault("kind", "sky-model")
     meta = {
