@@ -151,13 +151,13 @@ def test_hyper_network_costs_the_pixel_net_per_pixel(tiny_samples):
     assert model.n_parameters > 32 * 32  # the state network's parameters are there, run once per image
     wide, _ = fit_model(
         tiny_samples, "analytic", FitConfig(hidden=(64, 64), architecture="mlp", epochs=1, progress=False)
+    )
+    assert wide.per_pixel_macs == 8 * 64 + 64 * 64 + 64 * 3
     from skytool.neural.export import export_bytes
 
     default, _ = fit_model(tiny_samples, "analytic", FitConfig(epochs=1, progress=False))
     assert (default.architecture, default.hidden, default.pixel_hidden) == ("hyper", [64, 64], 16)
     assert len(export_bytes(default)) < 100_000  # the model file goal, against 25 MB for one envmap
-    )
-    assert wide.per_pixel_macs == 8 * 64 + 64 * 64 + 64 * 3
 
 
 def test_hyper_model_round_trip_keeps_its_architecture(tmp_path, tiny_model):
