@@ -397,7 +397,7 @@ def test_captured_day_interpolates_between_captures_better_than_a_time_blend():
 
     # Nine captures from 06:45 to 17:25 (UTC+2) in Cairo: the sun between about 20 and 83 deg.
     start = dt.datetime(2024, 6, 21, 6, 45, tzinfo=dt.timezone(dt.timedelta(hours=2)))
-    config = FitConfig(hidden=(64, 64), epochs=5000, max_time_s=60, patience=60, progress=False)
+    config = FitConfig(epochs=40, patience=60, progress=False)  # epochs, not time: the same on a busy machine
     result = captured_interpolation(start, dt.timedelta(minutes=80), 9, 30.0444, 31.2357, config, width=128)
     assert len(result["rows"]) == 8
     assert result["network_rel_rmse_max"] < 0.05
