@@ -19,14 +19,12 @@ pytestmark = pytest.mark.peer
 
 @pytest.fixture(scope="module", autouse=True)
 def variant():
-    for name in ("llvm_ad_rgb", "scalar_rgb"):
-        try:
-            mi.set_variant(name)
-            np.array(mi.Float(1.0) + 1.0)  # the LLVM variants need libLLVM at the first kernel
-            return name
-        except Exception:
-            continue
-    pytest.skip("no usable Mitsuba variant")
+    from skytool.bench.mitsuba_volume import set_variant
+
+    try:
+        return set_variant()
+    except ImportError:
+        pytest.skip("no usable Mitsuba variant")
 
 
 def _eval(emitter, dirs):
