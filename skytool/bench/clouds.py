@@ -33,13 +33,13 @@ from skytool.sky import make_sky
 SUN = (30.0, 120.0)
 
 
-def _scene(width: int) -> tuple[Any, Any, CloudVolume]:
+def _scene() -> tuple[Any, Any, CloudVolume]:
     sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=SUN[0])
     return sky, sun_from_angles(*SUN), make_clouds("cumulus", seed=0)
 
 
 def _render(width: int, spp: int, max_bounces: int, seed: int) -> tuple[np.ndarray, float]:
-    sky, sun, volume = _scene(width)
+    sky, sun, volume = _scene()
     t0 = time.perf_counter()
     # no solar disc: its 1e5 times brighter pixels would make the error that of the transmittance
     # in front of the sun alone
@@ -104,7 +104,7 @@ def versus_mitsuba(
     from skytool.render.volume.render import pack, pixel_rays
 
     variant = peer.set_variant()
-    _, sun, volume = _scene(width)
+    _, sun, volume = _scene()
     flat = _flat_hg_copy(volume)
     centre, _, _, above = pixel_rays(LatLong(width))
     grid = np.zeros((width // 2, width), dtype=bool)
