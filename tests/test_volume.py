@@ -398,38 +398,11 @@ def test_scene_file_drives_the_render_and_unknown_keys_are_named(tmp_path, runne
 
 
 def test_overlapping_volumes_and_foreign_files_are_refused(tmp_path, runner, cumulus):
-    res = invoke(
-        runner,
-        [
-            "render-envmap",
-            "--width",
-            "16",
-            "--sun-elevation",
-            "30",
-            "--clouds",
-            str(cumulus),
-            "--clouds",
-            str(cumulus),
-            "-o",
-            str(tmp_path / "x.exr"),
-        ],
-    )
+    base = ["render-envmap", "--width", "16", "--sun-elevation", "30", "-o", str(tmp_path / "x.exr")]
+    res = invoke(runner, [*base, "--clouds", str(cumulus), "--clouds", str(cumulus)])
     assert res.exit_code == 2 and "overlap" in res.output
     np.savez(tmp_path / "foreign.npz", x=np.zeros(2))
-    res = invoke(
-        runner,
-        [
-            "render-envmap",
-            "--width",
-            "16",
-            "--sun-elevation",
-            "30",
-            "--clouds",
-            str(tmp_path / "foreign.npz"),
-            "-o",
-            str(tmp_path / "x.exr"),
-        ],
-    )
+    res = invoke(runner, [*base, "--clouds", str(tmp_path / "foreign.npz")])
     assert res.exit_code == 1 and "foreign.npz" in res.output
 
 
