@@ -45,3 +45,15 @@ def bench_clouds(width: int, plot: str, no_mitsuba: bool) -> None:
     from skytool.bench.clouds import run
 
     run(width=width, plot=plot, mitsuba=not no_mitsuba)
+
+
+@bench.command("classify")
+@click.option("--data", "data_dir", required=True, help="Directory of a synthetic set (train_*.exr, test_*.exr).")
+@click.option("--test-data", help="Directory of the test split, if elsewhere.")
+@click.option("--fit-images", type=click.IntRange(min=1), default=50, show_default=True)
+@click.option("--plot", default="bench_classify.png", show_default=True, help="Where to write the PNG plot.")
+def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: str) -> None:
+    """Classification: fit time on 50 images, 1024x1024 classify time, accuracy against time."""
+    from skytool.bench.classify import run
+
+    run(data_dir, test_data, fit_images=fit_images, plot=plot)

@@ -24,6 +24,7 @@ _COMMANDS = {
     "info": ("skytool.cli.info", "info"),
     "make-clouds": ("skytool.cli.make_clouds", "make_clouds"),
     "bench": ("skytool.cli.bench", "bench"),
+    "classify": ("skytool.cli.classify", "classify"),
 }
 
 

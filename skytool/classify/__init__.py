@@ -1,0 +1,1 @@
+"""Per-pixel cloud classification of whole-sky images: features, representative vectors, labels."""

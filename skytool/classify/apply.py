@@ -1,0 +1,178 @@
+"""Classify one whole-sky image, and read the label maps that training and evaluation compare with."""
+
+from __future__ import annotations
+
+import os
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skytool.classify.features import ImageFeatures, image_features
+from skytool.classify.image import SkyImage
+from skytool.classify.model import UNNAMED, Classifier, coverage, dominant, filter_labels
+from skytool.clouds.types import LABEL_NAMES, MASKED
+from skytool.errors import ArtefactError
+
+VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
+
+
+@dataclass
+class ClassifyResult:
+    """Labels of every input pixel (0-4, 255 masked), and what the summary reports."""
+
+    labels: np.ndarray  # (H, W) uint8
+    work_labels: np.ndarray  # (S, S) uint8
+    fractions: dict[str, float]
+    dominant: str
+    features: ImageFeatures
+    timings: dict[str, float] = field(default_factory=dict)
+
+    def summary(self, image: SkyImage) -> dict[str, Any]:
+        counts = image.mask_counts()
+        masked_total = int(np.count_nonzero(self.labels == MASKED))
+        h, w = image.shape
+        return {
+            "image": image.path,
+            "size": [w, h],
+            "projection": image.projection.describe()["projection"],
+            "projection_source": image.projection_source,
+            "low_dynamic_range": bool(image.low_dynamic_range),
+            "sun": None if image.sun is None else {**image.sun.describe(), "source": image.sun_source},
+            "coverage": {k: round(v, 6) for k, v in self.fractions.items()},
+            "cloud_fraction": round(1.0 - self.fractions["clear"], 6),
+            "dominant": self.dominant,
+            "masked_pixels": {**counts, "total": masked_total},
+            "sky_fit": self.features.sky_fit.describe(),
+            "seconds": round(sum(self.timings.values()), 4),
+        }
+
+
+def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) -> ClassifyResult:
+    """Label every pixel of ``image`` with ``clf`` (see :mod:`skytool.classify.model`)."""
+    if not clf.named:
+        raise ArtefactError(
+            f"{clf.header.get('source', 'the classifier')}: {int(np.sum(clf.classes == UNNAMED))} clusters are not "
+            "named yet; name them in the TOML template and run classify fit --cluster-labels"
+        )
+    t0 = time.perf_counter()
+    feats = image_features(image, clf.config)
+    timings = dict(feats.timings)
+    t0 = time.perf_counter()
+    work = feats.work
+    s = clf.config.work_size
+    raw = np.full((s, s), MASKED, dtype=np.uint8)
+    rows = feats.rows()
+    if rows.shape[0]:
+        raw[work.valid] = clf.classes[clf.nearest(rows)].astype(np.uint8)
+    timings["nearest"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    work_labels = filter_labels(raw, work.valid) if filtering else raw
+    flat = work_labels.ravel()
+    back = work.back_index
+    labels = np.where(back >= 0, flat[np.maximum(back, 0)], MASKED).astype(np.uint8)
+    fractions = coverage(labels, image.projection.solid_angles())
+    timings["filter_and_map"] = time.perf_counter() - t0
+    return ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings)
+
+
+# -- label maps ------------------------------------------------------------------------------------
+def label_template(template: str, image_path: str) -> str:
+    """``template`` with ``{stem}``, ``{name}`` and ``{dir}`` of ``image_path`` filled in."""
+    p = Path(image_path)
+    return template.format(stem=p.stem, name=p.name, dir=str(p.parent))
+
+
+def read_label_map(path: str | os.PathLike[str], image: SkyImage, option: str = "labels") -> np.ndarray:
+    """A per-pixel label map for ``image``: the ``label`` channel of an EXR (a synthetic render), a
+    one-channel EXR/PNG of ids, or an NPZ (a ``labels`` artefact, or a plain array ``label``)."""
+    from skytool.errors import ParameterError
+
+    p = Path(path)
+    if not p.is_file():
+        raise ParameterError(option, f"{p}: no such label file")
+    ext = p.suffix.lower()
+    if ext == ".npz":
+        from skytool.io.artefacts import HEADER_KEY, read_any
+
+        try:
+            with np.load(p, allow_pickle=False) as data:
+                plain = HEADER_KEY not in data.files
+                arrays = {k: data[k] for k in data.files if k != HEADER_KEY} if plain else {}
+        except (OSError, ValueError) as exc:
+            raise ArtefactError(f"{p}: not a readable .npz ({exc})") from None
+        header = {} if plain else read_any(p)[0]
+        if not plain:
+            arrays = read_any(p)[1]
+        if header.get("kind") not in (None, "labels"):
+            raise ArtefactError(f"{p}: is a skytool {header.get('kind')}, expected labels")
+        key = "label" if "label" in arrays else "labels" if "labels" in arrays else None
+        if key is None:
+            raise ArtefactError(f"{p}: holds no 'label' array")
+        labels = np.asarray(arrays[key])
+        proj = header.get("projection")
+        mine = image.projection.describe()["projection"]
+        if proj is not None and proj != mine:
+            raise ArtefactError(f"{p}: labels of a {proj} image, but {image.path} is {mine}")
+    elif ext in (".exr", ".png", ".tif", ".tiff"):
+        labels = _label_image(p)
+    else:
+        raise ParameterError(option, f"{p}: unsupported label file {ext or '(none)'}; expected .exr, .png or .npz")
+    h, w = image.shape
+    if labels.shape != (h, w):
+        raise ArtefactError(
+            f"{p}: labels are {labels.shape[1] if labels.ndim > 1 else '?'}x{labels.shape[0]}, "
+            f"but {image.path} is {w}x{h}; expected labels of the same size and projection"
+        )
+    return _checked_ids(labels, p)
+
+
+def _label_image(p: Path) -> np.ndarray:
+    import OpenImageIO as oiio
+
+    inp = oiio.ImageInput.open(str(p))
+    if inp is None:
+        raise ArtefactError(f"{p}: not a readable label image ({' '.join(oiio.geterror().split())})")
+    try:
+        spec = inp.spec()
+        names = list(spec.channelnames)
+        fmt = oiio.UINT8 if spec.format.basetype == oiio.UINT8 else oiio.FLOAT
+        data = inp.read_image(0, 0, 0, spec.nchannels, fmt)
+    finally:
+        inp.close()
+    if data is None:
+        raise ArtefactError(f"{p}: truncated label image")
+    arr = np.asarray(data)
+    if arr.ndim == 2:
+        arr = arr[:, :, None]
+    if "label" in names:
+        arr = arr[..., names.index("label")]
+    elif arr.shape[2] == 1:
+        arr = arr[..., 0]
+    else:
+        raise ArtefactError(f"{p}: has channels {names} and no 'label' channel; expected one channel of class ids")
+    return arr
+
+
+def _checked_ids(labels: np.ndarray, p: Path) -> np.ndarray:
+    values = np.asarray(labels, dtype=np.float64)
+    if not np.all(np.isfinite(values)) or np.any(values != np.round(values)):
+        raise ArtefactError(f"{p}: label values must be whole class ids {list(VALID_IDS)}")
+    ids = values.astype(np.int64)
+    bad = ~np.isin(ids, VALID_IDS)
+    if bad.any():
+        raise ArtefactError(
+            f"{p}: label values {sorted(set(ids[bad].tolist()))[:5]} are not class ids {list(VALID_IDS)}"
+        )
+    return ids.astype(np.uint8)
+
+
+def image_label_map(image: SkyImage, template: str | None) -> np.ndarray | None:
+    """The labels that go with ``image``: from ``template`` if given, else its own ``label`` channel."""
+    if template:
+        return read_label_map(label_template(template, image.path), image)
+    if "label" in image.extra:
+        return _checked_ids(image.extra["label"], Path(image.path))
+    return None

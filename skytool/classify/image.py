@@ -1,0 +1,395 @@
+"""Whole-sky images for classification: projection, masks, and the canonical working grid.
+
+Any input (a fisheye or a lat-long EXR/HDR, or an 8-bit JPEG/PNG) is resampled onto one canonical
+*working grid*: an equidistant fisheye of ``size`` x ``size`` pixels (the zenith at the centre, 90 deg
+at the rim). Features and clusters live on that grid, so a classifier works for any input size and
+projection, and its patch sizes mean the same angles everywhere. Labels are carried back to every
+input pixel through its direction.
+
+Masked (label 255) are the pixels outside the fisheye circle or below the horizon, NaN/Inf/negative
+pixels, saturated (clipped) pixels, and the sun's glare.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from skytool.errors import ArtefactError, ParameterError
+from skytool.geometry import Fisheye, LatLong
+from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.projection import Projection
+from skytool.geometry.sun import SunPosition, sun_from_angles
+
+LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+#: Glare: always within ``GLARE_CORE_DEG`` of the sun; out to ``GLARE_MAX_DEG`` where the luminance
+#: exceeds ``GLARE_FACTOR`` times the median sky.
+GLARE_CORE_DEG = 2.5
+GLARE_MAX_DEG = 15.0
+GLARE_FACTOR = 25.0
+#: Saturation (HDR without a given level): a plateau at the image maximum, above 1.5 times the median
+#: sky, that holds at least this fraction of the sky pixels is clipped.
+PLATEAU_FRACTION = 2e-4
+LDR_SATURATION = 0.985
+
+
+@dataclass
+class SkyImage:
+    """A whole-sky image ready for classification."""
+
+    path: str
+    pixels: np.ndarray  # (H, W, 3) float32, invalid pixels set to 0
+    projection: Projection
+    projection_source: str  # "metadata", "options", "detected" or "shape"
+    theta: np.ndarray  # (H, W) zenith angle [rad]
+    phi: np.ndarray  # (H, W) azimuth [rad]
+    masks: dict[str, np.ndarray]  # name -> (H, W) bool; pixels masked for that reason
+    low_dynamic_range: bool
+    metadata: dict[str, Any] = field(default_factory=dict)
+    sun: SunPosition | None = None
+    sun_source: str = "none"  # "metadata", "options", "detected", "none"
+    extra: dict[str, np.ndarray] = field(default_factory=dict)  # channels after RGB, by name
+
+    @property
+    def shape(self) -> tuple[int, int]:
+        return int(self.pixels.shape[0]), int(self.pixels.shape[1])
+
+    @property
+    def masked(self) -> np.ndarray:
+        out = np.zeros(self.shape, dtype=bool)
+        for m in self.masks.values():
+            out |= m
+        return out
+
+    def mask_counts(self) -> dict[str, int]:
+        return {k: int(np.count_nonzero(v)) for k, v in self.masks.items()}
+
+
+def luminance(rgb: np.ndarray) -> np.ndarray:
+    return np.asarray(rgb[..., :3], dtype=np.float32) @ LUMA
+
+
+def projection_from_metadata(meta: dict[str, Any], width: int, height: int) -> Projection | None:
+    """The projection a skytool envmap records, or None for a foreign image."""
+    name = meta.get("projection")
+    if name == "latlong":
+        return LatLong(width)
+    if name == "fisheye":
+        return Fisheye(
+            width,
+            height,
+            mapping=str(meta.get("mapping", "equidistant")),
+            cx=float(meta["fisheye_cx"]) if "fisheye_cx" in meta else None,
+            cy=float(meta["fisheye_cy"]) if "fisheye_cy" in meta else None,
+            radius=float(meta["fisheye_radius"]) if "fisheye_radius" in meta else None,
+            rotation_deg=float(meta.get("fisheye_rotation_deg", 0.0)),
+            flip_east_west=bool(meta.get("fisheye_flip_east_west", False)),
+        )
+    return None
+
+
+def detect_fisheye_circle(lum: np.ndarray) -> tuple[float, float, float]:
+    """Centre and radius [px] of the lit circle of a fisheye frame (dark outside the lens)."""
+    finite = np.where(np.isfinite(lum), lum, 0.0)
+    inner = finite[finite > 0]
+    if inner.size == 0:
+        raise ArtefactError("the image is black; no fisheye circle to find")
+    level = 0.02 * float(np.median(inner))
+    lit = ndimage.binary_fill_holes(ndimage.binary_opening(finite > level, iterations=2))
+    labels, n = ndimage.label(lit)
+    if n == 0:
+        raise ArtefactError("no lit fisheye circle found")
+    sizes = ndimage.sum_labels(lit, labels, index=np.arange(1, n + 1))
+    disc = labels == (1 + int(np.argmax(sizes)))
+    ys, xs = np.nonzero(disc)
+    cy, cx = float(ys.mean()) + 0.5, float(xs.mean()) + 0.5
+    radius = float(np.sqrt(disc.sum() / np.pi))
+    return cx, cy, radius
+
+
+def resolve_projection(
+    meta: dict[str, Any],
+    width: int,
+    height: int,
+    lum: np.ndarray,
+    *,
+    projection: str | None = None,
+    fisheye_mapping: str | None = None,
+    fisheye_radius: float | None = None,
+    fisheye_cx: float | None = None,
+    fisheye_cy: float | None = None,
+    fisheye_rotation: float | None = None,
+    fisheye_flip: bool | None = None,
+) -> tuple[Projection, str]:
+    """The image's projection: options first, then metadata, then the shape (W = 2H is lat-long)."""
+    recorded = projection_from_metadata(meta, width, height)
+    circle_given = fisheye_radius is not None or fisheye_cx is not None or fisheye_cy is not None
+    if projection is None and recorded is not None and not circle_given:
+        return recorded, "metadata"
+    name = projection or (recorded.describe()["projection"] if recorded is not None else None)
+    if name is None:
+        if width == 2 * height:
+            name = "latlong"
+        elif abs(width - height) <= 0.34 * max(width, height):
+            name = "fisheye"
+        else:
+            raise ParameterError(
+                "projection",
+                f"cannot tell the projection of a {width}x{height} image; give --projection latlong or fisheye",
+            )
+        source = "shape"
+    else:
+        source = "options" if projection is not None or circle_given else "metadata"
+    if name == "latlong":
+        if width != 2 * height:
+            raise ParameterError("projection", f"a lat-long image must be twice as wide as high, got {width}x{height}")
+        return LatLong(width), source
+    if name != "fisheye":
+        raise ParameterError("projection", f"must be latlong or fisheye, got {name!r}")
+    rec = recorded.describe() if recorded is not None else {}
+    cx, cy, radius = fisheye_cx, fisheye_cy, fisheye_radius
+    if (cx is None or cy is None or radius is None) and recorded is None:
+        dcx, dcy, dr = detect_fisheye_circle(lum)
+        cx = dcx if cx is None else cx
+        cy = dcy if cy is None else cy
+        radius = dr if radius is None else radius
+        source = "detected" if not circle_given else "options+detected"
+    proj = Fisheye(
+        width,
+        height,
+        mapping=fisheye_mapping or str(rec.get("mapping", "equidistant")),
+        cx=cx if cx is not None else rec.get("fisheye_cx"),
+        cy=cy if cy is not None else rec.get("fisheye_cy"),
+        radius=radius if radius is not None else rec.get("fisheye_radius"),
+        rotation_deg=fisheye_rotation if fisheye_rotation is not None else float(rec.get("fisheye_rotation_deg", 0.0)),
+        flip_east_west=fisheye_flip if fisheye_flip is not None else bool(rec.get("fisheye_flip_east_west", False)),
+    )
+    return proj, source
+
+
+def load_sky_image(
+    path: str,
+    *,
+    sun: SunPosition | None = None,
+    saturation: float | None = None,
+    detect_sun: bool = True,
+    **projection_options: Any,
+) -> SkyImage:
+    """Read ``path`` and work out its projection, sun and masks (see the module docstring)."""
+    from skytool.io.exr import read_image
+
+    img = read_image(path, allow_nonfinite=True)
+    arr = img.pixels
+    if arr.shape[2] < 3 or _is_grey(arr[::3, ::3]):
+        raise ArtefactError(
+            f"{path}: is monochrome ({arr.shape[2]} channel{'s' if arr.shape[2] > 1 else ''} of the same values); "
+            "classify needs RGB colour, which separates cloud from sky"
+        )
+    rgb = np.ascontiguousarray(arr[..., :3], dtype=np.float32)
+    finite = np.isfinite(rgb.sum(axis=2))  # NaN or +-Inf in any channel makes the sum non-finite
+    negative = finite & (rgb.min(axis=2) < 0)
+    bad = ~finite | negative
+    rgb[bad] = 0.0
+    h, w = rgb.shape[:2]
+    lum = luminance(rgb)
+    proj, source = resolve_projection(img.metadata, w, h, lum, **projection_options)
+    theta, phi, inside = proj.angles()
+    theta = np.broadcast_to(theta, (h, w))
+    phi = np.broadcast_to(phi, (h, w))
+    outside = ~np.broadcast_to(inside, (h, w)) if inside is not None else np.zeros((h, w), dtype=bool)
+    below = theta >= np.pi / 2.0
+    sky = ~(outside | below)
+    masks = {
+        "outside": outside & ~below if inside is not None else outside,
+        "below_horizon": below & ~outside,
+        "nonfinite": ~finite & sky,
+        "negative": negative & sky,
+    }
+    good = sky & ~bad
+    masks["saturated"] = _saturated(rgb, good, img.low_dynamic_range, saturation)
+    sun_source = "none"
+    if sun is not None:
+        sun_source = "options"
+    elif "sun_elevation_deg" in img.metadata and "sun_azimuth_deg" in img.metadata:
+        sun = sun_from_angles(float(img.metadata["sun_elevation_deg"]), float(img.metadata["sun_azimuth_deg"]))
+        sun_source = "metadata"
+    elif detect_sun:
+        sun = detect_sun_position(lum, good, theta, phi)
+        sun_source = "detected" if sun is not None else "none"
+    masks["glare"] = _glare(lum, good, theta, phi, sun) & ~masks["saturated"]
+    return SkyImage(
+        path=str(path),
+        pixels=rgb,
+        projection=proj,
+        projection_source=source,
+        theta=theta,
+        phi=phi,
+        masks=masks,
+        low_dynamic_range=img.low_dynamic_range,
+        metadata=img.metadata,
+        sun=sun,
+        sun_source=sun_source,
+        extra={n: arr[..., i] for i, n in enumerate(img.channels) if i >= 3},
+    )
+
+
+def _is_grey(arr: np.ndarray) -> bool:
+    if arr.shape[2] < 3:
+        return True
+    rgb = arr[..., :3]
+    ok = np.isfinite(rgb).all(axis=2)
+    if not ok.any():
+        return False
+    v = rgb[ok]
+    spread = np.abs(v[:, 0] - v[:, 1]) + np.abs(v[:, 2] - v[:, 1])
+    return bool(spread.max() <= 1e-6 * max(float(np.abs(v).mean()), 1e-30))
+
+
+def _saturated(rgb: np.ndarray, good: np.ndarray, ldr: bool, level: float | None) -> np.ndarray:
+    peak = rgb.max(axis=2)
+    if level is not None:
+        return good & (peak >= level)
+    if ldr:
+        return good & (peak >= LDR_SATURATION)
+    if not good.any():
+        return np.zeros_like(good)
+    top = float(peak[good].max())
+    if top <= 0:
+        return np.zeros_like(good)
+    plateau = good & (peak >= top * (1.0 - 1e-3))
+    # A plateau that is the sky's typical level (a constant image) is not clipping.
+    if top > 1.5 * float(np.median(peak[good][::5])) and np.count_nonzero(plateau) >= max(
+        4, PLATEAU_FRACTION * np.count_nonzero(good)
+    ):
+        return plateau
+    return np.zeros_like(good)
+
+
+def detect_sun_position(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> SunPosition | None:
+    """The sun at the brightest (lightly smoothed) sky pixel, when it stands out from the sky."""
+    if not good.any():
+        return None
+    values = np.where(good, lum, 0.0)
+    smooth = ndimage.uniform_filter(values, 3, mode="constant") / np.maximum(
+        ndimage.uniform_filter(good.astype(np.float32), 3, mode="constant"), 1e-6
+    )
+    smooth = np.where(good, smooth, -1.0)
+    iy, ix = np.unravel_index(int(np.argmax(smooth)), smooth.shape)
+    median = float(np.median(lum[good]))
+    if not smooth[iy, ix] > 3.0 * max(median, 1e-30):
+        return None
+    elevation = 90.0 - float(np.degrees(theta[iy, ix]))
+    return sun_from_angles(min(max(elevation, 0.0), 90.0), float(np.degrees(phi[iy, ix])))
+
+
+def angle_to_sun(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
+    s = sun.direction
+    st = np.sin(theta)
+    cosg = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
+    return np.arccos(np.clip(cosg, -1.0, 1.0))
+
+
+def _glare(
+    lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray, sun: SunPosition | None
+) -> np.ndarray:
+    if sun is None or sun.elevation_deg < -1.0 or not good.any():
+        return np.zeros_like(good)
+    # Only pixels within GLARE_MAX_DEG of the sun's zenith angle can be within that angle of the sun.
+    sun_theta = np.radians(90.0 - sun.elevation_deg)
+    band = good & (np.abs(theta - sun_theta) < np.radians(GLARE_MAX_DEG))
+    out = np.zeros_like(good)
+    if not band.any():
+        return out
+    gamma = np.degrees(angle_to_sun(theta[band], phi[band], sun))
+    median = float(np.median(lum[good][::5]))
+    out[band] = (gamma < GLARE_CORE_DEG) | ((gamma < GLARE_MAX_DEG) & (lum[band] > GLARE_FACTOR * median))
+    return out
+
+
+# -- the working grid -------------------------------------------------------------------------------
+@dataclass(frozen=True)
+class WorkGrid:
+    """The canonical equidistant fisheye grid of ``size`` x ``size`` pixels."""
+
+    size: int
+
+    @property
+    def fisheye(self) -> Fisheye:
+        return Fisheye(self.size, self.size)
+
+    def angles(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        theta, phi, inside = self.fisheye.angles()
+        return theta, phi, inside & (theta < np.pi / 2.0)
+
+
+@dataclass
+class WorkImage:
+    """An image on the working grid: RGB, validity, directions, and how to carry labels back."""
+
+    rgb: np.ndarray  # (S, S, 3) float32
+    valid: np.ndarray  # (S, S) bool
+    theta: np.ndarray
+    phi: np.ndarray
+    back_index: np.ndarray  # (H, W) int: flat working-grid index of every input pixel, -1 if none
+
+
+def input_pixel_scale(projection: Projection, size: int) -> float:
+    """Input pixels per working pixel near the zenith."""
+    if isinstance(projection, LatLong):
+        return projection.height / float(size)
+    if isinstance(projection, Fisheye):
+        return projection.horizon_radius / (size / 2.0)
+    return 1.0
+
+
+def to_work(image: SkyImage, size: int) -> WorkImage:
+    """Resample ``image`` (its unmasked pixels only) onto the working grid of ``size``."""
+    grid = WorkGrid(size)
+    wt, wp, winside = grid.angles()
+    keep = ~image.masked
+    rgb = np.where(keep[..., None], image.pixels, 0.0).astype(np.float32)
+    weight = keep.astype(np.float32)
+    f = input_pixel_scale(image.projection, size)
+    k = round(f)
+    h, w = image.shape
+    x, y, inside = image.projection.pixel_of(wt, wp)
+    x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
+    if k >= 2 and h >= 2 * k and w >= 2 * k:
+        # Area-average k x k blocks first (the input is finer than the grid), then interpolate.
+        hk, wk = h // k, w // k
+        rgb = rgb[: hk * k, : wk * k].reshape(hk, k, wk, k, 3).sum(axis=3).sum(axis=1) / np.float32(k * k)
+        weight = weight[: hk * k, : wk * k].reshape(hk, k, wk, k).sum(axis=3).sum(axis=1) / np.float32(k * k)
+        x, y = x / k, y / k
+    coords = np.stack([y - 0.5, x - 0.5])
+    wrap = "grid-wrap" if isinstance(image.projection, LatLong) else "nearest"
+    wsum = ndimage.map_coordinates(weight, coords, order=1, mode=wrap)
+    out = np.empty((size, size, 3), dtype=np.float32)
+    for c in range(3):
+        out[..., c] = ndimage.map_coordinates(rgb[..., c], coords, order=1, mode=wrap)
+    valid = winside & np.asarray(inside) & (wsum > 0.5)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        out = np.where(valid[..., None], out / np.maximum(wsum, 1e-6)[..., None], 0.0).astype(np.float32)
+    bx, by, binside = grid.fisheye.pixel_of(image.theta, image.phi)
+    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
+    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
+    back = np.where(np.asarray(binside) & keep, iy * size + ix, -1)
+    assert back.shape == (h, w)
+    return WorkImage(out, valid, wt, wp, back)
+
+
+def labels_to_work(labels: np.ndarray, image: SkyImage, size: int, masked: int = 255) -> np.ndarray:
+    """Carry a per-pixel label map of ``image`` to the working grid (the label at each grid direction)."""
+    wt, wp, winside = WorkGrid(size).angles()
+    x, y, inside = image.projection.pixel_of(wt, wp)
+    h, w = image.shape
+    ix = np.clip(np.asarray(x).astype(np.int64), 0, w - 1)
+    iy = np.clip(np.asarray(y).astype(np.int64), 0, h - 1)
+    out = labels[iy, ix]
+    return np.where(winside & np.asarray(inside), out, masked).astype(labels.dtype)
+
+
+def work_directions(work: WorkImage) -> np.ndarray:
+    return direction_from_angles(work.theta, work.phi)

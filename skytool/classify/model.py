@@ -1,0 +1,328 @@
+"""Representative feature vectors: k-means over many images' features, each cluster named a cloud type.
+
+A classifier (``classifier.npz``, kind ``classifier``) holds the standardisation of the features, the
+cluster centres (the representative feature vectors) and the class of every centre. Applying it gives
+each valid pixel the class of its nearest centre, then filters the map: small isolated regions take
+the class around them, and within cloud regions each pixel takes the majority cloud type of its
+neighbourhood.
+"""
+
+from __future__ import annotations
+
+import time
+import warnings
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+from scipy import ndimage
+
+from skytool.classify.features import FeatureConfig
+from skytool.clouds.types import CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
+from skytool.errors import ArtefactError
+
+CLASS_IDS = tuple(sorted(LABEL_NAMES))  # 0..4
+CLASS_NAMES = tuple(LABEL_NAMES[i] for i in CLASS_IDS)
+WATER_TYPES = (CUMULUS, STRATOCUMULUS, STRATUS)
+UNNAMED = -1
+#: Filtering on the working grid: majority window [px] and the area [px] below which a region is small.
+MAJORITY_WINDOW = 7
+MIN_REGION = 12
+#: The whole sky is called clear below this cloud fraction, else by its most common cloud type.
+CLEAR_SKY_BELOW = 0.05
+
+
+def class_id(name: str) -> int:
+    key = name.strip().lower()
+    if key == "stratus":
+        key = "overcast"
+    for i, n in LABEL_NAMES.items():
+        if n == key:
+            return i
+    raise ValueError(f"unknown cloud class {name!r}; expected one of {', '.join(CLASS_NAMES)}")
+
+
+@dataclass
+class Classifier:
+    """Standardised k-means centres and the class of each (``UNNAMED`` until named)."""
+
+    config: FeatureConfig
+    mean: np.ndarray  # (F,)
+    scale: np.ndarray  # (F,)
+    transform: np.ndarray  # (F, D): standardised features -> the space the centres live in
+    offset: np.ndarray  # (D,)
+    centres: np.ndarray  # (K, D)
+    classes: np.ndarray  # (K,) int: class id or UNNAMED
+    purity: np.ndarray  # (K,) fraction of a cluster's labelled training pixels of its class (nan: none)
+    counts: np.ndarray  # (K,) training pixels per cluster
+    header: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def named(self) -> bool:
+        return bool(np.all(self.classes != UNNAMED))
+
+    @property
+    def k(self) -> int:
+        return int(self.centres.shape[0])
+
+    def project(self, rows: np.ndarray) -> np.ndarray:
+        """(N, F) raw features -> (N, D) in the centres' space."""
+        w = (self.transform / self.scale[:, None]).astype(np.float32)
+        b = (self.offset - (self.mean / self.scale) @ self.transform).astype(np.float32)
+        return np.asarray(rows, dtype=np.float32) @ w + b
+
+    def nearest(self, rows: np.ndarray, block: int = 65536) -> np.ndarray:
+        """Index of the nearest centre of every (N, F) row of raw features."""
+        c = self.centres.astype(np.float32)
+        c2 = np.einsum("kf,kf->k", c, c)
+        out = np.empty(rows.shape[0], dtype=np.int64)
+        for s in range(0, rows.shape[0], block):
+            z = self.project(rows[s : s + block])
+            out[s : s + block] = np.argmin(c2[None, :] - 2.0 * (z @ c.T), axis=1)
+        return out
+
+
+def standardise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    mean = rows.mean(axis=0)
+    scale = rows.std(axis=0)
+    # A constant feature has no spread: a unit scale keeps it finite (and it does not separate clusters).
+    scale = np.where(scale > 1e-9, scale, 1.0)
+    return mean.astype(np.float64), scale.astype(np.float64)
+
+
+def fit_kmeans(
+    rows: np.ndarray,
+    labels: np.ndarray | None,
+    config: FeatureConfig,
+    *,
+    clusters: int = 96,
+    seed: int = 0,
+    discriminant: bool = True,
+) -> Classifier:
+    """k-means over ``rows`` (N, F); name each cluster by the majority of its labelled rows.
+
+    ``labels`` (N,) holds class ids, or 255 for rows without a label; None: no labels at all (every
+    cluster stays unnamed, for a person to name). With labels of two or more classes and
+    ``discriminant``, the standardised features are first projected onto their linear discriminants
+    (scikit-learn's LDA), so that distances weigh the features that separate the classes. More clusters
+    than distinct rows are reduced to the number of distinct rows, with a warning.
+    """
+    from sklearn.cluster import KMeans, MiniBatchKMeans
+
+    if rows.ndim != 2 or rows.shape[0] == 0:
+        raise ValueError("no feature rows to cluster (no valid sky pixels in the training images)")
+    mean, scale = standardise(rows)
+    z = ((rows - mean) / scale).astype(np.float32)
+    transform = np.eye(z.shape[1])
+    offset = np.zeros(z.shape[1])
+    if labels is not None and discriminant:
+        known = labels != MASKED
+        classes_present = np.unique(labels[known])
+        if classes_present.size >= 2:
+            from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+            lda = LinearDiscriminantAnalysis(solver="svd")
+            lda.fit(z[known], labels[known])
+            dims = min(classes_present.size - 1, z.shape[1])
+            transform = np.asarray(lda.scalings_[:, :dims], dtype=np.float64)
+            offset = -np.asarray(lda.xbar_, dtype=np.float64) @ transform
+    x = (z @ transform + offset).astype(np.float32)
+    distinct = np.unique(x, axis=0).shape[0] if x.shape[0] <= 200_000 else _distinct_at_least(x, clusters)
+    k = int(clusters)
+    notes = []
+    if distinct < k:
+        notes.append(f"{k} clusters asked but only {distinct} distinct feature vectors; using {distinct}")
+        warnings.warn(notes[-1], stacklevel=2)
+        k = int(distinct)
+    t0 = time.perf_counter()
+    if x.shape[0] > 20_000:
+        km: Any = MiniBatchKMeans(
+            n_clusters=k, batch_size=8192, n_init=3, max_iter=60, random_state=seed, reassignment_ratio=0.005
+        )
+    else:
+        km = KMeans(n_clusters=k, n_init=3, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # sklearn's convergence chatter on duplicate points
+        assign = km.fit_predict(x)
+    seconds = time.perf_counter() - t0
+    centres = km.cluster_centers_.astype(np.float32)
+    counts = np.bincount(assign, minlength=k)
+    classes = np.full(k, UNNAMED, dtype=np.int64)
+    purity = np.full(k, np.nan)
+    if labels is not None:
+        known = labels != MASKED
+        table = np.zeros((k, max(CLASS_IDS) + 1))
+        np.add.at(table, (assign[known], labels[known].astype(np.int64)), 1.0)
+        has = table.sum(axis=1) > 0
+        classes[has] = np.argmax(table[has], axis=1)
+        purity[has] = table[has].max(axis=1) / table[has].sum(axis=1)
+        present = sorted({int(v) for v in np.unique(labels[known])})
+        if len(present) == 1:
+            notes.append(
+                f"the training labels hold one class only ({LABEL_NAMES[present[0]]}); every pixel will be called that"
+            )
+            warnings.warn(notes[-1], stacklevel=2)
+        if not has.all() and has.any():
+            # Clusters that no labelled pixel fell into take the class of the nearest named centre.
+            named = np.flatnonzero(has)
+            d = ((centres[~has, None, :] - centres[None, named, :]) ** 2).sum(axis=2)
+            classes[~has] = classes[named[np.argmin(d, axis=1)]]
+    header = {
+        "clusters": k,
+        "clusters_asked": int(clusters),
+        "seed": seed,
+        "training_rows": int(rows.shape[0]),
+        "kmeans": type(km).__name__,
+        "kmeans_seconds": seconds,
+        "inertia_per_row": float(km.inertia_) / x.shape[0] if hasattr(km, "inertia_") else None,
+        "notes": notes,
+    }
+    header["space"] = "linear discriminants" if transform.shape[1] != z.shape[1] or offset.any() else "standardised"
+    return Classifier(config, mean, scale, transform, offset, centres, classes, purity, counts, header)
+
+
+def _distinct_at_least(x: np.ndarray, k: int) -> int:
+    """Distinct rows of a big array, counted on a sample (enough to tell whether there are >= k)."""
+    rng = np.random.default_rng(0)
+    sample = x[rng.choice(x.shape[0], 200_000, replace=False)]
+    return int(np.unique(sample, axis=0).shape[0])
+
+
+# -- applying ---------------------------------------------------------------------------------------
+def filter_labels(
+    raw: np.ndarray, valid: np.ndarray, window: int | None = None, min_region: int = MIN_REGION, layers: bool = True
+) -> np.ndarray:
+    """Remove small isolated regions and take the majority cloud type within cloud regions: over a
+    ``window`` for every type, and over each whole connected water cloud with ``layers``."""
+    window = MAJORITY_WINDOW if window is None else window
+    out = raw.copy()
+    n = max(CLASS_IDS) + 1
+    onehot = np.zeros((*raw.shape, n), dtype=np.float32)
+    for c in CLASS_IDS:
+        onehot[..., c] = valid & (raw == c)
+    counts = ndimage.uniform_filter(onehot, size=(window, window, 1), mode="constant")
+    # Small regions (of any class) take the most common other class around them.
+    for c in CLASS_IDS:
+        regions, nreg = ndimage.label(valid & (out == c))
+        if nreg == 0:
+            continue
+        sizes = np.bincount(regions.ravel(), minlength=nreg + 1)
+        small = (sizes < min_region) & (np.arange(nreg + 1) > 0)
+        pix = small[regions]
+        if pix.any():
+            others = counts[pix].copy()
+            others[:, c] = -1.0
+            out[pix] = np.argmax(others, axis=1)
+    # Majority of cloud types within cloud regions: the cloud/clear boundary stays where it is.
+    cloud = valid & (out != CLEAR)
+    onehot = np.zeros((*raw.shape, n), dtype=np.float32)
+    for c in CLASS_IDS:
+        if c != CLEAR:
+            onehot[..., c] = cloud & (out == c)
+    counts = ndimage.uniform_filter(onehot, size=(window, window, 1), mode="constant")
+    counts[..., CLEAR] = -1.0
+    majority = np.argmax(counts, axis=2)
+    out = np.where(cloud, majority, out)
+    if layers:
+        out = _layer_majority(out, valid)
+    return np.where(valid, out, MASKED).astype(np.uint8)
+
+
+def _layer_majority(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Every connected region of water cloud (cumulus, stratocumulus, overcast) takes its majority type.
+
+    Whether a water cloud is heaped, a broken layer or an unbroken one is a property of the cloud, not
+    of a pixel: inside one, pixel features cannot tell its parts apart (the thesis' overcast and
+    stratocumulus confusion). Cirrus, a separate ice layer, keeps its own regions.
+    """
+    water = valid & np.isin(labels, WATER_TYPES)
+    regions, n = ndimage.label(water)
+    if n == 0:
+        return labels
+    table = np.zeros((n + 1, max(CLASS_IDS) + 1), dtype=np.int64)
+    np.add.at(table, (regions[water], labels[water].astype(np.int64)), 1)
+    winner = np.argmax(table, axis=1)
+    out = labels.copy()
+    out[water] = winner[regions[water]]
+    return out
+
+
+def coverage(labels: np.ndarray, weights: np.ndarray) -> dict[str, float]:
+    """Solid-angle fraction of the unmasked sky of every class."""
+    w = np.broadcast_to(weights, labels.shape)
+    sky = labels != MASKED
+    total = float(w[sky].sum())
+    return {LABEL_NAMES[c]: float(w[labels == c].sum()) / total if total > 0 else 0.0 for c in CLASS_IDS}
+
+
+def dominant(fractions: dict[str, float]) -> str:
+    """The whole-sky type: clear below ``CLEAR_SKY_BELOW`` cloud, else the most common cloud type."""
+    cloud = {k: v for k, v in fractions.items() if k != LABEL_NAMES[CLEAR]}
+    total = sum(cloud.values())
+    if total < CLEAR_SKY_BELOW:
+        return LABEL_NAMES[CLEAR]
+    return max(cloud, key=lambda k: cloud[k])
+
+
+# -- the artefact -----------------------------------------------------------------------------------
+def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
+    from skytool.io.artefacts import write_npz
+
+    own = {"kind", "schema_version", "skytool_version", "command", "created_utc", "conventions"}
+    kept = {k: v for k, v in clf.header.items() if k not in own}
+    header = {
+        "units": "raw features in their own units; centres in the space (standardised features) @ transform + offset",
+        "features": clf.config.describe(),
+        "feature_names": clf.config.names,
+        "class_names": {str(i): LABEL_NAMES[i] for i in CLASS_IDS},
+        **kept,
+        **extra,
+        "named": clf.named,
+    }
+    return write_npz(
+        path,
+        "classifier",
+        {
+            "mean": clf.mean,
+            "scale": clf.scale,
+            "transform": clf.transform,
+            "offset": clf.offset,
+            "centres": clf.centres,
+            "classes": clf.classes,
+            "purity": clf.purity,
+            "counts": clf.counts,
+        },
+        **header,
+    )
+
+
+def load_classifier(path: str) -> Classifier:
+    from skytool.io.artefacts import read_npz
+
+    header, arrays = read_npz(path, "classifier")
+    try:
+        config = FeatureConfig.from_header(header["features"])
+        mean, scale, centres = arrays["mean"], arrays["scale"], arrays["centres"]
+        transform, offset = arrays["transform"], arrays["offset"]
+        classes, purity, counts = arrays["classes"], arrays["purity"], arrays["counts"]
+    except (KeyError, TypeError, ValueError) as exc:
+        raise ArtefactError(f"{path}: incomplete classifier ({exc})") from None
+    f = len(config.names)
+    k = centres.shape[0] if centres.ndim == 2 else -1
+    d = transform.shape[1] if transform.ndim == 2 else -1
+    if (
+        centres.ndim != 2
+        or transform.shape != (f, d)
+        or offset.shape != (d,)
+        or centres.shape[1] != d
+        or mean.shape != (f,)
+        or scale.shape != (f,)
+        or classes.shape != (k,)
+        or not np.all(np.isfinite(centres))
+        or not np.all(scale > 0)
+    ):
+        raise ArtefactError(f"{path}: classifier arrays do not match its {f} features")
+    bad = ~np.isin(classes, (*CLASS_IDS, UNNAMED))
+    if bad.any():
+        raise ArtefactError(f"{path}: cluster classes {sorted(set(classes[bad].tolist()))} are not cloud classes")
+    return Classifier(config, mean, scale, transform, offset, centres, classes.astype(np.int64), purity, counts, header)

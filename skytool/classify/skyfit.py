@@ -1,0 +1,146 @@
+"""A clear-sky model fitted to an image: Hosek-Wilkie turbidity and an exposure scale.
+
+The fit uses the pixels that are most likely clear (given ones, or the bluest part of the sky away from
+the sun) and is robust: the scale is the median log ratio of observed to model radiance, and the
+turbidity minimises the median absolute residual over a grid. Per-channel gains then match the model's
+colour to the clear pixels': cameras and their processing do not share Hosek-Wilkie's linear sRGB
+(real captures here are up to 5x lower in red than the model's sky). When too few candidate pixels exist (an
+overcast sky) it falls back to a turbidity of 3 and the median of the whole sky, and says so.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from skytool.geometry.sun import SunPosition
+
+TURBIDITY_GRID = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0)
+FALLBACK_TURBIDITY = 3.0
+MIN_CLEAR_PIXELS = 200
+MAX_FIT_PIXELS = 6000
+ALBEDO = 0.2
+#: Largest per-channel colour-balance correction, as a log gain (e^2.5 = 12x: captures processed with
+#: strong tints, such as a red channel mostly removed, stay within it).
+MAX_LOG_WHITE_BALANCE = 2.5
+
+
+@dataclass
+class ClearSkyFit:
+    """The fitted clear sky: model radiance times ``scale`` matches the clear pixels."""
+
+    turbidity: float
+    scale: float
+    residual: float  # median |log(observed / fitted)| over the fit pixels and channels
+    pixels: int  # pixels the fit used
+    fallback: bool
+    sun_elevation_deg: float
+    note: str = ""
+    white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-channel gains on top of the scale
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "model": "hosek",
+            "turbidity": self.turbidity,
+            "scale": self.scale,
+            "residual_log": self.residual,
+            "pixels": self.pixels,
+            "fallback": self.fallback,
+            "sun_elevation_deg": self.sun_elevation_deg,
+            "white_balance": list(self.white_balance),
+            "note": self.note,
+        }
+
+
+def _model_rgb(turbidity: float, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    from skytool.sky import make_sky
+
+    elevation = min(max(sun.elevation_deg, 0.0), 90.0)
+    sky = make_sky("hosek", turbidity=turbidity, albedo=ALBEDO, sun_elevation_deg=elevation)
+    s = sun.direction
+    st = np.sin(theta)
+    cos_gamma = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
+    out = np.asarray(sky.radiance(np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), np.clip(cos_gamma, -1, 1)))
+    return np.maximum(out, 1e-12)
+
+
+def model_radiance(fit: ClearSkyFit, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The fitted clear sky (..., 3) at the given directions, in the image's units and colour balance."""
+    return (fit.scale * np.asarray(fit.white_balance)) * _model_rgb(fit.turbidity, sun, theta, phi)
+
+
+def clear_candidates(
+    rgb: np.ndarray, valid: np.ndarray, gamma: np.ndarray | None, fraction: float = 0.35
+) -> np.ndarray:
+    """The bluest ``fraction`` of the valid pixels that are at least 12 deg from the sun."""
+    r, b = rgb[..., 0], rgb[..., 2]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        blue = (b - r) / np.maximum(b + r, 1e-30)
+    ok = valid & (b > 0)
+    if gamma is not None:
+        ok &= gamma > np.radians(12.0)
+    if not ok.any():
+        return ok
+    cut = np.quantile(blue[ok], 1.0 - fraction)
+    return ok & (blue >= cut) & (blue > 0.05)
+
+
+def fit_clear_sky(
+    rgb: np.ndarray,
+    clear: np.ndarray,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    sun: SunPosition | None,
+    *,
+    valid: np.ndarray | None = None,
+    seed: int = 0,
+) -> ClearSkyFit:
+    """Fit turbidity and scale to the ``clear`` pixels of ``rgb`` (see the module docstring)."""
+    elevation = float(sun.elevation_deg) if sun is not None else 45.0
+    idx = np.flatnonzero(clear.ravel() & (rgb.reshape(-1, 3).min(axis=1) > 0))
+    if sun is None or idx.size < MIN_CLEAR_PIXELS:
+        pool = valid if valid is not None else clear
+        lum = rgb.reshape(-1, 3)[pool.ravel()] @ np.array([0.2126, 0.7152, 0.0722])
+        level = float(np.median(lum)) if lum.size else 1.0
+        if sun is not None:
+            ref = _model_rgb(FALLBACK_TURBIDITY, sun, theta.ravel()[pool.ravel()], phi.ravel()[pool.ravel()])
+            ref_lum = float(np.median(ref @ np.array([0.2126, 0.7152, 0.0722]))) if ref.size else 1.0
+        else:
+            ref_lum = 1.0
+        why = "no sun position" if sun is None else f"only {idx.size} clear pixels"
+        return ClearSkyFit(
+            FALLBACK_TURBIDITY,
+            level / max(ref_lum, 1e-30) if level > 0 else 1.0,
+            float("nan"),
+            int(idx.size),
+            True,
+            elevation,
+            f"fallback ({why}): turbidity {FALLBACK_TURBIDITY:g} scaled to the median sky",
+        )
+    if idx.size > MAX_FIT_PIXELS:
+        idx = np.random.default_rng(seed).choice(idx, MAX_FIT_PIXELS, replace=False)
+    obs = np.log(rgb.reshape(-1, 3)[idx].astype(np.float64))
+    th, ph = theta.ravel()[idx], phi.ravel()[idx]
+    best: tuple[float, float, float] | None = None
+    for t in TURBIDITY_GRID:
+        ratio = obs - np.log(_model_rgb(t, sun, th, ph))
+        log_scale = float(np.median(ratio))
+        resid = float(np.median(np.abs(ratio - log_scale)))
+        if best is None or resid < best[2]:
+            best = (t, log_scale, resid)
+    assert best is not None
+    # The camera's colour balance: per-channel gains that make the fitted sky's colour the clear pixels'.
+    ratio = obs - np.log(_model_rgb(best[0], sun, th, ph)) - best[1]
+    wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
+    wb = wb / float(np.exp(np.mean(np.log(wb))))
+    return ClearSkyFit(
+        best[0],
+        float(np.exp(best[1])),
+        best[2],
+        int(idx.size),
+        False,
+        elevation,
+        white_balance=(float(wb[0]), float(wb[1]), float(wb[2])),
+    )
