@@ -5,6 +5,8 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 BENCH_FIT_SECONDS ?= 60
+# The labelled synthetic set of cloud classification (rendered once, about 25 minutes on 2 cores).
+SYNTH  ?= out/synth
 
 # Demo: a day of skies over Cairo on the June solstice (Egypt keeps UTC+3 in summer).
 DEMO_LAT   := 30.0444
@@ -13,7 +15,7 @@ DEMO_TIMES := 2026-06-21T05:00+03:00/2026-06-21T20:00+03:00/PT1H
 DEMO_NOON  := 2026-06-21T12:00+03:00
 DEMO_CLOUDY_TIMES := 2026-06-21T07:00+03:00/2026-06-21T19:00+03:00/PT6H
 
-.PHONY: setup demo test test-fast lint format bench peer-setup clean
+.PHONY: setup demo test test-fast lint format bench peer-setup classify-data classifier clean
 
 setup: $(STAMP)
 
@@ -49,6 +51,15 @@ demo: setup
 		--lon $(DEMO_LON) -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png -v
 	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml --projection fisheye --width 512 --spp 2 \
 		-o $(OUT)/cloudy_fisheye.exr --preview $(OUT)/cloudy_fisheye.png -v
+	# Cloud classification with the shipped classifier: two held-out synthetic skies (scored against
+	# their label channels) and a real capture (Poly Haven, CC0).
+	$(BIN)/skytool classify data_samples/sky_fisheye_cumulus.exr -c data_samples/classifier.npz \
+		-o $(OUT)/labels_fisheye.npz --preview $(OUT)/labels_fisheye.png
+	$(BIN)/skytool classify data_samples/sky_latlong_stratocumulus.exr -c data_samples/classifier.npz \
+		-o $(OUT)/labels_latlong.npz --preview $(OUT)/labels_latlong.png
+	$(BIN)/skytool classify data_samples/kloofendal_48d_partly_cloudy_puresky_1k.hdr -c data_samples/classifier.npz \
+		-o $(OUT)/labels_kloofendal.npz --preview $(OUT)/labels_kloofendal.png
+	$(BIN)/skytool classify evaluate data_samples/sky_*.exr -c data_samples/classifier.npz --no-progress
 	@echo "demo outputs in $(OUT)/"
 
 test: setup
@@ -72,11 +83,24 @@ peer-setup: setup
 		(apt-get install -y -qq libllvm19 >/dev/null 2>&1 || (apt-get update -qq && apt-get install -y -qq libllvm19)) \
 		>/dev/null 2>&1 || echo "libllvm19 not installed: Mitsuba runs its scalar variants only"
 
-bench: peer-setup
+bench: peer-setup classify-data
 	mkdir -p $(OUT)
 	$(BIN)/skytool bench envmap
 	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
 	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
+	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png
+
+# The labelled synthetic set (train and test splits, disjoint by seed and sun elevation), and the
+# classifier shipped in data_samples/ (fitted on the training split).
+classify-data: $(SYNTH)/test_manifest.json
+
+$(SYNTH)/test_manifest.json: $(STAMP)
+	$(BIN)/skytool classify synth -o $(SYNTH) --split train --count 60
+	$(BIN)/skytool classify synth -o $(SYNTH) --split test --count 30
+
+classifier: classify-data
+	$(BIN)/skytool classify fit $(SYNTH)/train_*.exr -o data_samples/classifier.npz
+	$(BIN)/skytool classify evaluate $(SYNTH)/test_*.exr -c data_samples/classifier.npz
 
 clean:
 	rm -rf $(VENV) out .pytest_cache .mypy_cache .ruff_cache

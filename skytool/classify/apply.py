@@ -12,7 +12,7 @@ import numpy as np
 
 from skytool.classify.features import ImageFeatures, image_features
 from skytool.classify.image import SkyImage
-from skytool.classify.model import UNNAMED, Classifier, coverage, dominant, filter_labels
+from skytool.classify.model import UNNAMED, Classifier, coverage, dominant, filter_labels, overcast_rule
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError
 
@@ -69,7 +69,7 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
         raw[work.valid] = clf.classes[clf.nearest(rows)].astype(np.uint8)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    work_labels = filter_labels(raw, work.valid) if filtering else raw
+    work_labels = overcast_rule(filter_labels(raw, work.valid), work.theta, work.valid) if filtering else raw
     flat = work_labels.ravel()
     back = work.back_index
     labels = np.where(back >= 0, flat[np.maximum(back, 0)], MASKED).astype(np.uint8)

@@ -43,9 +43,14 @@ SCENE_FEATURES = (
     "scene_cloud_logl_std",
     "scene_cloud_grad",
 )
+#: Selected by measurement (README): the clear fraction and the bluest pixels' colour tie the cloud type
+#: to the coverage, and classifiers with them generalise worse to held-out skies.
+DEFAULT_SCENE_FEATURES = SCENE_FEATURES[2:]
 #: A pixel matches the fitted clear sky (for ``scene_clear_fraction``) within these log ratios.
 CLEAR_MATCH_Q, CLEAR_MATCH_CQ = 0.3, 0.15
-DEFAULT_PATCH_SIZES = (3, 9, 27)
+#: The whole-sky cloud statistics need at least this fraction of the sky not to match the clear sky.
+SCENE_MIN_CLOUD = 0.02
+DEFAULT_PATCH_SIZES = (3, 9, 27, 81)
 DEFAULT_WORK_SIZE = 256
 _EPS = 1e-6
 
@@ -59,7 +64,7 @@ class FeatureConfig:
     pixel: tuple[str, ...] = PIXEL_FEATURES
     patch: tuple[str, ...] = PATCH_FEATURES
     geometry: tuple[str, ...] = GEOMETRY_FEATURES
-    scene: tuple[str, ...] = SCENE_FEATURES
+    scene: tuple[str, ...] = DEFAULT_SCENE_FEATURES
 
     def __post_init__(self) -> None:
         if not self.patch_sizes or any(int(s) < 1 for s in self.patch_sizes):
@@ -234,7 +239,8 @@ def _scene(
     blue = candidates if candidates is not None and candidates.any() else valid
     match = valid & (np.abs(q) < CLEAR_MATCH_Q) & (np.abs(cq) < CLEAR_MATCH_CQ)
     cloud = valid & ~match
-    if np.count_nonzero(cloud) < 16:
+    # A few stray pixels (the sun's edge, a speck) are no cloud to describe: then the whole sky is.
+    if np.count_nonzero(cloud) < max(16, SCENE_MIN_CLOUD * np.count_nonzero(valid)):
         cloud = valid
     return {
         "scene_blue_cq": float(np.median(cq[blue])),

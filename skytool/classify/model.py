@@ -28,6 +28,9 @@ UNNAMED = -1
 #: Filtering on the working grid: majority window [px] and the area [px] below which a region is small.
 MAJORITY_WINDOW = 7
 MIN_REGION = 12
+#: Overcast needs the sky within this zenith angle covered but for this fraction of clear pixels.
+OVERCAST_ZENITH_DEG = 70.0
+OVERCAST_MAX_CLEAR = 0.01
 #: The whole sky is called clear below this cloud fraction, else by its most common cloud type.
 CLEAR_SKY_BELOW = 0.05
 
@@ -226,6 +229,19 @@ def filter_labels(
     if layers:
         out = _layer_majority(out, valid)
     return np.where(valid, out, MASKED).astype(np.uint8)
+
+
+def overcast_rule(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Overcast means the whole sky covered (8 oktas). Within ``OVERCAST_ZENITH_DEG`` of the zenith,
+    where foreshortening does not hide the gaps: if clear sky shows there, overcast pixels are a broken
+    layer (stratocumulus); if none does, a stratocumulus layer is an unbroken one (overcast)."""
+    upper = valid & (theta < np.radians(OVERCAST_ZENITH_DEG))
+    if not upper.any():
+        return labels
+    clear = np.count_nonzero(upper & (labels == CLEAR)) / np.count_nonzero(upper)
+    if clear >= OVERCAST_MAX_CLEAR:
+        return np.where(labels == STRATUS, STRATOCUMULUS, labels).astype(labels.dtype)
+    return np.where(labels == STRATOCUMULUS, STRATUS, labels).astype(labels.dtype)
 
 
 def _layer_majority(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:

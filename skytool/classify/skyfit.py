@@ -25,6 +25,8 @@ ALBEDO = 0.2
 #: Largest per-channel colour-balance correction, as a log gain (e^2.5 = 12x: captures processed with
 #: strong tints, such as a red channel mostly removed, stay within it).
 MAX_LOG_WHITE_BALANCE = 2.5
+#: Largest coefficient of the smooth shape correction (a log gain of e^1.5 = 4.5x across the sky).
+MAX_SHAPE = 1.5
 
 
 @dataclass
@@ -39,6 +41,8 @@ class ClearSkyFit:
     sun_elevation_deg: float
     note: str = ""
     white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-channel gains on top of the scale
+    #: Log coefficients of a smooth correction over the sky (see :func:`shape_basis`).
+    shape: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -50,6 +54,7 @@ class ClearSkyFit:
             "fallback": self.fallback,
             "sun_elevation_deg": self.sun_elevation_deg,
             "white_balance": list(self.white_balance),
+            "shape_correction": list(self.shape),
             "note": self.note,
         }
 
@@ -66,9 +71,20 @@ def _model_rgb(turbidity: float, sun: SunPosition, theta: np.ndarray, phi: np.nd
     return np.maximum(out, 1e-12)
 
 
+def shape_basis(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
+    """(..., 4) smooth functions over the sky: cos(theta), cos(gamma) and the two horizontal directions."""
+    s = sun.direction
+    st = np.sin(theta)
+    cos_gamma = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
+    return np.stack([np.cos(theta), cos_gamma, st * np.sin(phi), st * np.cos(phi)], axis=-1)
+
+
 def model_radiance(fit: ClearSkyFit, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """The fitted clear sky (..., 3) at the given directions, in the image's units and colour balance."""
-    return (fit.scale * np.asarray(fit.white_balance)) * _model_rgb(fit.turbidity, sun, theta, phi)
+    base = (fit.scale * np.asarray(fit.white_balance)) * _model_rgb(fit.turbidity, sun, theta, phi)
+    if any(fit.shape):
+        base = base * np.exp(shape_basis(theta, phi, sun) @ np.asarray(fit.shape))[..., None]
+    return base
 
 
 def clear_candidates(
@@ -135,12 +151,29 @@ def fit_clear_sky(
     ratio = obs - np.log(_model_rgb(best[0], sun, th, ph)) - best[1]
     wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
     wb = wb / float(np.exp(np.mean(np.log(wb))))
+    # Real clear skies differ from any analytic model smoothly (aerosol layers, lens fall-off,
+    # processing): a robust least-squares fit of a smooth log correction, with the outliers (cloud among
+    # the candidates) trimmed twice.
+    resid = (ratio - np.log(wb)).mean(axis=1)
+    basis = shape_basis(th, ph, sun)
+    centre = basis.mean(axis=0)
+    keep = np.ones(resid.size, dtype=bool)
+    coef = np.zeros(basis.shape[1])
+    for _ in range(3):
+        a = basis[keep] - centre
+        coef, *_ = np.linalg.lstsq(a, resid[keep] - np.median(resid[keep]), rcond=None)
+        err = resid - (basis - centre) @ coef
+        mad = float(np.median(np.abs(err - np.median(err)))) or 1e-6
+        keep = np.abs(err - np.median(err)) < 2.5 * 1.4826 * mad
+    coef = np.clip(coef, -MAX_SHAPE, MAX_SHAPE)
+    log_scale = best[1] + float(np.median(resid - basis @ coef))
     return ClearSkyFit(
         best[0],
-        float(np.exp(best[1])),
+        float(np.exp(log_scale)),
         best[2],
         int(idx.size),
         False,
         elevation,
         white_balance=(float(wb[0]), float(wb[1]), float(wb[2])),
+        shape=tuple(float(c) for c in coef),
     )

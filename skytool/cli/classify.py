@@ -220,9 +220,11 @@ def _patch_sizes(text: str) -> tuple[int, ...]:
     try:
         sizes = tuple(int(v) for v in text.split(",") if v.strip())
     except ValueError:
-        raise click.BadParameter(f"expected comma-separated sizes such as 3,9,27, got {text!r}") from None
+        raise click.BadParameter(
+            f"expected comma-separated sizes such as 3,9,27, got {text!r}", param_hint="'--patch-sizes'"
+        ) from None
     if not sizes or min(sizes) < 1:
-        raise click.BadParameter(f"expected positive patch sizes, got {text!r}")
+        raise click.BadParameter(f"expected positive patch sizes, got {text!r}", param_hint="'--patch-sizes'")
     return sizes
 
 
