@@ -15,7 +15,7 @@ from typing import Any
 import numpy as np
 
 PATCH_SETS: tuple[tuple[int, ...], ...] = ((3,), (3, 9), (3, 9, 27), (3, 9, 27, 81))
-CLUSTERS = (16, 48, 96, 192)
+CLUSTERS = (32, 96)
 
 
 def _images(directory: str, split: str) -> list[str]:
@@ -76,13 +76,16 @@ def run(
     config = FeatureConfig()
     use = train[:fit_images]
     t0 = time.perf_counter()
-    data = gather(use, config)
+    data = gather(use, config, augment=True)
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")
         default = fit_kmeans(data.rows, data.labels, config)
     fit_s = time.perf_counter() - t0
     result["fit"] = {"images": len(use), "seconds": fit_s, "feature_seconds": data.seconds}
-    print(f"fit on {len(use)} images (default settings): {fit_s:.1f} s ({data.seconds:.1f} s of it features)")
+    print(
+        f"fit on {len(use)} images (default settings, with augmented copies): {fit_s:.1f} s "
+        f"({data.seconds:.1f} s of it features)"
+    )
 
     # 2. One 1024x1024 image.
     with tempfile.TemporaryDirectory() as tmp:
@@ -113,7 +116,7 @@ def run(
     print(f"\n{'patch sizes':<14}{'clusters':>9}{'pixel acc.':>11}{'whole-sky':>10}{'s / image':>10}{'fit [s]':>9}")
     for sizes in patch_sets:
         cfg = FeatureConfig(patch_sizes=sizes)
-        d = gather(train, cfg)
+        d = gather(train, cfg, augment=True)
         for k in clusters:
             t0 = time.perf_counter()
             with warnings.catch_warnings():

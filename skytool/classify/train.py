@@ -54,8 +54,9 @@ def gather(
 ) -> Gathered:
     """Features of up to ``rows_per_image`` random valid pixels of every image, and their labels.
 
-    ``augment`` gives every image a random camera first (see :func:`augmented`), so that the
-    classifier does not learn one camera's colours, nor that a clear sky is exactly Hosek-Wilkie.
+    ``augment`` adds a copy of every image as a random camera shows it (see :func:`augmented`), so
+    that the classifier does not learn one camera's colours, nor that a clear sky is exactly
+    Hosek-Wilkie.
     """
     t0 = time.perf_counter()
     rng = np.random.default_rng(seed)
@@ -63,22 +64,25 @@ def gather(
     have_labels: list[bool] = []
     for i, path in enumerate(paths):
         image = loader(path)
-        if augment:
-            image.pixels = augmented(image, rng)
-        feats = image_features(image, config)
         truth = image_label_map(image, labels)
         have_labels.append(truth is not None)
-        valid_flat = np.flatnonzero(feats.work.valid.ravel())
-        if valid_flat.size > rows_per_image:
-            valid_flat = np.sort(rng.choice(valid_flat, rows_per_image, replace=False))
-        all_rows.append(feats.values.reshape(-1, feats.values.shape[2])[valid_flat])
-        if truth is not None:
-            work_truth = labels_to_work(truth, image, config.work_size)
-            all_labels.append(work_truth.ravel()[valid_flat])
-        else:
-            all_labels.append(np.full(valid_flat.size, MASKED, dtype=np.uint8))
-        all_src.append(np.full(valid_flat.size, i))
-        all_pos.append(valid_flat)
+        original = image.pixels
+        # With augmentation, each image counts twice: as it is and as another camera would show it.
+        for copy in (False, True) if augment else (False,):
+            image.pixels = augmented(image, rng) if copy else original
+            feats = image_features(image, config)
+            valid_flat = np.flatnonzero(feats.work.valid.ravel())
+            if valid_flat.size > rows_per_image:
+                valid_flat = np.sort(rng.choice(valid_flat, rows_per_image, replace=False))
+            all_rows.append(feats.values.reshape(-1, feats.values.shape[2])[valid_flat])
+            if truth is not None:
+                work_truth = labels_to_work(truth, image, config.work_size)
+                all_labels.append(work_truth.ravel()[valid_flat])
+            else:
+                all_labels.append(np.full(valid_flat.size, MASKED, dtype=np.uint8))
+            all_src.append(np.full(valid_flat.size, i))
+            all_pos.append(valid_flat)
+        image.pixels = original
         if keep_rgb:
             rgbs.append(feats.work.rgb)
         if progress is not None:
