@@ -5,7 +5,7 @@ BIN    := $(VENV)/bin
 STAMP  := $(VENV)/.installed
 OUT    ?= out/demo
 BENCH_FIT_SECONDS ?= 60
-# The labelled synthetic set of cloud classification (rendered once, about 25 minutes on 2 cores).
+# The labelled synthetic set of cloud classification (rendered once, about 40 minutes on 2 cores).
 SYNTH  ?= out/synth
 
 # Demo: a day of skies over Cairo on the June solstice (Egypt keeps UTC+3 in summer).
@@ -95,8 +95,8 @@ bench: peer-setup classify-data
 classify-data: $(SYNTH)/test_manifest.json
 
 $(SYNTH)/test_manifest.json: $(STAMP)
-	$(BIN)/skytool classify synth -o $(SYNTH) --split train --count 60
-	$(BIN)/skytool classify synth -o $(SYNTH) --split test --count 30
+	$(BIN)/skytool classify synth -o $(SYNTH) --split train --count 120 --resume
+	$(BIN)/skytool classify synth -o $(SYNTH) --split test --count 50 --resume
 
 classifier: classify-data
 	$(BIN)/skytool classify fit $(SYNTH)/train_*.exr -o data_samples/classifier.npz
