@@ -341,6 +341,11 @@ def test_cli_apply_writes_labels_preview_and_json(tmp_path, runner, classifier):
     assert arrays["label"].dtype == np.uint8 and header["source_image"] == str(image)
     assert set(np.unique(arrays["label"]).tolist()) <= {*CLASS_IDS, MASKED}
     assert prev.stat().st_size > 0
+    # Outside the fisheye circle and below the horizon everything is masked.
+    sky = load_sky_image(str(image))
+    beyond = sky.masks["outside"] | sky.masks["below_horizon"]
+    assert beyond.any() and np.all(arrays["label"][beyond] == MASKED)
+    assert summary["masked_pixels"]["outside"] + summary["masked_pixels"]["below_horizon"] == int(beyond.sum())
 
 
 def test_cli_fit_without_labels_then_named_by_toml(tmp_path, runner):

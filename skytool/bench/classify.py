@@ -152,20 +152,28 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    sets = sorted({tuple(r["patch_sizes"]) for r in rows}, key=lambda t: (len(t), t))
+    names = [",".join(str(v) for v in t) for t in sets]
     for k in sorted({r["clusters"] for r in rows}):
-        pts = [r for r in rows if r["clusters"] == k]
-        labels = [max(r["patch_sizes"]) for r in pts]
-        axes[0].plot(labels, [100 * r["pixel_accuracy"] for r in pts], "o-", label=f"{k} clusters")
+        pts = sorted((r for r in rows if r["clusters"] == k), key=lambda r: sets.index(tuple(r["patch_sizes"])))
+        x = [sets.index(tuple(r["patch_sizes"])) for r in pts]
+        axes[0].plot(x, [100 * r["pixel_accuracy"] for r in pts], "o-", label=f"{k} clusters")
         axes[1].plot(
-            [r["seconds_per_image"] for r in pts], [100 * r["pixel_accuracy"] for r in pts], "o-", label=f"{k} clusters"
+            [r["seconds_per_image"] for r in pts], [100 * r["pixel_accuracy"] for r in pts], "o", label=f"{k} clusters"
         )
-    axes[0].set_xscale("log")
-    axes[0].set_xlabel("largest patch size [working-grid px] (patch sets 3 / 3,9 / 3,9,27 / 3,9,27,81)")
+        for r in pts:
+            axes[1].annotate(
+                ",".join(str(v) for v in r["patch_sizes"]),
+                (r["seconds_per_image"], 100 * r["pixel_accuracy"]),
+                fontsize=7,
+            )
+    axes[0].set_xticks(range(len(sets)), names)
+    axes[0].set_xlabel("patch sizes [working-grid px]")
     axes[0].set_ylabel("held-out per-pixel accuracy [%]")
-    axes[0].set_title("accuracy by patch size and cluster count")
+    axes[0].set_title("accuracy by patch sizes and cluster count")
     axes[1].set_xlabel("time to classify one image [s]")
     axes[1].set_ylabel("held-out per-pixel accuracy [%]")
-    axes[1].set_title("accuracy against time")
+    axes[1].set_title("accuracy against time (labels: patch sizes)")
     for ax in axes:
         ax.grid(alpha=0.3)
         ax.legend(fontsize=7)

@@ -200,11 +200,11 @@ def load_sky_image(
     theta = np.broadcast_to(theta, (h, w))
     phi = np.broadcast_to(phi, (h, w))
     outside = ~np.broadcast_to(inside, (h, w)) if inside is not None else np.zeros((h, w), dtype=bool)
-    below = theta >= np.pi / 2.0
+    below = (theta >= np.pi / 2.0) & ~outside  # (a fisheye clamps the angle outside its circle to 90 deg)
     sky = ~(outside | below)
     masks = {
-        "outside": outside & ~below if inside is not None else outside,
-        "below_horizon": below & ~outside,
+        "outside": outside,
+        "below_horizon": below,
         "nonfinite": ~finite & sky,
         "negative": negative & sky,
     }
