@@ -78,19 +78,13 @@ def quality(width: int = 512, spps: tuple[int, ...] = (1, 2, 4, 8), reference_sp
 
 def _flat_hg_copy(volume: CloudVolume) -> CloudVolume:
     """The volume over a flat Earth with one HG lobe of the cumulus' mean cosine (what Mitsuba has)."""
-    from skytool.clouds.types import mie_blend
+    from skytool.clouds.types import mean_cosine
 
-    b = mie_blend(TYPES["cumulus"].droplet_diameter_um)
-    g = (1 - b["w_draine"]) * b["g_hg"] + b["w_draine"] * _draine_mean_cosine(b["g_draine"], b["alpha"])
+    g = mean_cosine(TYPES["cumulus"].optics())
     t = {"name": "cumulus (HG)", "label": 1, "phase": "hg", "g": g, "single_scattering_albedo": 0.9999996}
     return CloudVolume(
         volume.extinction, volume.type_index, volume.origin, volume.voxel, [t], curved=False, interpolation="nearest"
     )
-
-
-def _draine_mean_cosine(g: float, alpha: float) -> float:
-    """Mean cosine of Draine's phase function: g (1 + alpha (3 + 2 g^2) / 5) / (1 + alpha (1 + 2 g^2) / 3)."""
-    return g * (1 + alpha * (3 + 2 * g * g) / 5) / (1 + alpha * (1 + 2 * g * g) / 3)
 
 
 def versus_mitsuba(

@@ -23,6 +23,7 @@ _COMMANDS = {
     "export-onnx": ("skytool.cli.export_onnx", "export_onnx"),
     "info": ("skytool.cli.info", "info"),
     "make-clouds": ("skytool.cli.make_clouds", "make_clouds"),
+    "export-clouds": ("skytool.cli.export_clouds", "export_clouds"),
     "bench": ("skytool.cli.bench", "bench"),
     "classify": ("skytool.cli.classify", "classify"),
 }

@@ -43,6 +43,19 @@ def mie_blend(diameter_um: float) -> dict[str, float]:
     }
 
 
+def mean_cosine(optics: dict[str, Any]) -> float:
+    """The mean scattering cosine of a type's phase function (HG: g; HG + Draine: the blend's).
+
+    Draine's phase function has the mean cosine g (1 + alpha (3 + 2 g^2) / 5) / (1 + alpha (1 + 2 g^2) / 3).
+    """
+    if optics["phase"] != "mie":
+        return float(optics["g"])
+    g, alpha = float(optics["g_draine"]), float(optics["alpha"])
+    draine = g * (1 + alpha * (3 + 2 * g * g) / 5) / (1 + alpha * (1 + 2 * g * g) / 3)
+    w = float(optics["w_draine"])
+    return (1 - w) * float(optics["g_hg"]) + w * draine
+
+
 @dataclass(frozen=True)
 class CloudType:
     """One cloud type: its label id, its optics and its typical geometry (used by ``make-clouds``).

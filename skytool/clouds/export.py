@@ -1,0 +1,131 @@
+"""Cloud volumes for other renderers: Mitsuba 3's binary ``.vol`` grid and a minimal scene file.
+
+The ``.vol`` grid (Mitsuba's ``gridvolume``): the bytes ``VOL``, version 3, the encoding (1: float32),
+the resolution x, y, z, the channel count, the bounding box (x, y, z min, then max) as float32, then the
+values with x varying fastest, all little-endian. skytool writes the extinction coefficient [m-1] in
+the observer's ENU frame (+x east, +y north, +z up) with metres as units, so a medium with
+``scale = 1`` has skytool's extinction. Mitsuba's grids are flat boxes: over a curved Earth the cloud
+base drops by d^2 / 2R at a distance d (8 m at 10 km, 79 m at 32 km), which the export ignores.
+"""
+
+from __future__ import annotations
+
+import os
+import struct
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skytool.clouds.types import mean_cosine
+from skytool.clouds.volume import CloudVolume
+from skytool.errors import ArtefactError
+from skytool.io.atomic import atomic_path
+
+VOL_ENCODING_FLOAT32 = 1
+
+
+def write_mitsuba_vol(volume: CloudVolume, path: str | os.PathLike[str]) -> Path:
+    """Write the extinction grid of ``volume`` as a Mitsuba 3 ``.vol`` file (atomically)."""
+    target = Path(path)
+    if target.suffix.lower() != ".vol":
+        raise ValueError(f"{target}: a Mitsuba grid file must end in .vol")
+    ext = np.ascontiguousarray(volume.extinction, dtype="<f4")  # (nz, ny, nx): x varies fastest
+    nz, ny, nx = ext.shape
+    lo, hi = volume.bounds()
+    header = b"VOL" + bytes([3]) + struct.pack("<iiiii", VOL_ENCODING_FLOAT32, nx, ny, nz, 1)
+    header += struct.pack("<6f", *(float(v) for v in (*lo, *hi)))
+    with atomic_path(target) as tmp, open(tmp, "wb") as fh:
+        fh.write(header)
+        fh.write(ext.tobytes(order="C"))
+    return target
+
+
+def read_mitsuba_vol(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarray]:
+    """Read a float32 ``.vol`` file: ``(values (nz, ny, nx, channels), bbox (6,))``."""
+    p = Path(path)
+    data = p.read_bytes()
+    if len(data) < 48 or data[:3] != b"VOL" or data[3] != 3:
+        raise ArtefactError(f"{p}: not a Mitsuba .vol grid (version 3)")
+    encoding, nx, ny, nz, channels = struct.unpack("<iiiii", data[4:24])
+    if encoding != VOL_ENCODING_FLOAT32:
+        raise ArtefactError(f"{p}: .vol encoding {encoding} is not float32")
+    bbox = np.array(struct.unpack("<6f", data[24:48]))
+    count = nx * ny * nz * channels
+    if len(data) != 48 + 4 * count:
+        raise ArtefactError(f"{p}: truncated .vol grid ({len(data)} bytes for {nx}x{ny}x{nz}x{channels})")
+    values = np.frombuffer(data, dtype="<f4", offset=48, count=count).reshape(nz, ny, nx, channels)
+    return values, bbox
+
+
+def dominant_type(volume: CloudVolume) -> dict[str, Any]:
+    """The optics of the type that holds most of the volume's extinction."""
+    if len(volume.types) == 1:
+        return volume.types[0]
+    weight = np.bincount(volume.type_index.ravel(), weights=volume.extinction.ravel(), minlength=len(volume.types))
+    return volume.types[int(np.argmax(weight))]
+
+
+def mitsuba_scene_xml(volume: CloudVolume, vol_file: str) -> str:
+    """A minimal Mitsuba 3 scene (Z up, metres) holding the clouds as a heterogeneous medium in a box.
+
+    Mitsuba has no HG + Draine blend: water clouds get one Henyey-Greenstein lobe of the blend's mean
+    cosine. A volume of several types gets the optics of the one that holds most of the extinction.
+    Add a camera, a sun and a sky to render it.
+    """
+    t = dominant_type(volume)
+    g = mean_cosine(t)
+    lo, hi = volume.bounds()
+    centre = (lo + hi) / 2.0
+    half = (hi - lo) / 2.0
+    size = hi - lo
+    interp = "trilinear" if volume.interpolation == "trilinear" else "nearest"
+
+    def v3(a: np.ndarray) -> str:
+        return ", ".join(f"{float(x):.6g}" for x in a)
+
+    return f"""<?xml version="1.0" encoding="utf-8"?>
+<!-- skytool clouds: {t.get("name", "cloud")}, extinction [m-1] in {Path(vol_file).name}; ENU frame, Z up, metres.
+     Phase: Henyey-Greenstein with g = {g:.6f} (the mean cosine of skytool's phase function).
+     Mitsuba's grid is a flat box; skytool's heights follow the curved Earth. -->
+<scene version="3.0.0">
+    <medium type="heterogeneous" id="clouds">
+        <volume name="sigma_t" type="gridvolume">
+            <string name="filename" value="{Path(vol_file).name}"/>
+            <string name="filter_type" value="{interp}"/>
+            <transform name="to_world">
+                <scale value="{v3(size)}"/>
+                <translate value="{v3(lo)}"/>
+            </transform>
+        </volume>
+        <float name="scale" value="1"/>
+        <rgb name="albedo" value="{float(t["single_scattering_albedo"]):.7f}"/>
+        <phase type="hg">
+            <float name="g" value="{g:.6f}"/>
+        </phase>
+    </medium>
+    <shape type="cube">
+        <transform name="to_world">
+            <scale value="{v3(half)}"/>
+            <translate value="{v3(centre)}"/>
+        </transform>
+        <bsdf type="null"/>
+        <ref name="interior" id="clouds"/>
+    </shape>
+</scene>
+"""
+
+
+def export_mitsuba(volume: CloudVolume, vol_path: str | os.PathLike[str], scene_path: str | None = None) -> list[Path]:
+    """Write the ``.vol`` grid and, if asked, the scene file next to it; return the files written."""
+    written = [write_mitsuba_vol(volume, vol_path)]
+    if scene_path is not None:
+        target = Path(scene_path)
+        if target.suffix.lower() != ".xml":
+            raise ValueError(f"{target}: a Mitsuba scene file must end in .xml")
+        if target.parent.resolve() != Path(vol_path).parent.resolve():
+            raise ValueError(f"{target}: put the scene next to {vol_path}, which it names by file name")
+        with atomic_path(target) as tmp:
+            tmp.write_text(mitsuba_scene_xml(volume, str(vol_path)))
+        written.append(target)
+    return written
