@@ -419,3 +419,34 @@ def test_synthetic_splits_are_disjoint_by_seed_and_sun():
         assert min(s.sun_elevation_deg for s in scenes) >= 5.0 and max(s.sun_elevation_deg for s in scenes) <= 80.0
         assert {s.scenario for s in scenes} >= {"clear", "cumulus", "stratocumulus", "cirrus", "overcast"}
         assert {s.projection for s in scenes} == {"fisheye", "latlong"}
+
+
+def test_cli_fit_with_png_label_maps(tmp_path, runner):
+    """Captures without label channels, labelled by one-channel PNG maps found by a path template."""
+    import OpenImageIO as oiio
+
+    paths = []
+    for i, layers in enumerate([(("cirrus", 0.6, 1.0, 41),), (("cumulus", 0.4, 1.0, 42),)]):
+        p = tmp_path / f"cap{i}.exr"
+        cloudy(p, layers, width=64, spp=2)
+        img = load_sky_image(str(p))
+        labels = np.ascontiguousarray(img.extra["label"].astype(np.uint8))
+        write_exr(p, img.pixels, img.metadata)  # the capture itself carries no labels
+        png = tmp_path / f"cap{i}_labels.png"
+        out = oiio.ImageOutput.create(str(png))
+        spec = oiio.ImageSpec(64, 64, 1, oiio.UINT8)
+        assert out.open(str(png), spec) and out.write_image(labels[..., None]) and out.close()  # (H, W, 1)
+        assert np.array_equal(read_label_map(png, load_sky_image(str(p))), labels)
+        paths.append(str(p))
+    out = tmp_path / "clf.npz"
+    template = str(tmp_path / "{stem}_labels.png")
+    result = invoke(
+        runner, ["classify", "fit", *paths, "-o", str(out), "--labels", template, "--clusters", "8", "--no-progress"]
+    )
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["named"] and {"0", "1", "3"} <= set(summary["classes_present"])
+    missing = invoke(
+        runner, ["classify", "fit", *paths, "-o", str(out), "--labels", str(tmp_path / "{stem}.png"), "--no-progress"]
+    )
+    assert missing.exit_code == 2 and "no such label file" in missing.output
