@@ -450,3 +450,14 @@ def test_cli_fit_with_png_label_maps(tmp_path, runner):
         runner, ["classify", "fit", *paths, "-o", str(out), "--labels", str(tmp_path / "{stem}.png"), "--no-progress"]
     )
     assert missing.exit_code == 2 and "no such label file" in missing.output
+
+
+@pytest.mark.parametrize(("elevation", "azimuth"), [(48.0, 214.0), (8.0, 80.0), (75.0, 300.0)])
+def test_sun_is_detected_in_a_capture_without_metadata(tmp_path, elevation, azimuth):
+    path = clear_sky(tmp_path / "c.exr", elevation=elevation, azimuth=azimuth, width=512, projection="latlong")
+    bare = tmp_path / "bare.exr"
+    write_exr(bare, load_sky_image(str(path)).pixels, {})  # a foreign capture: no skytool metadata
+    sky = load_sky_image(str(bare))
+    assert sky.projection_source == "shape" and sky.sun_source == "detected"
+    assert sky.sun.elevation_deg == pytest.approx(elevation, abs=0.5)
+    assert (sky.sun.azimuth_deg - azimuth + 180.0) % 360.0 - 180.0 == pytest.approx(0.0, abs=1.0)

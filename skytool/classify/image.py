@@ -281,8 +281,21 @@ def detect_sun_position(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, ph
     median = float(np.median(lum[good]))
     if not smooth[iy, ix] > 3.0 * max(median, 1e-30):
         return None
-    elevation = 90.0 - float(np.degrees(theta[iy, ix]))
-    return sun_from_angles(min(max(elevation, 0.0), 90.0), float(np.degrees(phi[iy, ix])))
+    # Sub-pixel: the mean direction of the pixels around the peak, weighted by how far they rise
+    # above half of it.
+    h, w = lum.shape
+    ys, xs = slice(max(iy - 4, 0), min(iy + 5, h)), slice(max(ix - 4, 0), min(ix + 5, w))
+    patch = np.where(good[ys, xs], lum[ys, xs], 0.0)
+    weight = np.maximum(patch - 0.5 * float(patch.max()), 0.0)
+    d = direction_from_angles(theta[ys, xs], phi[ys, xs])
+    mean = (d * weight[..., None]).sum(axis=(0, 1))
+    norm = float(np.linalg.norm(mean))
+    if not norm > 0:
+        mean, norm = direction_from_angles(theta[iy, ix], phi[iy, ix]), 1.0
+    mean = mean / norm
+    elevation = float(np.degrees(np.arcsin(np.clip(mean[2], -1.0, 1.0))))
+    azimuth = float(np.degrees(np.arctan2(mean[0], mean[1])))
+    return sun_from_angles(min(max(elevation, 0.0), 90.0), azimuth)
 
 
 def angle_to_sun(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
