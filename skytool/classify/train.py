@@ -129,7 +129,7 @@ def write_contact_sheets(
     directory: str | Path, clf: Classifier, data: Gathered, *, per_sheet: int = 36, tile: int = 32, seed: int = 0
 ) -> list[Path]:
     """One PNG per cluster: ``per_sheet`` patches of training images centred on that cluster's pixels."""
-    from skytool.io.preview import auto_exposure, tonemap
+    from skytool.io.preview import auto_exposure, tonemap, write_png
 
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
@@ -155,27 +155,9 @@ def write_contact_sheets(
             r, c = divmod(n, cols)
             sheet[r * (tile + 2) + 1 : r * (tile + 2) + 1 + tile, c * (tile + 2) + 1 : c * (tile + 2) + 1 + tile] = crop
         path = out / f"cluster_{k:03d}.png"
-        _write_png(path, sheet)
+        write_png(path, sheet)
         paths.append(path)
     return paths
-
-
-def _write_png(path: Path, img: np.ndarray) -> None:
-    import OpenImageIO as oiio
-
-    from skytool.errors import SkytoolError
-    from skytool.io.atomic import atomic_path
-
-    data = np.ascontiguousarray(img)
-    spec = oiio.ImageSpec(data.shape[1], data.shape[0], data.shape[2], oiio.UINT8)
-    with atomic_path(path) as tmp:
-        o = oiio.ImageOutput.create(str(tmp))
-        if o is None:
-            raise SkytoolError(f"{path}: cannot create a PNG writer ({oiio.geterror()})")
-        ok = o.open(str(tmp), spec) and o.write_image(data)
-        ok = o.close() and ok
-        if not ok:
-            raise SkytoolError(f"{path}: writing failed ({o.geterror() or oiio.geterror()})")
 
 
 def write_template(path: str | Path, classifier_path: str, clf: Classifier, sheets: list[Path]) -> None:

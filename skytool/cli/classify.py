@@ -202,8 +202,7 @@ def write_label_preview(path: str, sky: Any, labels: Any) -> None:
     """The tone-mapped image and its labels side by side (colours in PALETTE)."""
     import numpy as np
 
-    from skytool.classify.train import _write_png
-    from skytool.io.preview import auto_exposure, tonemap
+    from skytool.io.preview import auto_exposure, tonemap, write_png
 
     if not path.lower().endswith(".png"):
         raise click.BadParameter(f"must be a .png file, got {path}", param_hint="'--preview'")
@@ -213,7 +212,7 @@ def write_label_preview(path: str, sky: Any, labels: Any) -> None:
     for k, rgb in PALETTE.items():
         colours[labels == k] = rgb
     blend = np.where(valid[..., None], (0.45 * img + 0.55 * colours).astype(np.uint8), img // 3)
-    _write_png(Path(path), np.concatenate([img, blend], axis=1))
+    write_png(path, np.concatenate([img, blend], axis=1))
 
 
 def _patch_sizes(text: str) -> tuple[int, ...]:

@@ -49,22 +49,30 @@ def write_preview(
     mask: np.ndarray | None = None,
 ) -> float:
     """Write a tone-mapped PNG preview atomically; return the exposure [EV] used (auto if None)."""
-    import OpenImageIO as oiio
-
     target = Path(path)
     if target.suffix.lower() != ".png":
         raise ParameterError("preview", f"must be a .png file, got {target.name}")
     ev = auto_exposure(pixels, mask) if exposure is None else float(exposure)
-    img = tonemap(pixels, ev)
-    height, width = img.shape[:2]
-    spec = oiio.ImageSpec(width, height, 3, oiio.UINT8)
+    write_png(target, tonemap(pixels, ev))
+    return ev
+
+
+def write_png(path: str | os.PathLike[str], img: np.ndarray) -> None:
+    """Write an 8-bit sRGB image (H, W, C) as a PNG, atomically."""
+    import OpenImageIO as oiio
+
+    target = Path(path)
+    data = np.ascontiguousarray(img, dtype=np.uint8)
+    if data.ndim == 2:
+        data = data[:, :, None]  # OpenImageIO reads a 2D array as (W, H): keep the channel axis
+    height, width, channels = data.shape
+    spec = oiio.ImageSpec(width, height, channels, oiio.UINT8)
     spec.attribute("oiio:ColorSpace", "sRGB")
     with atomic_path(target) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
             raise SkytoolError(f"{target}: cannot create a PNG writer ({oiio.geterror()})")
-        ok = out.open(str(tmp), spec) and out.write_image(img)
+        ok = out.open(str(tmp), spec) and out.write_image(data)
         ok = out.close() and ok
         if not ok:
-            raise SkytoolError(f"{target}: writing the preview failed ({out.geterror() or oiio.geterror()})")
-    return ev
+            raise SkytoolError(f"{target}: writing the PNG failed ({out.geterror() or oiio.geterror()})")
