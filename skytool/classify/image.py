@@ -402,7 +402,3 @@ def labels_to_work(labels: np.ndarray, image: SkyImage, size: int, masked: int =
     iy = np.clip(np.asarray(y).astype(np.int64), 0, h - 1)
     out = labels[iy, ix]
     return np.where(winside & np.asarray(inside), out, masked).astype(labels.dtype)
-
-
-def work_directions(work: WorkImage) -> np.ndarray:
-    return direction_from_angles(work.theta, work.phi)

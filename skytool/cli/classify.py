@@ -16,8 +16,6 @@ import click
 
 from skytool.cli.options import sun_options
 
-SUBCOMMANDS = ("fit", "evaluate", "synth", "apply")
-
 
 class ClassifyGroup(click.Group):
     """``classify IMAGE ...`` is ``classify apply IMAGE ...``."""
@@ -340,7 +338,9 @@ def fit(
         )
     else:
         save_classifier(output, clf, **extra)
-        purity = clf.purity[~_isnan(clf.purity)]
+        import numpy as np
+
+        purity = clf.purity[~np.isnan(clf.purity)]
         summary.update(
             named=True,
             clusters=clf.k,
@@ -349,12 +349,6 @@ def fit(
         )
     summary["seconds"] = round(seconds, 2)
     click.echo(json.dumps(summary))
-
-
-def _isnan(a: Any) -> Any:
-    import numpy as np
-
-    return np.isnan(a)
 
 
 @classify.command("evaluate")
