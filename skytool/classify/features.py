@@ -29,6 +29,7 @@ from scipy import ndimage
 
 from skytool.classify.image import LUMA, SkyImage, WorkImage, angle_to_sun, to_work
 from skytool.classify.skyfit import ClearSkyFit, clear_candidates, fit_clear_sky, model_radiance
+from skytool.geometry.frames import cos_angle_to
 
 PIXEL_FEATURES = ("q", "cq", "nbr", "sat")
 PATCH_FEATURES = ("q_mean", "cq_mean", "nbr_mean", "sat_mean", "logl_std", "nbr_std", "grad")
@@ -210,7 +211,7 @@ def compute_features(
     if config.geometry:
         geometry = {"cos_theta": np.cos(theta)}
         if image.sun is not None:
-            geometry["cos_gamma"] = np.cos(angle_to_sun(theta, phi, image.sun))
+            geometry["cos_gamma"] = np.clip(cos_angle_to(theta, phi, image.sun.direction), -1.0, 1.0)
         else:
             geometry["cos_gamma"] = np.zeros_like(theta)
         out += [geometry[n] for n in config.geometry]

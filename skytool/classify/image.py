@@ -20,7 +20,7 @@ from scipy import ndimage
 
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry import Fisheye, LatLong
-from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition, sun_from_angles
 
@@ -299,10 +299,7 @@ def detect_sun_position(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, ph
 
 
 def angle_to_sun(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
-    s = sun.direction
-    st = np.sin(theta)
-    cosg = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
-    return np.arccos(np.clip(cosg, -1.0, 1.0))
+    return np.arccos(np.clip(cos_angle_to(theta, phi, sun.direction), -1.0, 1.0))
 
 
 def _glare(

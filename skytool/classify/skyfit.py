@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import SunPosition
 
 TURBIDITY_GRID = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0)
@@ -64,18 +65,15 @@ def _model_rgb(turbidity: float, sun: SunPosition, theta: np.ndarray, phi: np.nd
 
     elevation = min(max(sun.elevation_deg, 0.0), 90.0)
     sky = make_sky("hosek", turbidity=turbidity, albedo=ALBEDO, sun_elevation_deg=elevation)
-    s = sun.direction
-    st = np.sin(theta)
-    cos_gamma = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
-    out = np.asarray(sky.radiance(np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), np.clip(cos_gamma, -1, 1)))
+    cos_gamma = cos_angle_to(theta, phi, sun.direction)
+    out = np.asarray(sky.radiance(np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), cos_gamma))
     return np.maximum(out, 1e-12)
 
 
 def shape_basis(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
     """(..., 4) smooth functions over the sky: cos(theta), cos(gamma) and the two horizontal directions."""
-    s = sun.direction
     st = np.sin(theta)
-    cos_gamma = st * np.sin(phi) * s[0] + st * np.cos(phi) * s[1] + np.cos(theta) * s[2]
+    cos_gamma = cos_angle_to(theta, phi, sun.direction)
     return np.stack([np.cos(theta), cos_gamma, st * np.sin(phi), st * np.cos(phi)], axis=-1)
 
 

@@ -14,10 +14,11 @@ import numpy as np
 
 from skytool.classify.apply import classify_image, image_label_map
 from skytool.classify.features import FeatureConfig, image_features
-from skytool.classify.image import SkyImage, angle_to_sun, labels_to_work, load_sky_image
+from skytool.classify.image import SkyImage, labels_to_work, load_sky_image
 from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id, coverage, dominant
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError
+from skytool.geometry.frames import cos_angle_to
 
 Loader = Callable[[str], SkyImage]
 #: Training augmentation: the spread (log) of the random per-channel gains of a camera's colour balance,
@@ -115,7 +116,7 @@ def augmented(image: SkyImage, rng: np.random.Generator) -> np.ndarray:
     theta, phi = image.theta, image.phi
     ct = np.cos(theta)
     horizontal = np.sin(theta) * np.cos(phi - rng.uniform(0.0, 2.0 * np.pi))
-    cg = np.cos(angle_to_sun(theta, phi, image.sun)) if image.sun is not None else np.zeros_like(ct)
+    cg = cos_angle_to(theta, phi, image.sun.direction) if image.sun is not None else np.zeros_like(ct)
     basis = np.stack([ct, cg, horizontal], axis=-1).astype(np.float32)
     shared = rng.normal(0.0, AUGMENT_FIELD, 3)
     per_channel = rng.normal(0.0, AUGMENT_FIELD / 2.0, (3, 3))

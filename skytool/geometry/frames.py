@@ -32,6 +32,12 @@ def angles_from_direction(d: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     return theta, phi
 
 
+def cos_angle_to(theta: np.ndarray, phi: np.ndarray, direction: np.ndarray) -> np.ndarray:
+    """Cosine of the angle between the views (``theta``, ``phi``) [rad] and a unit ``direction`` (3,)."""
+    st = np.sin(theta)
+    return (st * np.sin(phi)) * direction[0] + (st * np.cos(phi)) * direction[1] + np.cos(theta) * direction[2]
+
+
 def sun_direction(elevation_deg: float, azimuth_deg: float) -> np.ndarray:
     """Unit vector towards the sun from its elevation and azimuth [deg]."""
     return direction_from_angles(np.radians(90.0 - elevation_deg), np.radians(azimuth_deg))

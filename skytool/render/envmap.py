@@ -12,7 +12,7 @@ from typing import Any, cast
 import numpy as np
 
 from skytool.errors import ParameterError
-from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
 from skytool.sky import Sky, SkyModel
@@ -69,12 +69,7 @@ def model_radiance(
             return out
         return np.asarray(directional(flat, sun_dir)).reshape(*dirs.shape[:-1], 3)
     analytic = cast(SkyModel, sky)
-    return analytic.radiance(np.cos(theta), _cos_gamma(theta, phi, sun_dir))
-
-
-def _cos_gamma(theta: np.ndarray, phi: np.ndarray, sun_dir: np.ndarray) -> np.ndarray:
-    st = np.sin(theta)
-    return (st * np.sin(phi)) * sun_dir[0] + (st * np.cos(phi)) * sun_dir[1] + np.cos(theta) * sun_dir[2]
+    return analytic.radiance(np.cos(theta), cos_angle_to(theta, phi, sun_dir))
 
 
 def _pool() -> ThreadPoolExecutor:
