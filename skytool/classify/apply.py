@@ -57,7 +57,6 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
             f"{clf.header.get('source', 'the classifier')}: {int(np.sum(clf.classes == UNNAMED))} clusters are not "
             "named yet; name them in the TOML template and run classify fit --cluster-labels"
         )
-    t0 = time.perf_counter()
     feats = image_features(image, clf.config)
     timings = dict(feats.timings)
     t0 = time.perf_counter()
@@ -95,17 +94,19 @@ def read_label_map(path: str | os.PathLike[str], image: SkyImage, option: str = 
         raise ParameterError(option, f"{p}: no such label file")
     ext = p.suffix.lower()
     if ext == ".npz":
-        from skytool.io.artefacts import HEADER_KEY, read_any
+        import json
 
+        from skytool.io.artefacts import HEADER_KEY
+
+        # A labels artefact, or a plain NPZ of someone else's making: one read either way.
         try:
             with np.load(p, allow_pickle=False) as data:
-                plain = HEADER_KEY not in data.files
-                arrays = {k: data[k] for k in data.files if k != HEADER_KEY} if plain else {}
+                header = json.loads(str(data[HEADER_KEY])) if HEADER_KEY in data.files else {}
+                arrays = {k: data[k] for k in data.files if k != HEADER_KEY}
         except (OSError, ValueError) as exc:
             raise ArtefactError(f"{p}: not a readable .npz ({exc})") from None
-        header = {} if plain else read_any(p)[0]
-        if not plain:
-            arrays = read_any(p)[1]
+        if not isinstance(header, dict):
+            raise ArtefactError(f"{p}: malformed skytool header")
         if header.get("kind") not in (None, "labels"):
             raise ArtefactError(f"{p}: is a skytool {header.get('kind')}, expected labels")
         key = "label" if "label" in arrays else "labels" if "labels" in arrays else None

@@ -67,6 +67,7 @@ def gather(
         image = loader(path)
         truth = image_label_map(image, labels)
         have_labels.append(truth is not None)
+        work_truth = labels_to_work(truth, image, config.work_size).ravel() if truth is not None else None
         original = image.pixels
         # With augmentation, each image counts twice: as it is and as another camera would show it.
         for copy in (False, True) if augment else (False,):
@@ -76,16 +77,15 @@ def gather(
             if valid_flat.size > rows_per_image:
                 valid_flat = np.sort(rng.choice(valid_flat, rows_per_image, replace=False))
             all_rows.append(feats.values.reshape(-1, feats.values.shape[2])[valid_flat])
-            if truth is not None:
-                work_truth = labels_to_work(truth, image, config.work_size)
-                all_labels.append(work_truth.ravel()[valid_flat])
+            if work_truth is not None:
+                all_labels.append(work_truth[valid_flat])
             else:
                 all_labels.append(np.full(valid_flat.size, MASKED, dtype=np.uint8))
             all_src.append(np.full(valid_flat.size, i))
             all_pos.append(valid_flat)
+            if keep_rgb and not copy:
+                rgbs.append(feats.work.rgb)  # contact sheets show the image as it is
         image.pixels = original
-        if keep_rgb:
-            rgbs.append(feats.work.rgb)
         if progress is not None:
             progress(i + 1, len(paths))
     if any(have_labels) and not all(have_labels) and require_labels:
