@@ -72,18 +72,15 @@ class FeatureConfig:
             raise ValueError(f"patch sizes must be positive integers, got {self.patch_sizes}")
         if self.work_size < 32:
             raise ValueError(f"the working grid must be at least 32 px, got {self.work_size}")
-        for name in self.pixel:
-            if name not in PIXEL_FEATURES:
-                raise ValueError(f"unknown pixel feature {name!r}; known: {', '.join(PIXEL_FEATURES)}")
-        for name in self.patch:
-            if name not in PATCH_FEATURES:
-                raise ValueError(f"unknown patch feature {name!r}; known: {', '.join(PATCH_FEATURES)}")
-        for name in self.geometry:
-            if name not in GEOMETRY_FEATURES:
-                raise ValueError(f"unknown geometry feature {name!r}; known: {', '.join(GEOMETRY_FEATURES)}")
-        for name in self.scene:
-            if name not in SCENE_FEATURES:
-                raise ValueError(f"unknown scene feature {name!r}; known: {', '.join(SCENE_FEATURES)}")
+        for group, chosen, known in (
+            ("pixel", self.pixel, PIXEL_FEATURES),
+            ("patch", self.patch, PATCH_FEATURES),
+            ("geometry", self.geometry, GEOMETRY_FEATURES),
+            ("scene", self.scene, SCENE_FEATURES),
+        ):
+            for name in chosen:
+                if name not in known:
+                    raise ValueError(f"unknown {group} feature {name!r}; known: {', '.join(known)}")
 
     @property
     def names(self) -> list[str]:

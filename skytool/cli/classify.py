@@ -61,16 +61,16 @@ def projection_options(f: Any) -> Any:
 def _loader(opts: dict[str, Any], sun: Any = None) -> Any:
     from skytool.classify.image import load_sky_image
 
-    keys = {
-        "projection": "projection",
-        "fisheye_mapping": "fisheye_mapping",
-        "fisheye_radius": "fisheye_radius",
-        "fisheye_cx": "fisheye_cx",
-        "fisheye_cy": "fisheye_cy",
-        "fisheye_rotation": "fisheye_rotation",
-        "fisheye_flip": "fisheye_flip",
-    }
-    proj: dict[str, Any] = {v: opts.get(k) for k, v in keys.items() if opts.get(k) is not None}
+    keys = (
+        "projection",
+        "fisheye_mapping",
+        "fisheye_radius",
+        "fisheye_cx",
+        "fisheye_cy",
+        "fisheye_rotation",
+        "fisheye_flip",
+    )
+    proj: dict[str, Any] = {k: opts[k] for k in keys if opts.get(k) is not None}
     saturation = opts.get("saturation")
 
     def load(path: str) -> Any:
