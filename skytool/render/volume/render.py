@@ -274,8 +274,11 @@ def render_clouds(
     ground_albedo: float,
     settings: CloudSettings,
     names: list[str] | None = None,
+    only: np.ndarray | None = None,
 ) -> CloudRender:
-    """Composite the clouds over the clear render ``clear`` (H, W, 3)."""
+    """Composite the clouds over the clear render ``clear`` (H, W, 3).
+
+    ``only`` (H, W) bool restricts the tracing to those pixels (the others keep ``clear``)."""
     from skytool.render.volume.kernels import render_pixels
 
     timings: dict[str, float] = {}
@@ -292,7 +295,10 @@ def render_clouds(
     traced = 0
     if live:
         packed = pack(live, settings.curved, names, settings.forward_peak)
-        todo = np.nonzero(above & rays_meet_boxes(centre, du, dv, camera, packed.boxes))[0]
+        wanted = above & rays_meet_boxes(centre, du, dv, camera, packed.boxes)
+        if only is not None:
+            wanted &= np.asarray(only, dtype=bool).reshape(-1)
+        todo = np.nonzero(wanted)[0]
         sun_row = sun_vector(sun, dni_ground, turbidity, settings.sun_light)
         bounce = float(settings.ground_bounce and ground_albedo > 0)
         ground = np.array([ground_albedo] * 3 + [bounce, float(settings.curved), float(settings.solid_ground)])
