@@ -175,3 +175,40 @@ def fit_clear_sky(
         white_balance=(float(wb[0]), float(wb[1]), float(wb[2])),
         shape=tuple(float(c) for c in coef),
     )
+
+
+class FittedSky:
+    """A :class:`ClearSkyFit` as a sky model of whole directions, for the renderers: the clear sky behind
+    the clouds in the image's units and colour balance, and Hosek-Wilkie's sun times the fitted scale."""
+
+    name = "fitted-hosek"
+    units = "the image's units (Hosek-Wilkie linear sRGB times the fitted scale and colour gains)"
+
+    def __init__(self, fit: ClearSkyFit, sun: SunPosition) -> None:
+        self.fit = fit
+        self.sun = sun
+        self.turbidity = float(fit.turbidity)
+        self.albedo = ALBEDO
+        self.solar_scale = float(fit.scale)
+
+    def params(self) -> dict[str, Any]:
+        return {"model": self.name, **self.fit.describe()}
+
+    def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
+        from skytool.geometry.frames import angles_from_direction
+
+        theta, phi = angles_from_direction(np.asarray(view, dtype=np.float64))
+        rgb = model_radiance(self.fit, self.sun, np.minimum(theta, np.pi / 2), phi)
+        if out is not None:
+            out[...] = rgb
+            return out
+        return rgb.astype(np.float32)
+
+    def sun_irradiance(self) -> np.ndarray | None:
+        """The direct normal irradiance (3,) of the sun in the image's units, None below the horizon."""
+        from skytool.sky.sun_disc import disc_samples
+
+        if self.sun.elevation_deg <= 0.0:
+            return None
+        e = disc_samples(self.sun.direction, self.turbidity, self.solar_scale, n_rings=16).irradiance
+        return np.asarray(e, dtype=np.float64) * np.asarray(self.fit.white_balance)
