@@ -26,6 +26,7 @@ _COMMANDS = {
     "export-clouds": ("skytool.cli.export_clouds", "export_clouds"),
     "bench": ("skytool.cli.bench", "bench"),
     "classify": ("skytool.cli.classify", "classify"),
+    "reconstruct-clouds": ("skytool.cli.reconstruct_clouds", "reconstruct_clouds"),
 }
 
 

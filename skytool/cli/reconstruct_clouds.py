@@ -1,0 +1,143 @@
+"""``skytool reconstruct-clouds``: a 3D cloud volume from one whole-sky HDR image and its labels."""
+
+from __future__ import annotations
+
+import json
+import sys
+from typing import Any
+
+import click
+
+from skytool.cli.classify import _loader, projection_options
+from skytool.cli.options import resolve_suns, sun_options
+
+
+@click.command("reconstruct-clouds")
+@click.argument("image", type=click.Path(dir_okay=False))
+@click.option("--labels", "labels_path", required=True, help="Cloud labels of IMAGE (labels.npz from classify).")
+@click.option("-o", "--output", required=True, help="Write the volume as clouds.npz (render-envmap --clouds).")
+@click.option(
+    "--quality",
+    type=click.Choice(["draft", "default", "high"]),
+    default="default",
+    show_default=True,
+    help="Work grid, volume resolution, iterations and samples (see skytool bench reconstruct).",
+)
+@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the path tracer.")
+@click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
+@click.option("--json", "json_path", help="Also write the JSON summary to this file.")
+@click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar on stderr.")
+@projection_options
+@sun_options
+def reconstruct_clouds(
+    image: str,
+    labels_path: str,
+    output: str,
+    quality: str,
+    seed: int,
+    preview: str | None,
+    json_path: str | None,
+    progress: bool,
+    sun_elevation: float | None,
+    sun_azimuth: float | None,
+    time_: str | None,
+    lat: float | None,
+    lon: float | None,
+    **opts: Any,
+) -> None:
+    """Reconstruct the clouds of IMAGE as a volume whose rendering matches it, to relight elsewhere.
+
+    The sun comes from the options, the image's metadata, or the brightest spot (reported). A clear
+    sky (Hosek-Wilkie turbidity and exposure) is fitted to the clear pixels; each cloud pixel is lifted
+    to its type's cloud base over the curved Earth; the densities are optimised until skytool's path
+    tracer renders the image's cloud pixels. Ctrl-C keeps the best volume so far.
+
+    \b
+      skytool classify sky.hdr -c classifier.npz -o labels.npz
+      skytool reconstruct-clouds sky.hdr --labels labels.npz -o clouds.npz --preview rec.png
+      skytool render-envmap --clouds clouds.npz --sun-elevation 15 --sun-azimuth 250 -o relit.exr
+    """
+    from pathlib import Path
+
+    from skytool.classify.apply import read_label_map
+    from skytool.clouds.reconstruct import QUALITIES, reconstruct
+    from skytool.errors import ParameterError
+
+    if Path(output).suffix.lower() != ".npz":
+        raise ParameterError("output", f"must be a .npz file, got {Path(output).name}")
+    if preview is not None and Path(preview).suffix.lower() != ".png":
+        raise ParameterError("preview", f"must be a .png file, got {Path(preview).name}")
+    sun = None
+    if sun_elevation is not None or time_ is not None:
+        suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
+        if len(suns) != 1:
+            raise click.UsageError("--time must be one instant here, not a range")
+        sun = suns[0]
+    elif sun_azimuth is not None:
+        raise click.UsageError("--sun-azimuth needs --sun-elevation")
+    sky = _loader(opts, sun)(image)
+    labels = read_label_map(labels_path, sky)
+    preset = QUALITIES[quality]
+    bar = None
+    step = None
+    if progress:
+        from tqdm import tqdm
+
+        bar = tqdm(total=len(preset.levels) + preset.iterations, desc="reconstruct", unit="render", file=sys.stderr)
+
+        def step(i: int, n: int, err: float) -> None:
+            assert bar is not None
+            bar.set_postfix_str(f"rel. error {err:.3f}")
+            bar.update(i - bar.n)
+
+    try:
+        result = reconstruct(sky, labels, preset, seed=seed, progress=step)
+    finally:
+        if bar is not None:
+            bar.close()
+    summary = result.summary
+    summary["labels"] = str(labels_path)
+    result.volume.save(output, reconstruction=summary, source_image=str(image))
+    if preview:
+        write_reconstruction_preview(preview, result)
+    text = json.dumps(summary, indent=2, sort_keys=True, default=str)
+    if json_path:
+        from skytool.io.atomic import atomic_path
+
+        with atomic_path(Path(json_path)) as tmp:
+            Path(tmp).write_text(text + "\n")
+    click.echo(text)
+    fit = result.fit
+    if fit.fallback:
+        click.echo(f"sky fit: {fit.note}", err=True)
+    if result.layout.voxel_index.size == 0:
+        click.echo(f"{image}: no cloud pixels in {labels_path}; wrote an empty volume to {output}", err=True)
+    if result.layout.dropped_pixels:
+        click.echo(
+            f"{result.layout.dropped_pixels} cloud pixels near the horizon lie beyond the volume's "
+            f"{preset.max_extent_m / 1000:g} km reach and were left out",
+            err=True,
+        )
+    if result.interrupted:
+        click.echo(f"interrupted: wrote the best volume after {len(result.history)} renders to {output}", err=True)
+        raise click.exceptions.Exit(130)
+
+
+def write_reconstruction_preview(path: str, result: Any) -> None:
+    """The work grid's upper hemisphere: the image, the re-rendering, and the labels, stacked."""
+    import numpy as np
+
+    from skytool.cli.classify import PALETTE
+    from skytool.io.preview import auto_exposure, tonemap, write_png
+
+    work = result.work
+    h = work.projection.height // 2
+    render = result.render if result.render is not None else work.rgb
+    ev = auto_exposure(work.rgb[:h], work.valid[:h])
+    palette = np.zeros((256, 3), dtype=np.uint8)
+    for k, rgb in PALETTE.items():
+        palette[k] = rgb
+    rows = [tonemap(work.rgb[:h], ev), tonemap(render[:h], ev), palette[work.labels[:h]]]
+    img = np.concatenate(rows, axis=0)
+    scale = max(1, 768 // work.projection.width)
+    write_png(path, np.repeat(np.repeat(img, scale, axis=0), scale, axis=1))

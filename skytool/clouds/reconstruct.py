@@ -1,0 +1,581 @@
+"""3D clouds from one whole-sky HDR image and its cloud labels (``skytool reconstruct-clouds``).
+
+The steps:
+
+1. **Working grid.** The image and its labels are area-averaged onto a lat-long grid of the upper
+   hemisphere (``Quality.work_width`` wide): a target radiance and a majority label per work pixel.
+   Masked pixels (saturation, NaN, glare, outside a fisheye) do not count.
+2. **Sky behind the clouds.** A clear-sky fit (Hosek-Wilkie turbidity, exposure scale, colour gains
+   and a smooth correction, :mod:`skytool.classify.skyfit`) to the clear pixels. It falls back, and
+   says so, when fewer than 200 are clear (overcast). The fitted scale also sets the sunlight, as
+   Hosek-Wilkie's solar radiance times the scale.
+3. **Clixels.** Every cloud pixel is lifted along its ray to the cloud base of its type over the curved
+   Earth (:func:`distance_to_height`), and a column of the type's thickness is raised there. The
+   volume holds every voxel whose centre, seen from the camera, falls on a pixel of the type whose
+   layer holds the voxel's height: the camera's view of the layer, carved by the labels. So the
+   reconstruction covers the cloud pixels and nothing else, at any elevation. Water clouds (cumulus,
+   stratocumulus, overcast) get water-droplet optics and ice (cirrus) its own (:mod:`skytool.clouds.types`).
+4. **Optimisation.** One log-density per cloud pixel scales the extinction of the voxels that project
+   onto it (times sin(elevation), so that a slanting ray meets about the optical depth of a vertical
+   one). The volume is path-traced from the camera with skytool's renderer: multiple scattering,
+   sunlight of the strength and colour that reaches each point's height, the fitted sky as the light
+   of escaping paths, and so the light scattered between clouds.
+   - *Response.* The whole field is rendered at a few uniform log-densities (``Quality.levels``). Each
+     pixel's luminance, smoothed over its cloud neighbours, against the log-density, is fitted with a
+     quadratic in log luminance: a smooth response curve through noisy renders.
+   - *Solve.* Each pixel takes the log-density whose response is closest to its target luminance.
+   - *Refine.* The field is rendered at the chosen densities. Neighbours now differ from the uniform
+     fields of the response, so each pixel's curve is scaled by the mean (over the refinements) of
+     what its render showed against what its curve predicted, and the pixels solve again.
+   The densities with the lowest error so far are kept (smoothed, so that the renderer's noise does
+   not pick them), and Ctrl-C stops with them.
+5. **Error.** The re-rendering error is estimated without the renderer's noise: the product of the
+   errors of two independent renders has the squared error of the expected rendering as its mean.
+
+Masked pixels among clouds (glare around a sun behind cloud, saturation) take the nearest label and
+density, so the volume has no holes there; the visible solar disc stays clear.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skytool.classify.image import SkyImage
+from skytool.classify.skyfit import ClearSkyFit, FittedSky, fit_clear_sky
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS, cloud_type
+from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
+from skytool.errors import ParameterError
+from skytool.geometry import LatLong
+from skytool.geometry.frames import angles_from_direction
+from skytool.geometry.sun import SunPosition
+from skytool.metrics import horizontal_irradiance, relative_rmse
+
+CLOUD_LABELS = (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)
+LUMA = np.array([0.2126, 0.7152, 0.0722])
+#: A work pixel counts as cloud when at least this share of its good input pixels is cloud.
+CLOUD_SHARE = 0.5
+#: Log-density bounds (relative to the type's typical extinction): 1/150x to 20x.
+LOG_DENSITY_RANGE = (-3.0, 1.0)
+CAMERA_HEIGHT_M = 1.0
+SLANT_FLOOR = 0.05
+
+
+@dataclass(frozen=True)
+class Quality:
+    """A ``--quality`` preset: resolution of the work grid and of the volume, iterations and samples."""
+
+    name: str
+    work_width: int  # lat-long width of the work grid [px]
+    columns: int  # voxels across the volume's horizontal extent
+    layers: int  # voxels at most over the volume's height
+    iterations: int
+    spp: int  # samples per pixel of each render in the loop
+    final_spp: int  # samples per pixel of each of the two final renders
+    max_extent_m: float = 50000.0  # horizontal half-extent at most
+    depth_m: float | None = None  # how deep a cloud reaches along the view from its base (None: all)
+    smooth_px: float = 1.5  # Gaussian sigma of the smoothing of rendered luminance [work px]
+    levels: tuple[float, ...] = (-3.0, -2.0, -1.0, 0.0, 1.0)  # log-densities of the response renders
+
+
+QUALITIES = {
+    "draft": Quality("draft", 128, 160, 24, 2, 8, 24),
+    "default": Quality("default", 256, 320, 40, 3, 16, 48),
+    "high": Quality("high", 384, 480, 64, 4, 32, 128),
+}
+
+
+@dataclass
+class WorkTarget:
+    """The image on the work grid: target radiance, labels and which pixels count."""
+
+    projection: LatLong
+    rgb: np.ndarray  # (H, W, 3) area-averaged radiance of the good input pixels
+    labels: np.ndarray  # (H, W) uint8 majority label, MASKED where nothing counts
+    valid: np.ndarray  # (H, W) bool: above the horizon and covered by good input pixels
+    theta: np.ndarray  # (H, W)
+    phi: np.ndarray  # (H, W)
+
+    #: Labels for the volume: ``labels``, with the masked pixels of the sky (glare, saturation) taking
+    #: the nearest valid pixel's label, except at the visible sun itself (clear).
+    filled: np.ndarray | None = None
+
+    @property
+    def cloud(self) -> np.ndarray:
+        """The cloud pixels that the optimisation fits."""
+        return self.valid & np.isin(self.labels, CLOUD_LABELS)
+
+    @property
+    def volume_cloud(self) -> np.ndarray:
+        """The cloud pixels of the volume: those fitted and the masked ones among clouds."""
+        labels = self.labels if self.filled is None else self.filled
+        return (self.theta < np.pi / 2) & np.isin(labels, CLOUD_LABELS)
+
+    def nearest_fitted(self) -> np.ndarray:
+        """For each volume cloud pixel, the index (among the fitted cloud pixels) of the nearest one."""
+        from scipy.ndimage import distance_transform_edt
+
+        cloud = self.cloud
+        index = np.full(cloud.shape, -1, dtype=np.int64)
+        index[cloud] = np.arange(int(np.count_nonzero(cloud)))
+        if not cloud.any():
+            return np.zeros(int(np.count_nonzero(self.volume_cloud)), dtype=np.int64)
+        _, (iy, ix) = distance_transform_edt(~cloud, return_indices=True)
+        return index[iy, ix][self.volume_cloud]
+
+
+def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, sun_visible: bool = True) -> WorkTarget:
+    """Area-average ``image`` (and a majority vote of ``labels``) onto a ``width``-wide lat-long grid."""
+    proj = LatLong(width)
+    h, w = proj.height, proj.width
+    good = ~image.masked & (labels != MASKED)
+    th, ph = image.theta[good], image.phi[good]
+    x, y, inside = proj.pixel_of(th, ph)
+    idx = (y.astype(np.int64) * w + x.astype(np.int64))[inside]
+    weight = image.projection.solid_angles()
+    weight = np.broadcast_to(weight, image.shape)[good][inside]
+    n = h * w
+    total = np.bincount(idx, weights=weight, minlength=n)
+    sums = np.stack(
+        [np.bincount(idx, weights=weight * image.pixels[..., c][good][inside], minlength=n) for c in range(3)], axis=-1
+    )
+    raw = labels[good][inside].astype(np.int64)
+    lab = np.where(raw > STRATUS, CLEAR, raw)
+    votes = np.zeros((n, STRATUS + 1))
+    np.add.at(votes, (idx, lab), weight)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        rgb = sums / total[:, None]
+    th_rows, ph_cols, _ = proj.angles()
+    theta = np.broadcast_to(th_rows, (h, w))
+    phi = np.broadcast_to(ph_cols, (h, w))
+    valid = (total > 0).reshape(h, w) & (theta < np.pi / 2)
+    cloud_votes = votes[:, 1:]
+    is_cloud = cloud_votes.sum(axis=1) >= CLOUD_SHARE * np.maximum(votes.sum(axis=1), 1e-300)
+    out = np.where(is_cloud, 1 + np.argmax(cloud_votes, axis=1), CLEAR).reshape(h, w)
+    out = np.where(valid, out, MASKED).astype(np.uint8)
+    rgb = np.where(valid[..., None], rgb.reshape(h, w, 3), 0.0)
+    work = WorkTarget(proj, rgb.astype(np.float64), out, valid, theta, phi)
+    work.filled = _fill_masked(work, image.sun if sun_visible else None)
+    return work
+
+
+def sun_visible(image: SkyImage, sky: FittedSky) -> bool:
+    """Whether the image shows the solar disc: a pixel within 1 deg of the sun that is saturated, or at
+    least a tenth as bright as the fitted sun spread over that pixel would be. A sun behind cloud
+    (however bright the cloud around it) is not."""
+    from skytool.classify.image import angle_to_sun
+
+    if image.sun is None or image.sun.elevation_deg <= 0:
+        return False
+    near = np.degrees(angle_to_sun(image.theta, image.phi, image.sun)) < 1.0
+    if not near.any():
+        return False
+    if np.any(image.masks.get("saturated", np.zeros(image.shape, dtype=bool))[near]):
+        return True
+    dni = sky.sun_irradiance()
+    if dni is None:
+        return False
+    omega = np.broadcast_to(image.projection.solid_angles(), image.shape)[near]
+    peak = float(np.max((image.pixels[near] @ LUMA) * omega))
+    return peak >= 0.1 * float(dni @ LUMA)
+
+
+def _fill_masked(work: WorkTarget, sun: SunPosition | None) -> np.ndarray:
+    from scipy.ndimage import distance_transform_edt
+
+    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+
+    sky = work.theta < np.pi / 2
+    holes = sky & ~work.valid
+    if not holes.any() or not work.valid.any():
+        return work.labels
+    _, (iy, ix) = distance_transform_edt(~work.valid, return_indices=True)
+    filled = np.where(holes, work.labels[iy, ix], work.labels)
+    if sun is not None:
+        core = np.degrees(angle_to_sun(work.theta, work.phi, sun)) < GLARE_CORE_DEG
+        filled = np.where(holes & core, CLEAR, filled)
+    return filled.astype(np.uint8)
+
+
+def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
+    """Distance [m] along a ray of ``elevation_rad`` from ``camera_m`` up to ``height_m`` above the curved
+    Earth: the root of |c + t d| = R + h, t = -r0 sin(e) + sqrt(r0^2 sin^2(e) + (R + h)^2 - r0^2)."""
+    r0 = EARTH_RADIUS_M + camera_m
+    rh = EARTH_RADIUS_M + np.asarray(height_m, dtype=np.float64)
+    s = np.sin(np.asarray(elevation_rad, dtype=np.float64))
+    return -r0 * s + np.sqrt((r0 * s) ** 2 + rh**2 - r0**2)
+
+
+@dataclass
+class Layout:
+    """The volume's grid and which cloud pixel each occupied voxel takes its density from."""
+
+    origin: tuple[float, float, float]
+    voxel: tuple[float, float, float]
+    shape: tuple[int, int, int]
+    types: list[dict[str, Any]]
+    labels: list[int]  # label id of each entry of types
+    voxel_index: np.ndarray  # (M,) flat indices of the occupied voxels
+    voxel_pixel: np.ndarray  # (M,) index into the cloud pixels
+    voxel_type: np.ndarray  # (M,) index into types
+    dropped_pixels: int  # cloud pixels whose base lies beyond the grid
+    #: Per cloud pixel, the factor on the typical extinction at log-density 0: sin(elevation), at least
+    #: 0.05, so that a slanting ray meets about the optical depth that a vertical one does.
+    slant: np.ndarray = field(default_factory=lambda: np.ones(0))
+    layers_m: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+
+def _layer(label: int) -> tuple[float, float]:
+    t = cloud_type("overcast" if label == STRATUS else LABEL_NAMES[label])
+    return t.base, t.base + t.thickness
+
+
+def build_layout(work: WorkTarget, quality: Quality) -> Layout:
+    """Lift the cloud pixels to their type's layer and carve the voxels the labels allow (see the module)."""
+    cloud = work.volume_cloud
+    vol_labels = work.labels if work.filled is None else work.filled
+    pix_labels = vol_labels[cloud]
+    present = [lab for lab in CLOUD_LABELS if np.any(pix_labels == lab)]
+    types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in present]
+    if not present:
+        return Layout((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (1, 1, 1), [cloud_type("cumulus").optics()], [CUMULUS],
+                      np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), 0)  # fmt: skip
+    layers = {lab: _layer(lab) for lab in present}
+    h_lo = min(lo for lo, _ in layers.values())
+    h_hi = max(hi for _, hi in layers.values())
+    thinnest = min(hi - lo for lo, hi in layers.values())
+    dz = max(thinnest / 6.0, (h_hi - h_lo) / quality.layers)
+    nz = max(2, math.ceil((h_hi - h_lo) / dz))
+    # Horizontal reach: where the cloud pixels' columns meet their layer's top.
+    elev = np.pi / 2 - work.theta[cloud]
+    tops = np.array([layers[int(lab)][1] for lab in pix_labels])
+    bases = np.array([layers[int(lab)][0] for lab in pix_labels])
+    reach_top = distance_to_height(elev, tops) * np.cos(elev)
+    reach_base = distance_to_height(elev, bases) * np.cos(elev)
+    half = float(min(quality.max_extent_m, max(np.max(reach_top) * 1.02, 2.0 * dz)))
+    dropped = int(np.count_nonzero(reach_base > half))
+    n = max(8, min(quality.columns, math.ceil(2 * half / 20.0)))
+    dxy = 2 * half / n
+    # Every voxel centre: its direction from the camera, the work pixel it falls on, and that pixel's label.
+    xs = -half + (np.arange(n) + 0.5) * dxy
+    hs = h_lo + (np.arange(nz) + 0.5) * dz
+    index_of_pixel = np.full(work.labels.shape, -1, dtype=np.int64)
+    index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
+    voxel_index, voxel_pixel, voxel_type = [], [], []
+    gx, gy = np.meshgrid(xs, xs, indexing="xy")  # (ny, nx)
+    r2 = gx**2 + gy**2
+    for k, hk in enumerate(hs):
+        holds = [lab for lab in present if layers[lab][0] <= hk <= layers[lab][1]]
+        if not holds:
+            continue
+        z = np.sqrt((EARTH_RADIUS_M + hk) ** 2 - r2) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+        theta, phi_v = angles_from_direction(np.stack([gx, gy, z], axis=-1))
+        px, py, _ = work.projection.pixel_of(theta, phi_v)
+        pix = (py.astype(np.int64), px.astype(np.int64))
+        lab = vol_labels[pix]
+        ok = np.isin(lab, holds) & (theta < np.pi / 2)
+        flat = np.flatnonzero(ok)
+        owner = index_of_pixel[pix].ravel()[flat]
+        if quality.depth_m is not None:
+            # A cloud is as deep along the view as its layer is thick, not the whole slant path
+            # through the layer: seen at a low elevation, it shows the sunlit side of a cloud.
+            keep = np.sqrt(r2.ravel()[flat]) - reach_base[owner] <= quality.depth_m
+            flat, owner = flat[keep], owner[keep]
+        voxel_index.append(k * n * n + flat)
+        voxel_pixel.append(owner)
+        voxel_type.append(np.searchsorted(present, lab.ravel()[flat]))
+    cat = lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)  # noqa: E731
+    return Layout(
+        origin=(-half, -half, h_lo),
+        voxel=(dxy, dxy, dz),
+        shape=(nz, n, n),
+        types=types,
+        labels=present,
+        voxel_index=cat(voxel_index, np.int64),
+        voxel_pixel=cat(voxel_pixel, np.int64),
+        voxel_type=cat(voxel_type, np.int64),
+        dropped_pixels=dropped,
+        slant=_slant(elev, tops - bases, quality.depth_m),
+        layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
+    )
+
+
+def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) -> np.ndarray:
+    """The factor that gives a ray at ``elevation`` through a cloud of ``thickness`` (and at most
+    ``depth`` deep along the view) the optical depth of a vertical ray: vertical path / slant path."""
+    s, c = np.maximum(np.sin(elevation), 1e-6), np.maximum(np.cos(elevation), 1e-6)
+    path = thickness / s if depth is None else np.minimum(thickness / s, depth / c)
+    return np.clip(thickness / path, SLANT_FLOOR, 1.0)
+
+
+def make_volume(layout: Layout, log_density: np.ndarray) -> CloudVolume:
+    """The cloud volume of ``layout`` with the per-pixel log-densities ``log_density``."""
+    size = int(np.prod(layout.shape))
+    ext = np.zeros(size, dtype=np.float32)
+    typ = np.zeros(size, dtype=np.uint8)
+    if layout.voxel_index.size:
+        typical = np.array([cloud_type(str(t["name"])).extinction for t in layout.types])
+        per_pixel = layout.slant * np.exp(log_density)
+        ext[layout.voxel_index] = typical[layout.voxel_type] * per_pixel[layout.voxel_pixel]
+        typ[layout.voxel_index] = layout.voxel_type
+    return CloudVolume(
+        extinction=ext.reshape(layout.shape),
+        type_index=typ.reshape(layout.shape),
+        origin=layout.origin,
+        voxel=layout.voxel,
+        types=layout.types,
+    )
+
+
+class Renderer:
+    """Path-traces a volume from the camera onto the work grid, lit by the fitted sky and sun."""
+
+    def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition) -> None:
+        from skytool.render.cloudy import sky_table
+        from skytool.render.envmap import render_sky
+        from skytool.render.volume.render import SKY_TABLE_WIDTH
+
+        self.work, self.sky, self.sun = work, sky, sun
+        self.clear = render_sky(sky, work.projection, sun, sun_disk=False).pixels
+        self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
+        self.dni = sky.sun_irradiance()
+        # Trace the cloud pixels and a ring of clear ones around them (the volume's blur reaches there).
+        from scipy.ndimage import binary_dilation
+
+        self.only = binary_dilation(work.cloud, iterations=2) & work.valid
+
+    def render(self, volume: CloudVolume, spp: int, seed: int) -> np.ndarray:
+        from skytool.render.volume.render import CloudSettings, render_clouds
+
+        if volume.is_empty():
+            return np.array(self.clear, dtype=np.float64)
+        settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
+        out = render_clouds(
+            self.clear, self.work.projection, [volume], self.table, self.sun, self.dni,
+            self.sky.turbidity, 0.0, settings, only=self.only,
+        )  # fmt: skip
+        return out.pixels.astype(np.float64)
+
+
+def _smooth(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
+    """Gaussian smoothing of ``values`` (H, W) within ``mask`` (normalised convolution, wrapping in azimuth)."""
+    from scipy.ndimage import gaussian_filter
+
+    num = gaussian_filter(np.where(mask, values, 0.0), sigma, mode=("nearest", "wrap"))
+    den = gaussian_filter(mask.astype(np.float64), sigma, mode=("nearest", "wrap"))
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(mask, num / np.maximum(den, 1e-12), 0.0)
+
+
+def _curve_at(levels: np.ndarray, curves: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Each pixel's response curve (levels, N), interpolated in log luminance, at its log-density ``u``."""
+    k = np.clip(np.searchsorted(levels, u) - 1, 0, levels.size - 2)
+    w = np.clip((u - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)
+    cols = np.arange(u.size)
+    lo, hi = np.log(curves[k, cols]), np.log(curves[k + 1, cols])
+    return np.exp(lo + w * (hi - lo))
+
+
+def denoise_curves(levels: np.ndarray, curves: np.ndarray) -> np.ndarray:
+    """Each pixel's response (levels, N) replaced by a least-squares quadratic in log luminance over
+    the log-density: a smooth curve through noisy renders."""
+    basis = np.stack([np.ones_like(levels), levels, levels**2], axis=1)
+    coef, *_ = np.linalg.lstsq(basis, np.log(np.maximum(curves, 1e-12)), rcond=None)
+    return np.exp(basis @ coef)
+
+
+#: Gaussian sigma [work px] of the smoothing behind the error that picks the best volume so far.
+CHECK_SMOOTH_PX = 3.0
+#: Candidate log-densities of the per-pixel solve, and the pull towards the type's typical density.
+SOLVE_STEPS = 81
+SOLVE_PRIOR = 0.02
+
+
+def solve_densities(levels: np.ndarray, curves: np.ndarray, target: np.ndarray, correction: np.ndarray) -> np.ndarray:
+    """Per pixel, the log-density whose (corrected) response comes closest to the target luminance in
+    log terms, with a weak pull towards 0 (the typical density) where the response is flat."""
+    grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
+    log_t = np.log(np.maximum(target, 1e-9))
+    best = np.zeros(target.size)
+    best_cost = np.full(target.size, np.inf)
+    scaled = curves * correction
+    for g in grid:
+        cost = np.abs(np.log(_curve_at(levels, scaled, np.full(target.size, g))) - log_t) + SOLVE_PRIOR * g * g
+        better = cost < best_cost
+        best[better], best_cost[better] = g, cost[better]
+    return best
+
+
+@dataclass
+class Reconstruction:
+    volume: CloudVolume
+    work: WorkTarget
+    fit: ClearSkyFit
+    sun: SunPosition
+    layout: Layout
+    log_density: np.ndarray
+    history: list[dict[str, Any]]
+    summary: dict[str, Any]
+    render: np.ndarray | None = None  # the final render on the work grid
+    interrupted: bool = False
+
+
+ProgressFn = Callable[[int, int, float], None]
+
+
+def reconstruct(
+    image: SkyImage,
+    labels: np.ndarray,
+    quality: Quality,
+    *,
+    seed: int = 0,
+    progress: ProgressFn | None = None,
+    final_renders: bool = True,
+) -> Reconstruction:
+    """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size)."""
+    t_start = time.perf_counter()
+    if image.sun is None:
+        raise ParameterError(
+            "sun-elevation", f"{image.path}: no sun position in the metadata and none found in the image; give one"
+        )
+    sun = image.sun
+    if labels.shape != image.shape:
+        raise ParameterError("labels", f"labels are {labels.shape}, the image {image.shape}")
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    good = ~image.masked
+    clear = good & (labels == CLEAR)
+    fit = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, valid=good & (labels != MASKED), seed=seed)
+    timings["sky_fit"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    sky = FittedSky(fit, sun)
+    visible = sun_visible(image, sky)
+    work = to_work_grid(image, labels, quality.work_width, sun_visible=visible)
+    layout = build_layout(work, quality)
+    timings["lift"] = time.perf_counter() - t0
+    cloud = work.cloud
+    n_cloud = int(np.count_nonzero(cloud))
+    spread = work.nearest_fitted()  # the volume's cloud pixels take the density of the nearest fitted one
+    u = np.zeros(n_cloud)
+    history: list[dict[str, Any]] = []
+    interrupted = False
+    best_u, best_err = u.copy(), math.inf
+    renderer: Renderer | None = None
+    if layout.voxel_index.size and n_cloud:
+        renderer = Renderer(work, sky, sun)
+        target = work.rgb[cloud] @ LUMA
+        levels = np.asarray(quality.levels, dtype=np.float64)
+        curves = np.zeros((levels.size, n_cloud))
+        lum_map = np.zeros(work.labels.shape)
+        total = levels.size + quality.iterations
+        done = 0
+
+        def lum_map_of(img: np.ndarray) -> np.ndarray:
+            lum_map[cloud] = (img @ LUMA)[cloud]
+            return lum_map
+
+        def smoothed(img: np.ndarray) -> np.ndarray:
+            return np.maximum(_smooth(lum_map_of(img), cloud, quality.smooth_px)[cloud], 1e-9)
+
+        try:
+            # The response of every pixel to the density of the whole field, at a few levels.
+            for k, level in enumerate(levels):
+                t_it = time.perf_counter()
+                img = renderer.render(make_volume(layout, np.full(spread.size, level)), quality.spp, seed=seed + k)
+                curves[k] = smoothed(img)
+                err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
+                history.append({"stage": "response", "log_density": float(level), "error": err,
+                                "seconds": time.perf_counter() - t_it})  # fmt: skip
+                done += 1
+                if progress is not None:
+                    progress(done, total, err)
+            curves = denoise_curves(levels, curves)
+            u = solve_densities(levels, curves, target, np.ones(n_cloud))
+            t_check = _smooth(lum_map_of(work.rgb), cloud, CHECK_SMOOTH_PX)[cloud]
+            log_ratio = np.zeros(n_cloud)
+            for it in range(quality.iterations):
+                t_it = time.perf_counter()
+                img = renderer.render(make_volume(layout, u[spread]), quality.spp, seed=seed + 100 + it)
+                actual = smoothed(img)
+                err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
+                check = _smooth(lum_map_of(img), cloud, CHECK_SMOOTH_PX)[cloud]
+                log_err = float(np.mean(np.abs(np.log(np.maximum(check, 1e-9) / np.maximum(t_check, 1e-9)))))
+                if log_err < best_err:
+                    best_u, best_err = u.copy(), log_err
+                history.append({"stage": "refine", "iteration": it, "error": err, "log_error": log_err,
+                                "seconds": time.perf_counter() - t_it})  # fmt: skip
+                # The neighbours' densities now differ from the uniform fields of the response: each
+                # pixel's curve is scaled by the mean (over the renders so far) log ratio of what it
+                # showed at its chosen density to what the curve predicted; the mean averages the noise.
+                log_ratio += np.log(np.clip(actual / _curve_at(levels, curves, u), 0.2, 5.0))
+                u = solve_densities(levels, curves, target, np.exp(log_ratio / (it + 1)))
+                done += 1
+                if progress is not None:
+                    progress(done, total, err)
+            if not quality.iterations:
+                best_u = u
+        except KeyboardInterrupt:
+            interrupted = True
+    timings["optimise"] = time.perf_counter() - t_start - sum(timings.values())
+    volume = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
+    summary: dict[str, Any] = {
+        "image": image.path,
+        "image_size": [image.shape[1], image.shape[0]],
+        "projection": image.projection.describe()["projection"],
+        "sun": {**sun.describe(), "source": image.sun_source, "visible": visible},
+        "sky_fit": fit.describe(),
+        "quality": quality.name,
+        "work_grid": {"projection": "latlong", "width": work.projection.width, "cloud_pixels": n_cloud},
+        "cloud_pixels_by_type": {
+            LABEL_NAMES[lab]: int(np.count_nonzero(work.labels[cloud] == lab)) for lab in layout.labels if n_cloud
+        },
+        "layers_m": {k: list(v) for k, v in layout.layers_m.items()},
+        "dropped_pixels": layout.dropped_pixels,
+        "filled_pixels": int(spread.size - n_cloud),
+        "grid": {"shape_zyx": list(layout.shape), "voxel_m": list(layout.voxel), "origin_m": list(layout.origin)},
+        "occupied_voxels": int(layout.voxel_index.size),
+        "iterations": len(history),
+        "interrupted": interrupted,
+        "history": history,
+        "timings": timings,
+    }
+    result = Reconstruction(volume, work, fit, sun, layout, best_u, history, summary, interrupted=interrupted)
+    if renderer is not None and final_renders and not interrupted:
+        t0 = time.perf_counter()
+        a = renderer.render(volume, quality.final_spp, seed=seed + 7919)
+        b = renderer.render(volume, quality.final_spp, seed=seed + 7920)
+        timings["final_render"] = time.perf_counter() - t0
+        result.render = 0.5 * (a + b)
+        summary["error"] = {
+            "rel_rmse_cloud": relative_rmse(a, work.rgb, work.projection, mask=cloud, pred_b=b),
+            "rel_rmse_cloud_one_render": relative_rmse(a, work.rgb, work.projection, mask=cloud),
+            "final_spp": quality.final_spp,
+            "irradiance_rel": float(_irradiance_error(result.render, work)),
+            "definition": "relative RMSE (skytool.metrics, solid-angle weighted) over the cloud pixels of "
+            "the work grid, noise-free estimate from two independent renders; irradiance: horizontal, over "
+            "the valid work pixels (sun glare and saturated pixels excluded), luminance",
+        }
+    elif renderer is None:
+        summary["error"] = {
+            "rel_rmse_cloud": 0.0,
+            "irradiance_rel": float(_irradiance_error(renderer_clear(work, sky, sun), work)),
+        }
+    summary["seconds"] = time.perf_counter() - t_start
+    return result
+
+
+def renderer_clear(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+    from skytool.render.envmap import render_sky
+
+    return np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
+
+
+def _irradiance_error(render: np.ndarray, work: WorkTarget) -> float:
+    e_r = horizontal_irradiance(render, work.projection, work.valid) @ LUMA
+    e_t = horizontal_irradiance(work.rgb, work.projection, work.valid) @ LUMA
+    return float(e_r / e_t - 1.0) if e_t > 0 else float("nan")

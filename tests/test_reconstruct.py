@@ -1,0 +1,425 @@
+"""Cloud reconstruction from one image: geometry, the work grid, the estimators and the hard cases."""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+from conftest import invoke
+
+from skytool.classify.image import SkyImage
+from skytool.classify.skyfit import ClearSkyFit, FittedSky, model_radiance
+from skytool.clouds.procedural import make_clouds
+from skytool.clouds.reconstruct import (
+    Quality,
+    Renderer,
+    build_layout,
+    distance_to_height,
+    make_volume,
+    reconstruct,
+    to_work_grid,
+)
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATUS
+from skytool.clouds.volume import EARTH_RADIUS_M, load_volume
+from skytool.geometry import LatLong
+from skytool.geometry.sun import sun_from_angles
+from skytool.metrics import horizontal_irradiance, relative_rmse
+from skytool.render.envmap import render_sky
+from skytool.sky import make_sky
+
+#: A tiny preset: the tests check behaviour, the bench checks accuracy.
+TINY = Quality("tiny", work_width=64, columns=48, layers=12, iterations=1, spp=4, final_spp=8)
+
+
+def sky_image(pixels: np.ndarray, sun, path: str = "synthetic.exr") -> SkyImage:
+    """A lat-long SkyImage around ``pixels`` (H, W, 3), the sun given."""
+    h, w = pixels.shape[:2]
+    proj = LatLong(w)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_to(theta, (h, w)), np.broadcast_to(phi, (h, w))
+    none = np.zeros((h, w), dtype=bool)
+    masks = {"outside": none, "below_horizon": theta >= np.pi / 2, "glare": none}
+    return SkyImage(
+        path,
+        np.ascontiguousarray(pixels, dtype=np.float32),
+        proj,
+        "options",
+        theta,
+        phi,
+        masks,
+        False,
+        sun=sun,
+        sun_source="options",
+    )
+
+
+def hosek_image(width: int, sun) -> np.ndarray:
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=sun.elevation_deg)
+    return render_sky(sky, LatLong(width), sun, sun_disk=False).pixels
+
+
+@pytest.fixture(scope="module")
+def cumulus_scene():
+    """A procedural cumulus field rendered at 128 px with its label channel, and the volume."""
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    volume = make_clouds("cumulus", coverage=0.4, extent=6000.0, seed=2)
+    sun = sun_from_angles(45.0, 150.0)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=45.0)
+    result = render_cloudy(sky, LatLong(128), sun, [volume], CloudSettings(spp=8, seed=1), channels=("label",))
+    image = sky_image(result.pixels, sun)
+    return image, result.extra["label"].astype(np.uint8), volume
+
+
+# -- geometry ----------------------------------------------------------------------------------------
+
+
+def test_distance_to_height_is_the_curved_earth_root():
+    h, cam = 1200.0, 1.0
+    assert distance_to_height(np.pi / 2, h, cam) == pytest.approx(h - cam, rel=1e-9)
+    for e_deg in (0.0, 0.5, 2.0, 10.0, 45.0):
+        e = math.radians(e_deg)
+        t = float(distance_to_height(e, h, cam))
+        # The point reached lies at height h above the sphere (independent check with vectors).
+        p = np.array([t * math.cos(e), 0.0, cam + t * math.sin(e) + EARTH_RADIUS_M])
+        assert np.linalg.norm(p) - EARTH_RADIUS_M == pytest.approx(h, abs=1e-3)
+    # At the horizon the distance is sqrt(2 R h) (about 124 km), where a flat Earth has none; at 2 deg
+    # the flat h / sin(e) overshoots by 7 %.
+    assert float(distance_to_height(0.0, h, 0.0)) == pytest.approx(math.sqrt(2 * EARTH_RADIUS_M * h + h * h))
+    curved, flat = float(distance_to_height(math.radians(2.0), h, 0.0)), h / math.sin(math.radians(2.0))
+    assert flat / curved == pytest.approx(1.07, abs=0.01)
+
+
+def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
+    sun = sun_from_angles(30.0, 180.0)
+    rgb = hosek_image(256, sun)
+    labels = np.zeros(rgb.shape[:2], dtype=np.uint8)
+    theta = LatLong(256).angles()[0][:, 0]
+    elevation = 90.0 - np.degrees(theta)
+    band = (elevation > 1.0) & (elevation < 3.0)
+    labels[band, 20:40] = CUMULUS
+    labels[elevation < 0] = MASKED
+    image = sky_image(rgb, sun)
+    quality = Quality(
+        "q", work_width=256, columns=400, layers=12, iterations=0, spp=4, final_spp=4, max_extent_m=80000.0
+    )
+    work = to_work_grid(image, labels, quality.work_width)
+    layout = build_layout(work, quality)
+    assert layout.dropped_pixels == 0
+    volume = make_volume(layout, np.zeros(int(work.cloud.sum())))
+    _, j, i = np.unravel_index(layout.voxel_index, volume.shape)
+    x = volume.origin[0] + (i + 0.5) * volume.voxel[0]
+    y = volume.origin[1] + (j + 0.5) * volume.voxel[1]
+    reach = np.hypot(x, y)
+    # 1-3 deg at the cumulus base (1.2 km) is 20-48 km away over the curved Earth (a flat Earth: 23-69 km).
+    lo, hi = (float(distance_to_height(math.radians(e), 1200.0)) for e in (3.0, 1.0))
+    assert np.quantile(reach, 0.02) > 0.8 * lo
+    assert np.quantile(reach, 0.98) < 1.3 * float(distance_to_height(math.radians(1.0), 2400.0))
+    assert hi < 1200.0 / math.sin(math.radians(1.0))
+    # Rendered from the camera, the volume covers the labelled pixels and not those above them.
+    renderer = Renderer(work, FittedSky(_exact_fit(sun), sun), sun)
+    from skytool.render.volume.render import CloudSettings, render_clouds
+
+    out = render_clouds(
+        renderer.clear, work.projection, [volume], renderer.table, sun, renderer.dni, 3.0, 0.0, CloudSettings(spp=2)
+    )
+    t = out.transmittance
+    assert float(np.mean(t[work.cloud])) < 0.2
+    above = np.zeros_like(work.cloud)
+    rows = np.nonzero(np.any(work.cloud, axis=1))[0]
+    above[: rows.min() - 3] = True
+    assert float(np.min(t[above & work.valid])) > 0.999
+
+
+def _exact_fit(sun) -> ClearSkyFit:
+    return ClearSkyFit(3.0, 1.0, 0.0, 1000, False, sun.elevation_deg)
+
+
+# -- the work grid and the estimators ----------------------------------------------------------------
+
+
+def test_work_grid_averages_and_conserves_irradiance():
+    sun = sun_from_angles(35.0, 100.0)
+    rgb = hosek_image(512, sun)
+    image = sky_image(rgb, sun)
+    labels = np.where(image.theta < np.pi / 2, CLEAR, MASKED).astype(np.uint8)
+    work = to_work_grid(image, labels, 128)
+    up = image.theta < np.pi / 2
+    e_in = horizontal_irradiance(rgb, image.projection, up)
+    e_work = horizontal_irradiance(work.rgb, work.projection, work.valid)
+    np.testing.assert_allclose(e_work, e_in, rtol=0.01)
+    assert not work.cloud.any() and work.valid[: work.projection.height // 2].all()
+
+
+def test_labels_take_the_majority_and_a_cloud_share():
+    sun = sun_from_angles(35.0, 100.0)
+    image = sky_image(hosek_image(256, sun), sun)
+    labels = np.zeros(image.shape, dtype=np.uint8)
+    labels[:, :128] = CIRRUS  # the western half
+    labels[image.theta >= np.pi / 2] = MASKED
+    work = to_work_grid(image, labels, 64)
+    up = work.valid
+    assert np.all(work.labels[up][:, None] == work.labels[up][:, None])
+    assert set(np.unique(work.labels[up])) == {CLEAR, CIRRUS}
+    assert np.count_nonzero(work.labels == CIRRUS) == pytest.approx(np.count_nonzero(up) / 2, rel=0.05)
+
+
+def test_relative_rmse_removes_the_noise_of_independent_renders():
+    rng = np.random.default_rng(3)
+    proj = LatLong(256)
+    truth = 1.0 + rng.random((128, 256, 3))
+    biased = truth * 1.1  # a 10 % error in expectation
+    noisy_a = biased + rng.normal(0.0, 0.5, truth.shape)
+    noisy_b = biased + rng.normal(0.0, 0.5, truth.shape)
+    expected = relative_rmse(biased, truth, proj)
+    assert relative_rmse(noisy_a, truth, proj) > 2 * expected  # one render: dominated by its noise
+    assert relative_rmse(noisy_a, truth, proj, pred_b=noisy_b) == pytest.approx(expected, rel=0.1)
+    target_a = truth + rng.normal(0.0, 0.3, truth.shape)
+    target_b = truth + rng.normal(0.0, 0.3, truth.shape)
+    got = relative_rmse(noisy_a, target_a, proj, pred_b=noisy_b, ref_b=target_b)
+    assert got == pytest.approx(expected, rel=0.15)
+    half = np.zeros(truth.shape[:2], dtype=bool)
+    half[:, :128] = True  # a mask: only the pixels it keeps count
+    outside_changed = np.where(half[..., None], biased, 9.0)
+    assert relative_rmse(outside_changed, truth, proj, mask=half) == relative_rmse(biased, truth, proj, mask=half)
+    assert relative_rmse(outside_changed, truth, proj) > 3 * expected
+
+
+def test_fitted_sky_is_the_fit_in_the_image_units():
+    sun = sun_from_angles(25.0, 90.0)
+    fit = ClearSkyFit(4.0, 2.5, 0.0, 1000, False, 25.0, white_balance=(0.5, 1.0, 2.0), shape=(0.1, 0.0, 0.0, 0.2))
+    sky = FittedSky(fit, sun)
+    theta = np.array([0.3, 1.0, 1.5])
+    phi = np.array([0.0, 2.0, 4.0])
+    from skytool.geometry.frames import direction_from_angles
+
+    got = sky.radiance_directions(direction_from_angles(theta, phi), sun.direction)
+    np.testing.assert_allclose(got, model_radiance(fit, sun, theta, phi), rtol=1e-5)
+    ref = FittedSky(ClearSkyFit(4.0, 1.0, 0.0, 1000, False, 25.0), sun).sun_irradiance()
+    np.testing.assert_allclose(sky.sun_irradiance(), ref * 2.5 * np.array([0.5, 1.0, 2.0]), rtol=1e-9)
+    assert FittedSky(fit, sun_from_angles(-2.0, 90.0)).sun_irradiance() is None
+
+
+# -- reconstruction and its hard cases ---------------------------------------------------------------
+
+
+def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
+    image, labels, _ = cumulus_scene
+    quality = Quality("q", work_width=64, columns=64, layers=12, iterations=2, spp=8, final_spp=16)
+    result = reconstruct(image, labels, quality)
+    s = result.summary
+    assert s["sun"]["source"] == "options" and not s["sky_fit"]["fallback"]
+    assert s["sky_fit"]["turbidity"] == pytest.approx(3.0, abs=0.6)
+    assert s["sky_fit"]["scale"] == pytest.approx(1.0, rel=0.1)
+    assert s["cloud_pixels_by_type"]["cumulus"] > 50
+    start = result.history[list(quality.levels).index(0.0)]["error"]  # the typical density everywhere
+    assert s["error"]["rel_rmse_cloud_one_render"] < start
+    assert abs(s["error"]["irradiance_rel"]) < 0.1
+    assert not result.volume.is_empty() and np.all(np.isfinite(result.volume.extinction))
+
+
+def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):
+    from skytool.io.exr import write_exr
+
+    sun = sun_from_angles(40.0, 180.0)
+    rgb = np.ascontiguousarray(hosek_image(128, sun), dtype=np.float32)
+    write_exr(tmp_path / "clear.exr", rgb, {"sun_elevation_deg": 40.0, "sun_azimuth_deg": 180.0})
+    labels = np.zeros(rgb.shape[:2], dtype=np.uint8)
+    np.savez(tmp_path / "labels.npz", label=labels)
+    result = invoke(
+        runner,
+        [
+            "reconstruct-clouds",
+            str(tmp_path / "clear.exr"),
+            "--labels",
+            str(tmp_path / "labels.npz"),
+            "-o",
+            str(tmp_path / "c.npz"),
+            "--quality",
+            "draft",
+            "--no-progress",
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    assert "no cloud pixels" in result.output
+    volume = load_volume(tmp_path / "c.npz")
+    assert volume.is_empty()
+    assert volume.header["reconstruction"]["sun"]["source"] == "metadata"
+
+
+def test_overcast_falls_back_clearly():
+    sun = sun_from_angles(30.0, 200.0)
+    grey = np.full((64, 128, 3), 4.0, dtype=np.float32)
+    image = sky_image(grey, sun)
+    labels = np.where(image.theta < np.pi / 2, STRATUS, MASKED).astype(np.uint8)
+    result = reconstruct(image, labels, TINY)
+    fit = result.summary["sky_fit"]
+    assert fit["fallback"] and "fallback" in fit["note"] and "clear pixels" in fit["note"]
+    assert result.summary["cloud_pixels_by_type"] == {"overcast": int(result.work.cloud.sum())}
+    assert np.isfinite(result.summary["error"]["rel_rmse_cloud"])
+    assert not result.volume.is_empty()
+
+
+def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
+    """A cloud over the sun: the sun comes from the options, and the volume blocks it as the image does."""
+    from skytool.render.volume.render import CloudSettings, render_clouds
+
+    sun = sun_from_angles(60.0, 180.0)
+    rgb = hosek_image(128, sun)
+    image = sky_image(rgb, sun)
+    gamma = np.degrees(
+        np.arccos(
+            np.clip(
+                np.sin(image.theta) * np.cos(image.phi - np.pi) * math.cos(math.radians(60))
+                + np.cos(image.theta) * math.sin(math.radians(60)),
+                -1,
+                1,
+            )
+        )
+    )
+    cloud = gamma < 12.0
+    image.pixels[cloud] = 3.0  # a grey cloud over the sun, darker than the sky beside it
+    labels = np.where(cloud, CUMULUS, CLEAR).astype(np.uint8)
+    labels[image.theta >= np.pi / 2] = MASKED
+    result = reconstruct(image, labels, TINY)
+    assert result.summary["sun"]["sun_elevation_deg"] == 60.0
+    sky = FittedSky(result.fit, sun)
+    renderer = Renderer(result.work, sky, sun)
+    from skytool.geometry.projection import Projection  # noqa: F401  (the type render_clouds takes)
+
+    # The transmittance towards the sun, from the camera.
+    proj = LatLong(64)
+    out = render_clouds(
+        renderer.clear,
+        result.work.projection,
+        [result.volume],
+        renderer.table,
+        sun,
+        renderer.dni,
+        3.0,
+        0.0,
+        CloudSettings(spp=4),
+    )
+    x, y, _ = proj.pixel_of(np.array(sun.zenith_rad), np.radians(sun.azimuth_deg))
+    assert out.transmittance[int(y), int(x)] < 0.05
+
+
+def test_interrupt_keeps_the_best_volume(cumulus_scene):
+    image, labels, _ = cumulus_scene
+    calls = []
+
+    def stop_after_two(i: int, n: int, err: float) -> None:
+        calls.append(err)
+        if len(calls) == 2:
+            raise KeyboardInterrupt
+
+    result = reconstruct(image, labels, TINY, progress=stop_after_two)
+    assert result.interrupted and len(result.history) == 2
+    assert not result.volume.is_empty()
+    assert result.summary["interrupted"] is True
+
+
+def test_labels_of_another_size_or_projection_are_refused(tmp_path, runner, cumulus_scene):
+    from skytool.io.exr import write_exr
+
+    image, labels, _ = cumulus_scene
+    write_exr(
+        tmp_path / "sky.exr", np.ascontiguousarray(image.pixels), {"sun_elevation_deg": 45.0, "sun_azimuth_deg": 150.0}
+    )
+    np.savez(tmp_path / "small.npz", label=labels[::2, ::2])
+    args = ["reconstruct-clouds", str(tmp_path / "sky.exr"), "-o", str(tmp_path / "c.npz"), "--no-progress"]
+    result = invoke(runner, [*args, "--labels", str(tmp_path / "small.npz")])
+    assert result.exit_code == 1
+    assert "small.npz" in result.output and "64x32" in result.output
+    from skytool.io.artefacts import write_npz
+
+    write_npz(tmp_path / "fish.npz", "labels", {"label": labels}, projection="fisheye")
+    result = invoke(runner, [*args, "--labels", str(tmp_path / "fish.npz")])
+    assert result.exit_code == 1
+    assert "fisheye" in result.output and "latlong" in result.output
+    assert not (tmp_path / "c.npz").exists()
+
+
+def test_corrupted_clouds_npz_is_refused(tmp_path, runner, cumulus_scene):
+    image, labels, _ = cumulus_scene
+    result = reconstruct(image, labels, TINY, final_renders=False)
+    result.volume.save(tmp_path / "c.npz", reconstruction=result.summary)
+    raw = (tmp_path / "c.npz").read_bytes()
+    (tmp_path / "bad.npz").write_bytes(raw[: len(raw) // 2])
+    out = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--clouds",
+            str(tmp_path / "bad.npz"),
+            "--sun-elevation",
+            "20",
+            "--width",
+            "64",
+            "-o",
+            str(tmp_path / "x.exr"),
+        ],
+    )
+    assert out.exit_code == 1
+    assert "bad.npz" in out.output and "Traceback" not in out.output
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
+    from skytool.io.exr import read_image, write_exr
+
+    image, labels, _ = cumulus_scene
+    write_exr(tmp_path / "sky.exr", np.ascontiguousarray(image.pixels), {})
+    np.savez(tmp_path / "labels.npz", label=labels)
+    result = invoke(
+        runner,
+        [
+            "reconstruct-clouds",
+            str(tmp_path / "sky.exr"),
+            "--labels",
+            str(tmp_path / "labels.npz"),
+            "-o",
+            str(tmp_path / "c.npz"),
+            "--quality",
+            "draft",
+            "--no-progress",
+            "--sun-elevation",
+            "45",
+            "--sun-azimuth",
+            "150",
+            "--preview",
+            str(tmp_path / "p.png"),
+            "--json",
+            str(tmp_path / "s.json"),
+        ],
+    )
+    assert result.exit_code == 0, result.output
+    volume = load_volume(tmp_path / "c.npz")
+    rec = volume.header["reconstruction"]
+    assert rec["image"].endswith("sky.exr") and rec["sun"]["source"] == "options"
+    assert {"rel_rmse_cloud", "irradiance_rel"} <= set(rec["error"]) and rec["quality"] == "draft"
+    assert volume.header["kind"] == "clouds" and "reconstruct-clouds" in volume.header["command"]
+    assert (tmp_path / "p.png").is_file() and (tmp_path / "s.json").is_file()
+    relit = invoke(
+        runner,
+        [
+            "render-envmap",
+            "--clouds",
+            str(tmp_path / "c.npz"),
+            "--sun-elevation",
+            "15",
+            "--sun-azimuth",
+            "250",
+            "--width",
+            "64",
+            "--spp",
+            "2",
+            "-o",
+            str(tmp_path / "r.exr"),
+        ],
+    )
+    assert relit.exit_code == 0, relit.output
+    px = read_image(tmp_path / "r.exr").pixels
+    assert np.all(np.isfinite(px)) and px.min() >= 0
