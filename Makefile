@@ -14,6 +14,11 @@ DEMO_LON   := 31.2357
 DEMO_TIMES := 2026-06-21T05:00+03:00/2026-06-21T20:00+03:00/PT1H
 DEMO_NOON  := 2026-06-21T12:00+03:00
 DEMO_CLOUDY_TIMES := 2026-06-21T07:00+03:00/2026-06-21T19:00+03:00/PT6H
+# Cloud reconstruction: the Kloofendal capture (Roodepoort, South Africa, UTC+2), relit on a summer day.
+KLOOF_LAT   := -26.06
+KLOOF_LON   := 27.87
+KLOOF_TIMES := 2026-12-21T07:00+02:00/2026-12-21T19:00+02:00/PT6H
+DEMO_QUALITY ?= default
 
 .PHONY: setup demo test test-fast lint format bench peer-setup classify-data classifier clean
 
@@ -60,6 +65,13 @@ demo: setup
 	$(BIN)/skytool classify data_samples/kloofendal_48d_partly_cloudy_puresky_1k.hdr -c data_samples/classifier.npz \
 		-o $(OUT)/labels_kloofendal.npz --preview $(OUT)/labels_kloofendal.png
 	$(BIN)/skytool classify evaluate data_samples/sky_*.exr -c data_samples/classifier.npz --no-progress
+	# 3D clouds from the real capture (sun detected in the image), relit over its place at three other
+	# times of the day; previews: the capture | the re-rendering | the labels, and the relit skies.
+	$(BIN)/skytool reconstruct-clouds data_samples/kloofendal_48d_partly_cloudy_puresky_1k.hdr \
+		--labels $(OUT)/labels_kloofendal.npz -o $(OUT)/clouds_kloofendal.npz --quality $(DEMO_QUALITY) \
+		--preview $(OUT)/reconstruct_kloofendal.png --json $(OUT)/reconstruct_kloofendal.json --no-progress > /dev/null
+	$(BIN)/skytool render-envmap --clouds $(OUT)/clouds_kloofendal.npz --time $(KLOOF_TIMES) --lat $(KLOOF_LAT) \
+		--lon $(KLOOF_LON) --width 512 --spp 8 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
 	@echo "demo outputs in $(OUT)/"
 
 test: setup
@@ -89,6 +101,8 @@ bench: peer-setup classify-data
 	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
 	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
 	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png
+	$(BIN)/skytool bench reconstruct --scenes cumulus,stratocumulus,cirrus --presets draft,default,high \
+		--captures ../shared/datasets/hdr_skies --plot $(OUT)/bench_reconstruct.png
 
 # The labelled synthetic set (train and test splits, disjoint by seed and sun elevation), and the
 # classifier shipped in data_samples/ (fitted on the training split).

@@ -57,3 +57,26 @@ def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: 
     from skytool.bench.classify import run
 
     run(data_dir, test_data, fit_images=fit_images, plot=plot)
+
+
+@bench.command("reconstruct")
+@click.option("--scenes", default="cumulus", show_default=True, help="Synthetic scenes: cumulus,stratocumulus,cirrus.")
+@click.option("--presets", default="draft,default,high", show_default=True, help="--quality presets to compare.")
+@click.option("--captures", help="Folder of the real captures (../shared/datasets/hdr_skies) to reconstruct too.")
+@click.option("--workdir", default="out/bench_reconstruct", show_default=True, help="Where the inputs are cached.")
+@click.option("--plot", default="bench_reconstruct.png", show_default=True, help="Where to write the PNG plot.")
+def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: str, plot: str) -> None:
+    """Cloud reconstruction: re-rendering error and irradiance against time per --quality preset."""
+    from skytool.bench.reconstruct import SCENES, run
+    from skytool.clouds.reconstruct import QUALITIES
+    from skytool.errors import ParameterError
+
+    names = tuple(s for s in scenes.split(",") if s)
+    for s in names:
+        if s not in SCENES:
+            raise ParameterError("scenes", f"unknown scene {s!r}; known: {', '.join(SCENES)}")
+    qs = tuple(q for q in presets.split(",") if q)
+    for q in qs:
+        if q not in QUALITIES:
+            raise ParameterError("presets", f"unknown preset {q!r}; known: {', '.join(QUALITIES)}")
+    run(scenes=names, presets=qs, captures=captures, plot=plot, workdir=workdir)

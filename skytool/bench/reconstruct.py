@@ -1,0 +1,213 @@
+"""``skytool bench reconstruct``: what cloud reconstruction accuracy costs in time.
+
+* **Synthetic round trips.** A procedural cloud field (cumulus, stratocumulus or cirrus) is rendered
+  at 512x256, classified with the shipped classifier, reconstructed at each ``--quality`` preset, and
+  re-rendered. Errors are measured on one evaluation grid (lat-long, 128 wide) against the original
+  volume rendered the same way, both as the noise-free estimate from two independent renders each:
+  the relative RMSE on cloud pixels and the horizontal irradiance of the whole envmap (sun included),
+  at the original sun and relit at another one.
+* **Real captures** (``--captures``): the partly cloudy and the thin-cloud Poly Haven skies,
+  reconstructed at the default preset, with the error of the re-rendering against the capture.
+
+It prints a table and writes a PNG plot of error against reconstruction time.
+"""
+
+from __future__ import annotations
+
+import time
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+SCENES = {
+    # name: (type, coverage, seed, sun elevation, sun azimuth)
+    "cumulus": ("cumulus", 0.35, 3, 40.0, 120.0),
+    "stratocumulus": ("stratocumulus", 0.6, 5, 30.0, 200.0),
+    "cirrus": ("cirrus", 0.5, 7, 35.0, 90.0),
+}
+RELIT_SUN = (15.0, 250.0)
+EVAL_WIDTH = 128
+EVAL_SPP = 64
+INPUT_WIDTH = 512
+INPUT_SPP = 64
+TURBIDITY = 3.0
+CAPTURES = ("kloofendal_48d_partly_cloudy_puresky_1k.hdr", "wasteland_clouds_puresky_1k.hdr")
+
+
+def _classifier() -> Any:
+    from skytool.classify.model import load_classifier
+
+    path = Path(__file__).resolve().parents[2] / "data_samples" / "classifier.npz"
+    return load_classifier(str(path)) if path.is_file() else None
+
+
+def evaluate_pair(
+    original: list[Any], rec: Any, sky_orig: Any, sky_rec: Any, sun: Any, width: int = EVAL_WIDTH, spp: int = EVAL_SPP
+) -> dict[str, float]:
+    """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``."""
+    from skytool.clouds.reconstruct import LUMA
+    from skytool.geometry import LatLong
+    from skytool.metrics import horizontal_irradiance, relative_rmse
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    proj = LatLong(width)
+
+    def renders(sky: Any, volumes: list[Any], seed: int) -> list[Any]:
+        return [
+            render_cloudy(sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k), channels=("transmittance",))
+            for k in (0, 1)
+        ]
+
+    oa, ob = renders(sky_orig, original, 100)
+    ra, rb = renders(sky_rec, [rec], 200)
+    cloud = (oa.extra["transmittance"] < 0.95) | (ra.extra["transmittance"] < 0.95)
+    up = np.broadcast_to(proj.angles()[0] < np.pi / 2, cloud.shape)
+    cloud &= up
+    e_o = 0.5 * (horizontal_irradiance(oa.pixels, proj) + horizontal_irradiance(ob.pixels, proj)) @ LUMA
+    e_r = 0.5 * (horizontal_irradiance(ra.pixels, proj) + horizontal_irradiance(rb.pixels, proj)) @ LUMA
+    return {
+        "rel_rmse_cloud": relative_rmse(ra.pixels, oa.pixels, proj, mask=cloud, pred_b=rb.pixels, ref_b=ob.pixels),
+        "irradiance_rel": float(e_r / e_o - 1.0),
+        "cloud_pixels": int(cloud.sum()),
+    }
+
+
+def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -> dict[str, Any]:
+    """Render, classify, reconstruct and compare one synthetic scene at one preset (with the renderer's
+    true labels when ``classifier`` is None)."""
+    from skytool.classify.apply import classify_image
+    from skytool.classify.image import load_sky_image
+    from skytool.classify.skyfit import FittedSky
+    from skytool.clouds.procedural import make_clouds
+    from skytool.clouds.reconstruct import QUALITIES, reconstruct
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.envmap import write_envmap
+    from skytool.render.volume.render import CloudSettings
+    from skytool.sky import make_sky
+
+    kind, coverage, seed, elevation, azimuth = SCENES[scene]
+    volume = make_clouds(kind, coverage=coverage, seed=seed)
+    sun = sun_from_angles(elevation, azimuth)
+    sky = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=elevation)
+    path = workdir / f"{scene}.exr"
+    if not path.is_file():
+        settings = CloudSettings(spp=INPUT_SPP, seed=seed)
+        result = render_cloudy(sky, LatLong(INPUT_WIDTH), sun, [volume], settings, channels=("label",))
+        write_envmap(result, str(path))
+    image = load_sky_image(str(path))
+    if classifier is not None:
+        labels = classify_image(image, classifier).labels
+        label_source = "classifier"
+    else:
+        labels = image.extra["label"].astype(np.uint8)
+        label_source = "truth"
+    t0 = time.perf_counter()
+    rec = reconstruct(image, labels, QUALITIES[preset], final_renders=False)
+    seconds = time.perf_counter() - t0
+    row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seconds": seconds}
+    fitted = FittedSky(rec.fit, sun)
+    row["original_sun"] = evaluate_pair([volume], rec.volume, sky, fitted, sun)
+    relit = sun_from_angles(*RELIT_SUN)
+    sky_relit = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
+    sky_rec = make_sky("hosek", turbidity=rec.fit.turbidity, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
+    row["relit"] = evaluate_pair([volume], rec.volume, sky_relit, sky_rec, relit)
+    return row
+
+
+def capture(path: Path, classifier: Any, preset: str = "default") -> dict[str, Any]:
+    """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
+    from skytool.classify.apply import classify_image
+    from skytool.classify.image import load_sky_image
+    from skytool.clouds.reconstruct import QUALITIES, reconstruct
+
+    image = load_sky_image(str(path))
+    labels = classify_image(image, classifier).labels
+    t0 = time.perf_counter()
+    rec = reconstruct(image, labels, QUALITIES[preset])
+    return {
+        "capture": path.name,
+        "quality": preset,
+        "seconds": time.perf_counter() - t0,
+        "sun_elevation_deg": rec.sun.elevation_deg,
+        "sun_source": image.sun_source,
+        "cloud_pixels": rec.summary["work_grid"]["cloud_pixels"],
+        **rec.summary["error"],
+    }
+
+
+def run(
+    scenes: tuple[str, ...] = ("cumulus",),
+    presets: tuple[str, ...] = ("draft", "default", "high"),
+    captures: str | None = None,
+    plot: str | None = "bench_reconstruct.png",
+    workdir: str = "out/bench_reconstruct",
+) -> list[dict[str, Any]]:
+    work = Path(workdir)
+    work.mkdir(parents=True, exist_ok=True)
+    classifier = _classifier()
+    rows = []
+    print(
+        f"{'scene':<20} {'quality':<8} {'time [s]':>9} {'rel RMSE':>9} {'irrad.':>8} "
+        f"{'relit RMSE':>11} {'relit irr.':>10}"
+    )
+    # With the classifier's labels, as a user would run it; at the default preset also with the true
+    # labels, which separates the classification's share of the error from the reconstruction's.
+    runs = [(s, p, classifier) for s in scenes for p in presets]
+    runs += [(s, "default", None) for s in scenes if "default" in presets and classifier is not None]
+    for scene, preset, clf in runs:
+        r = round_trip(scene, preset, work, clf)
+        rows.append(r)
+        o, rl = r["original_sun"], r["relit"]
+        name = scene if clf is not None else f"{scene} (true)"
+        print(
+            f"{name:<20} {preset:<8} {r['seconds']:9.1f} {100 * o['rel_rmse_cloud']:8.1f}% "
+            f"{100 * o['irradiance_rel']:+7.1f}% {100 * rl['rel_rmse_cloud']:10.1f}% "
+            f"{100 * rl['irradiance_rel']:+9.1f}%",
+            flush=True,
+        )
+    base = rows[0]["seconds"] if rows else 1.0
+    for r in rows:
+        print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
+    if captures and classifier is not None:
+        print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {'irrad.':>8}")
+        for name in CAPTURES:
+            c = capture(Path(captures) / name, classifier)
+            rows.append(c)
+            print(
+                f"{name:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% {100 * c['irradiance_rel']:+7.1f}%"
+            )
+    if plot:
+        _plot([r for r in rows if "scene" in r], plot)
+        print(f"plot: {plot}")
+    return rows
+
+
+def _plot(rows: list[dict[str, Any]], path: str) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    for scene in dict.fromkeys(r["scene"] for r in rows):
+        pts = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
+        t = [r["seconds"] for r in pts]
+        axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", label=f"{scene}")
+        axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", label=f"{scene}, relit")
+        axes[1].plot(t, [100 * abs(r["original_sun"]["irradiance_rel"]) for r in pts], "o-", label=f"{scene}")
+        axes[1].plot(t, [100 * abs(r["relit"]["irradiance_rel"]) for r in pts], "s--", label=f"{scene}, relit")
+        for r, x in zip(pts, t, strict=True):
+            axes[0].annotate(r["quality"], (x, 100 * r["original_sun"]["rel_rmse_cloud"]), fontsize=8)
+    axes[0].set(xlabel="reconstruction time [s]", ylabel="relative RMSE on cloud pixels [%]", xscale="log")
+    axes[1].set(xlabel="reconstruction time [s]", ylabel="|irradiance error| [%]", xscale="log")
+    for ax in axes:
+        ax.grid(True, alpha=0.3)
+        ax.legend(fontsize=8)
+    fig.suptitle("skytool reconstruct-clouds: error against time per --quality preset")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+    plt.close(fig)
