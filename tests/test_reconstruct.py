@@ -54,6 +54,12 @@ def sky_image(pixels: np.ndarray, sun, path: str = "synthetic.exr") -> SkyImage:
     )
 
 
+def reconstruct_cli(runner, image, labels, output, *extra: str):
+    """``skytool reconstruct-clouds`` at the draft preset, without a progress bar."""
+    args = ["reconstruct-clouds", str(image), "--labels", str(labels), "-o", str(output), "--quality", "draft"]
+    return invoke(runner, [*args, "--no-progress", *extra])
+
+
 def hosek_image(width: int, sun) -> np.ndarray:
     sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=sun.elevation_deg)
     return render_sky(sky, LatLong(width), sun, sun_disk=False).pixels
@@ -228,20 +234,7 @@ def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):
     write_exr(tmp_path / "clear.exr", rgb, {"sun_elevation_deg": 40.0, "sun_azimuth_deg": 180.0})
     labels = np.zeros(rgb.shape[:2], dtype=np.uint8)
     np.savez(tmp_path / "labels.npz", label=labels)
-    result = invoke(
-        runner,
-        [
-            "reconstruct-clouds",
-            str(tmp_path / "clear.exr"),
-            "--labels",
-            str(tmp_path / "labels.npz"),
-            "-o",
-            str(tmp_path / "c.npz"),
-            "--quality",
-            "draft",
-            "--no-progress",
-        ],
-    )
+    result = reconstruct_cli(runner, tmp_path / "clear.exr", tmp_path / "labels.npz", tmp_path / "c.npz")
     assert result.exit_code == 0, result.output
     assert "no cloud pixels" in result.output
     volume = load_volume(tmp_path / "c.npz")
@@ -373,28 +366,9 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     image, labels, _ = cumulus_scene
     write_exr(tmp_path / "sky.exr", np.ascontiguousarray(image.pixels), {})
     np.savez(tmp_path / "labels.npz", label=labels)
-    result = invoke(
-        runner,
-        [
-            "reconstruct-clouds",
-            str(tmp_path / "sky.exr"),
-            "--labels",
-            str(tmp_path / "labels.npz"),
-            "-o",
-            str(tmp_path / "c.npz"),
-            "--quality",
-            "draft",
-            "--no-progress",
-            "--sun-elevation",
-            "45",
-            "--sun-azimuth",
-            "150",
-            "--preview",
-            str(tmp_path / "p.png"),
-            "--json",
-            str(tmp_path / "s.json"),
-        ],
-    )
+    extra = ["--sun-elevation", "45", "--sun-azimuth", "150", "--preview", str(tmp_path / "p.png")]
+    extra += ["--json", str(tmp_path / "s.json")]
+    result = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "c.npz", *extra)
     assert result.exit_code == 0, result.output
     volume = load_volume(tmp_path / "c.npz")
     rec = volume.header["reconstruction"]

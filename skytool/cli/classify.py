@@ -136,17 +136,12 @@ def apply(
     """
     from skytool.classify.apply import classify_image
     from skytool.classify.model import load_classifier
-    from skytool.cli.options import resolve_suns
+    from skytool.cli.options import optional_sun
 
     for target, ext, option in ((output, ".npz", "output"), (preview, ".png", "preview"), (json_path, ".json", "json")):
         if target is not None and not target.lower().endswith(ext):
             raise click.BadParameter(f"must be a {ext} file, got {target}", param_hint=f"'--{option}'")
-    sun = None
-    if sun_elevation is not None or time_ is not None:
-        suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
-        if len(suns) != 1:
-            raise click.BadParameter("give one time, not a range", param_hint="'--time'")
-        sun = suns[0]
+    sun = optional_sun(sun_elevation, sun_azimuth, time_, lat, lon)
     clf = load_classifier(classifier_path)
     clf.header.setdefault("source", classifier_path)
     sky = _loader(opts, sun)(image)

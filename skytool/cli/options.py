@@ -60,6 +60,24 @@ def resolve_suns(
     return [sun_from_angles(sun_elevation, 180.0 if sun_azimuth is None else sun_azimuth)]
 
 
+def optional_sun(
+    sun_elevation: float | None,
+    sun_azimuth: float | None,
+    time_: str | None,
+    lat: float | None,
+    lon: float | None,
+) -> Any:
+    """The one sun position the options give, or None when they give none (the image's is used)."""
+    if sun_elevation is None and time_ is None:
+        if sun_azimuth is not None:
+            raise click.UsageError("--sun-azimuth needs --sun-elevation")
+        return None
+    suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
+    if len(suns) != 1:
+        raise click.BadParameter("give one time, not a range", param_hint="'--time'")
+    return suns[0]
+
+
 def frame_path(pattern: str, index: int, count: int, option: str) -> str:
     """Fill the run of ``#`` in ``pattern`` with the zero-padded frame index."""
     if count == 1 and "#" not in pattern:

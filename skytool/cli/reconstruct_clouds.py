@@ -9,7 +9,7 @@ from typing import Any
 import click
 
 from skytool.cli.classify import _loader, projection_options
-from skytool.cli.options import resolve_suns, sun_options
+from skytool.cli.options import optional_sun, sun_options
 
 
 @click.command("reconstruct-clouds")
@@ -67,14 +67,7 @@ def reconstruct_clouds(
         raise ParameterError("output", f"must be a .npz file, got {Path(output).name}")
     if preview is not None and Path(preview).suffix.lower() != ".png":
         raise ParameterError("preview", f"must be a .png file, got {Path(preview).name}")
-    sun = None
-    if sun_elevation is not None or time_ is not None:
-        suns = resolve_suns(sun_elevation, sun_azimuth, time_, lat, lon)
-        if len(suns) != 1:
-            raise click.UsageError("--time must be one instant here, not a range")
-        sun = suns[0]
-    elif sun_azimuth is not None:
-        raise click.UsageError("--sun-azimuth needs --sun-elevation")
+    sun = optional_sun(sun_elevation, sun_azimuth, time_, lat, lon)
     sky = _loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]
@@ -108,6 +101,13 @@ def reconstruct_clouds(
             Path(tmp).write_text(text + "\n")
     click.echo(text)
     fit = result.fit
+    if sky.sun_source == "detected":
+        s = result.sun
+        click.echo(
+            f"sun detected in {image}: elevation {s.elevation_deg:.2f} deg, azimuth {s.azimuth_deg:.2f} deg"
+            f" ({'disc visible' if summary['sun']['visible'] else 'behind cloud'})",
+            err=True,
+        )
     if fit.fallback:
         click.echo(f"sky fit: {fit.note}", err=True)
     if result.layout.voxel_index.size == 0:

@@ -60,8 +60,6 @@ CLOUD_LABELS = (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)
 LUMA = np.array([0.2126, 0.7152, 0.0722])
 #: A work pixel counts as cloud when at least this share of its good input pixels is cloud.
 CLOUD_SHARE = 0.5
-#: Log-density bounds (relative to the type's typical extinction): 1/150x to 20x.
-LOG_DENSITY_RANGE = (-3.0, 1.0)
 CAMERA_HEIGHT_M = 1.0
 SLANT_FLOOR = 0.05
 
@@ -80,13 +78,14 @@ class Quality:
     max_extent_m: float = 50000.0  # horizontal half-extent at most
     depth_m: float | None = None  # how deep a cloud reaches along the view from its base (None: all)
     smooth_px: float = 1.5  # Gaussian sigma of the smoothing of rendered luminance [work px]
-    levels: tuple[float, ...] = (-3.0, -2.0, -1.0, 0.0, 1.0)  # log-densities of the response renders
+    #: Log-densities of the response renders: 1/90x to 7.4x the type's typical extinction.
+    levels: tuple[float, ...] = (-4.5, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0)
 
 
 QUALITIES = {
-    "draft": Quality("draft", 128, 160, 24, 2, 8, 24),
-    "default": Quality("default", 256, 320, 40, 3, 16, 48),
-    "high": Quality("high", 384, 480, 64, 4, 32, 128),
+    "draft": Quality("draft", 128, 240, 24, 2, 8, 24),
+    "default": Quality("default", 256, 480, 40, 3, 16, 48),
+    "high": Quality("high", 384, 640, 64, 4, 32, 128),
 }
 
 
