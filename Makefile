@@ -17,7 +17,7 @@ DEMO_CLOUDY_TIMES := 2026-06-21T07:00+03:00/2026-06-21T19:00+03:00/PT6H
 # Cloud reconstruction: the Kloofendal capture (Roodepoort, South Africa, UTC+2), relit on a summer day.
 KLOOF_LAT   := -26.06
 KLOOF_LON   := 27.87
-KLOOF_TIMES := 2026-12-21T07:00+02:00/2026-12-21T19:00+02:00/PT6H
+KLOOF_TIMES := 2026-12-21T07:00+02:00/2026-12-21T17:00+02:00/PT5H
 DEMO_QUALITY ?= default
 
 .PHONY: setup demo test test-fast lint format bench peer-setup classify-data classifier clean
@@ -71,7 +71,7 @@ demo: setup
 		--labels $(OUT)/labels_kloofendal.npz -o $(OUT)/clouds_kloofendal.npz --quality $(DEMO_QUALITY) \
 		--preview $(OUT)/reconstruct_kloofendal.png --json $(OUT)/reconstruct_kloofendal.json --no-progress > /dev/null
 	$(BIN)/skytool render-envmap --clouds $(OUT)/clouds_kloofendal.npz --time $(KLOOF_TIMES) --lat $(KLOOF_LAT) \
-		--lon $(KLOOF_LON) --width 512 --spp 8 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
+		--lon $(KLOOF_LON) --width 256 --spp 4 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
 	@echo "demo outputs in $(OUT)/"
 
 test: setup

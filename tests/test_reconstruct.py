@@ -397,3 +397,19 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     assert relit.exit_code == 0, relit.output
     px = read_image(tmp_path / "r.exr").pixels
     assert np.all(np.isfinite(px)) and px.min() >= 0
+
+
+def test_sun_visibility_is_read_from_the_image():
+    from skytool.clouds.reconstruct import sun_visible
+
+    sun = sun_from_angles(50.0, 120.0)
+    image = sky_image(hosek_image(256, sun), sun)
+    x, y, _ = image.projection.pixel_of(np.array(sun.zenith_rad), np.radians(sun.azimuth_deg))
+    image.pixels[int(y), int(x)] = 5.0e4  # the solar disc
+    assert sun_visible(image)
+    image.pixels[int(y) - 3 : int(y) + 4, int(x) - 3 : int(x) + 4] = 8.0  # a bright cloud edge over it
+    assert not sun_visible(image)
+    image.masks["saturated"] = np.zeros(image.shape, dtype=bool)
+    image.masks["saturated"][int(y), int(x)] = True  # a clipped sun counts as seen
+    assert sun_visible(image)
+    assert not sun_visible(sky_image(image.pixels, sun_from_angles(-5.0, 120.0)))

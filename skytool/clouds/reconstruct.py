@@ -84,7 +84,7 @@ class Quality:
 
 QUALITIES = {
     "draft": Quality("draft", 128, 240, 24, 2, 8, 24),
-    "default": Quality("default", 256, 480, 40, 3, 16, 48),
+    "default": Quality("default", 256, 480, 40, 3, 12, 32),
     "high": Quality("high", 384, 640, 64, 4, 32, 128),
 }
 
@@ -163,10 +163,15 @@ def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, sun_visible: b
     return work
 
 
-def sun_visible(image: SkyImage, sky: FittedSky) -> bool:
-    """Whether the image shows the solar disc: a pixel within 1 deg of the sun that is saturated, or at
-    least a tenth as bright as the fitted sun spread over that pixel would be. A sun behind cloud
-    (however bright the cloud around it) is not."""
+#: A solar disc in the image is at least this many times the median sky (measured: visible suns
+#: 1.3e3-2.6e6, suns behind cloud 1.3-18).
+SUN_VISIBLE_RATIO = 200.0
+
+
+def sun_visible(image: SkyImage) -> bool:
+    """Whether the image shows the solar disc: a pixel within 1 deg of the sun that is saturated, or
+    at least SUN_VISIBLE_RATIO times the median sky. A sun behind cloud, however bright the cloud
+    around it, is not."""
     from skytool.classify.image import angle_to_sun
 
     if image.sun is None or image.sun.elevation_deg <= 0:
@@ -176,12 +181,10 @@ def sun_visible(image: SkyImage, sky: FittedSky) -> bool:
         return False
     if np.any(image.masks.get("saturated", np.zeros(image.shape, dtype=bool))[near]):
         return True
-    dni = sky.sun_irradiance()
-    if dni is None:
-        return False
-    omega = np.broadcast_to(image.projection.solid_angles(), image.shape)[near]
-    peak = float(np.max((image.pixels[near] @ LUMA) * omega))
-    return peak >= 0.1 * float(dni @ LUMA)
+    lum = image.pixels @ LUMA
+    sky = (image.theta < np.pi / 2) & ~image.masked
+    median = float(np.median(lum[sky])) if sky.any() else 0.0
+    return median > 0 and float(np.max(lum[near])) >= SUN_VISIBLE_RATIO * median
 
 
 def _fill_masked(work: WorkTarget, sun: SunPosition | None) -> np.ndarray:
@@ -453,7 +456,7 @@ def reconstruct(
     timings["sky_fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sky = FittedSky(fit, sun)
-    visible = sun_visible(image, sky)
+    visible = sun_visible(image)
     work = to_work_grid(image, labels, quality.work_width, sun_visible=visible)
     layout = build_layout(work, quality)
     timings["lift"] = time.perf_counter() - t0
