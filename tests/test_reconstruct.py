@@ -280,8 +280,6 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
     assert result.summary["sun"]["sun_elevation_deg"] == 60.0
     sky = FittedSky(result.fit, sun)
     renderer = Renderer(result.work, sky, sun)
-    from skytool.geometry.projection import Projection  # noqa: F401  (the type render_clouds takes)
-
     # The transmittance towards the sun, from the camera.
     proj = LatLong(64)
     out = render_clouds(

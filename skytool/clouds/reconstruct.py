@@ -291,16 +291,19 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
         voxel_index.append(k * n * n + flat)
         voxel_pixel.append(owner)
         voxel_type.append(np.searchsorted(present, lab.ravel()[flat]))
-    cat = lambda parts, dt: np.concatenate(parts).astype(dt) if parts else np.zeros(0, dt)  # noqa: E731
+
+    def cat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
     return Layout(
         origin=(-half, -half, h_lo),
         voxel=(dxy, dxy, dz),
         shape=(nz, n, n),
         types=types,
         labels=present,
-        voxel_index=cat(voxel_index, np.int64),
-        voxel_pixel=cat(voxel_pixel, np.int64),
-        voxel_type=cat(voxel_type, np.int64),
+        voxel_index=cat(voxel_index),
+        voxel_pixel=cat(voxel_pixel),
+        voxel_type=cat(voxel_type),
         dropped_pixels=dropped,
         slant=_slant(elev, tops - bases, quality.depth_m),
         layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
@@ -565,13 +568,13 @@ def reconstruct(
     elif renderer is None:
         summary["error"] = {
             "rel_rmse_cloud": 0.0,
-            "irradiance_rel": float(_irradiance_error(renderer_clear(work, sky, sun), work)),
+            "irradiance_rel": float(_irradiance_error(_clear_render(work, sky, sun), work)),
         }
     summary["seconds"] = time.perf_counter() - t_start
     return result
 
 
-def renderer_clear(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+def _clear_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
     from skytool.render.envmap import render_sky
 
     return np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
