@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.classify.image import LUMA
 from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import SunPosition
 
@@ -116,11 +117,11 @@ def fit_clear_sky(
     idx = np.flatnonzero(clear.ravel() & (rgb.reshape(-1, 3).min(axis=1) > 0))
     if sun is None or idx.size < MIN_CLEAR_PIXELS:
         pool = valid if valid is not None else clear
-        lum = rgb.reshape(-1, 3)[pool.ravel()] @ np.array([0.2126, 0.7152, 0.0722])
+        lum = rgb.reshape(-1, 3)[pool.ravel()] @ LUMA
         level = float(np.median(lum)) if lum.size else 1.0
         if sun is not None:
             ref = _model_rgb(FALLBACK_TURBIDITY, sun, theta.ravel()[pool.ravel()], phi.ravel()[pool.ravel()])
-            ref_lum = float(np.median(ref @ np.array([0.2126, 0.7152, 0.0722]))) if ref.size else 1.0
+            ref_lum = float(np.median(ref @ LUMA)) if ref.size else 1.0
         else:
             ref_lum = 1.0
         why = "no sun position" if sun is None else f"only {idx.size} clear pixels"

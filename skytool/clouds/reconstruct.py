@@ -46,7 +46,7 @@ from typing import Any
 
 import numpy as np
 
-from skytool.classify.image import SkyImage
+from skytool.classify.image import LUMA, SkyImage
 from skytool.classify.skyfit import ClearSkyFit, FittedSky, fit_clear_sky
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS, cloud_type
 from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
@@ -57,7 +57,6 @@ from skytool.geometry.sun import SunPosition
 from skytool.metrics import horizontal_irradiance, relative_rmse
 
 CLOUD_LABELS = (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)
-LUMA = np.array([0.2126, 0.7152, 0.0722])
 #: A work pixel counts as cloud when at least this share of its good input pixels is cloud.
 CLOUD_SHARE = 0.5
 CAMERA_HEIGHT_M = 1.0
@@ -128,7 +127,7 @@ class WorkTarget:
         return index[iy, ix][self.volume_cloud]
 
 
-def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, sun_visible: bool = True) -> WorkTarget:
+def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, disc_visible: bool = True) -> WorkTarget:
     """Area-average ``image`` (and a majority vote of ``labels``) onto a ``width``-wide lat-long grid."""
     proj = LatLong(width)
     h, w = proj.height, proj.width
@@ -159,7 +158,7 @@ def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, sun_visible: b
     out = np.where(valid, out, MASKED).astype(np.uint8)
     rgb = np.where(valid[..., None], rgb.reshape(h, w, 3), 0.0)
     work = WorkTarget(proj, rgb.astype(np.float64), out, valid, theta, phi)
-    work.filled = _fill_masked(work, image.sun if sun_visible else None)
+    work.filled = _fill_masked(work, image.sun if disc_visible else None)
     return work
 
 
@@ -342,11 +341,10 @@ class Renderer:
 
     def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition) -> None:
         from skytool.render.cloudy import sky_table
-        from skytool.render.envmap import render_sky
         from skytool.render.volume.render import SKY_TABLE_WIDTH
 
         self.work, self.sky, self.sun = work, sky, sun
-        self.clear = render_sky(sky, work.projection, sun, sun_disk=False).pixels
+        self.clear = _clear_render(work, sky, sun)
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
         # Trace the cloud pixels and a ring of clear ones around them (the volume's blur reaches there).
@@ -460,7 +458,7 @@ def reconstruct(
     t0 = time.perf_counter()
     sky = FittedSky(fit, sun)
     visible = sun_visible(image)
-    work = to_work_grid(image, labels, quality.work_width, sun_visible=visible)
+    work = to_work_grid(image, labels, quality.work_width, disc_visible=visible)
     layout = build_layout(work, quality)
     timings["lift"] = time.perf_counter() - t0
     cloud = work.cloud
