@@ -94,3 +94,46 @@ def test_mitsuba_loads_the_grid_and_the_scene(tmp_path, volume):
     lo, hi = volume.bounds()
     np.testing.assert_allclose(np.array(bbox.min).ravel(), lo, rtol=1e-5)
     np.testing.assert_allclose(np.array(bbox.max).ravel(), hi, rtol=1e-5)
+
+
+def _two_layers():
+    low = make_clouds("cumulus", extent=1500.0, seed=4)
+    high = make_clouds("cirrus", extent=3000.0, seed=5)
+    assert low.height_range[1] < high.height_range[0]
+    return [low, high]
+
+
+def test_cli_exports_every_part_of_a_clouds_npz(tmp_path, runner):
+    from skytool.clouds.volume import save_volumes
+
+    parts = _two_layers()
+    save_volumes(tmp_path / "c.npz", parts)
+    result = invoke(
+        runner,
+        ["export-clouds", str(tmp_path / "c.npz"), "-o", str(tmp_path / "c.vol"), "--scene", str(tmp_path / "c.xml")],
+    )
+    assert result.exit_code == 0, result.output
+    report = json.loads(result.output)
+    assert report["written"] == [str(tmp_path / f) for f in ("c_0.vol", "c_1.vol", "c.xml")]
+    assert [p["resolution_xyz"] for p in report["parts"]] == [list(v.shape[::-1]) for v in parts]
+    for k, v in enumerate(parts):
+        values, _ = read_mitsuba_vol(tmp_path / f"c_{k}.vol")
+        np.testing.assert_array_equal(values[..., 0], v.extinction)
+    root = ET.fromstring((tmp_path / "c.xml").read_text())
+    files = [e.get("value") for e in root.findall("medium/volume/string[@name='filename']")]
+    assert files == ["c_0.vol", "c_1.vol"]
+    assert [r.get("id") for r in root.findall("shape/ref")] == ["clouds_0", "clouds_1"]
+
+
+@pytest.mark.peer
+def test_mitsuba_loads_a_scene_of_several_parts(tmp_path):
+    mi = pytest.importorskip("mitsuba")
+    from skytool.bench.mitsuba_volume import set_variant
+
+    set_variant()
+    parts = _two_layers()
+    written = export_mitsuba(parts, tmp_path / "c.vol", str(tmp_path / "c.xml"))
+    scene = mi.load_file(str(written[-1]))
+    boxes = sorted((np.array(s.bbox().min).ravel()[2], np.array(s.bbox().max).ravel()[2]) for s in scene.shapes())
+    expected = sorted((v.bounds()[0][2], v.bounds()[1][2]) for v in parts)
+    np.testing.assert_allclose(boxes, expected, rtol=1e-5)

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 
 import numpy as np
@@ -12,16 +13,20 @@ from skytool.classify.image import SkyImage
 from skytool.classify.skyfit import ClearSkyFit, FittedSky, model_radiance
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.reconstruct import (
+    NEST_RATIO,
     Quality,
     Renderer,
     build_layout,
     distance_to_height,
+    layer_groups,
+    layer_heights,
     make_volume,
+    nested_boxes,
     reconstruct,
     to_work_grid,
 )
-from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATUS
-from skytool.clouds.volume import EARTH_RADIUS_M, load_volume
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, STRATUS
+from skytool.clouds.volume import EARTH_RADIUS_M, load_volumes, save_volumes
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import horizontal_irradiance, relative_rmse
@@ -114,11 +119,8 @@ def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
     work = to_work_grid(image, labels, quality.work_width)
     layout = build_layout(work, quality)
     assert layout.dropped_pixels == 0
-    volume = make_volume(layout, np.zeros(int(work.cloud.sum())))
-    _, j, i = np.unravel_index(layout.voxel_index, volume.shape)
-    x = volume.origin[0] + (i + 0.5) * volume.voxel[0]
-    y = volume.origin[1] + (j + 0.5) * volume.voxel[1]
-    reach = np.hypot(x, y)
+    volumes = make_volume(layout, np.zeros(int(work.cloud.sum())))
+    reach = np.concatenate([np.hypot(*_voxel_centres(part)[:2]) for part in layout.parts])
     # 1-3 deg at the cumulus base (1.2 km) is 20-48 km away over the curved Earth (a flat Earth: 23-69 km).
     lo, hi = (float(distance_to_height(math.radians(e), 1200.0)) for e in (3.0, 1.0))
     assert np.quantile(reach, 0.02) > 0.8 * lo
@@ -129,7 +131,7 @@ def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
     from skytool.render.volume.render import CloudSettings, render_clouds
 
     out = render_clouds(
-        renderer.clear, work.projection, [volume], renderer.table, sun, renderer.dni, 3.0, 0.0, CloudSettings(spp=2)
+        renderer.clear, work.projection, volumes, renderer.table, sun, renderer.dni, 3.0, 0.0, CloudSettings(spp=2)
     )
     t = out.transmittance
     assert float(np.mean(t[work.cloud])) < 0.2
@@ -137,6 +139,45 @@ def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
     rows = np.nonzero(np.any(work.cloud, axis=1))[0]
     above[: rows.min() - 3] = True
     assert float(np.min(t[above & work.valid])) > 0.999
+
+
+def test_layers_far_apart_get_boxes_of_their_own():
+    layers = {lab: layer_heights(lab) for lab in (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)}
+    # Stratus (0.5-1 km) and cumulus (1.2-2.4 km) are 200 m apart, less than either is thick; cirrus is
+    # 6.6 km above them.
+    assert layer_groups(layers) == [[STRATUS, CUMULUS, STRATOCUMULUS], [CIRRUS]]
+    assert layer_groups({CIRRUS: layers[CIRRUS]}) == [[CIRRUS]]
+
+
+@pytest.mark.parametrize("columns", [240, 480, 640])
+def test_nested_boxes_tile_the_square_without_overlap(columns):
+    half, finest = 30000.0, 25.0
+    boxes = nested_boxes(half, columns, finest)
+    rects = [(x0, y0, x0 + nx * s, y0 + ny * s, s) for x0, y0, nx, ny, s in boxes]
+    area = sum((x1 - x0) * (y1 - y0) for x0, y0, x1, y1, _ in rects)
+    assert area == pytest.approx((2 * half) ** 2, rel=1e-9)
+    for a, b in itertools.combinations(rects, 2):
+        overlap_x = min(a[2], b[2]) - max(a[0], b[0])
+        overlap_y = min(a[3], b[3]) - max(a[1], b[1])
+        assert overlap_x <= 1e-6 or overlap_y <= 1e-6
+    assert all(nx % 4 == 0 and ny % 4 == 0 for _, _, nx, ny, _ in boxes)
+    sizes = [s for *_, s in boxes]
+    # The outer level has `columns` voxels across the square; the inner one's voxels are about a work
+    # pixel at the base overhead (within the NEST_RATIO step), and each level is finer inwards.
+    assert sizes[0] == pytest.approx(2 * half / (4 * math.ceil(columns / 4)))
+    assert finest / NEST_RATIO < sizes[-1] <= 1.5 * finest
+    assert sizes == sorted(sizes, reverse=True)
+    inner = boxes[-1]
+    assert inner[0] == inner[1] == pytest.approx(-inner[2] * inner[4] / 2)  # centred on the camera
+
+
+def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    k, j, i = np.unravel_index(part.voxel_index, part.shape)
+    return (
+        part.origin[0] + (i + 0.5) * part.voxel[0],
+        part.origin[1] + (j + 0.5) * part.voxel[1],
+        part.origin[2] + (k + 0.5) * part.voxel[2],
+    )
 
 
 def _exact_fit(sun) -> ClearSkyFit:
@@ -223,7 +264,8 @@ def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
     start = result.history[list(quality.levels).index(0.0)]["error"]  # the typical density everywhere
     assert s["error"]["rel_rmse_cloud_one_render"] < start
     assert abs(s["error"]["irradiance_rel"]) < 0.1
-    assert not result.volume.is_empty() and np.all(np.isfinite(result.volume.extinction))
+    assert not all(v.is_empty() for v in result.volumes)
+    assert all(np.all(np.isfinite(v.extinction)) for v in result.volumes)
 
 
 def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):
@@ -237,7 +279,7 @@ def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):
     result = reconstruct_cli(runner, tmp_path / "clear.exr", tmp_path / "labels.npz", tmp_path / "c.npz")
     assert result.exit_code == 0, result.output
     assert "no cloud pixels" in result.output
-    volume = load_volume(tmp_path / "c.npz")
+    (volume,) = load_volumes(tmp_path / "c.npz")
     assert volume.is_empty()
     assert volume.header["reconstruction"]["sun"]["source"] == "metadata"
 
@@ -252,7 +294,7 @@ def test_overcast_falls_back_clearly():
     assert fit["fallback"] and "fallback" in fit["note"] and "clear pixels" in fit["note"]
     assert result.summary["cloud_pixels_by_type"] == {"overcast": int(result.work.cloud.sum())}
     assert np.isfinite(result.summary["error"]["rel_rmse_cloud"])
-    assert not result.volume.is_empty()
+    assert not all(v.is_empty() for v in result.volumes)
 
 
 def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
@@ -285,7 +327,7 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
     out = render_clouds(
         renderer.clear,
         result.work.projection,
-        [result.volume],
+        result.volumes,
         renderer.table,
         sun,
         renderer.dni,
@@ -308,7 +350,7 @@ def test_interrupt_keeps_the_best_volume(cumulus_scene):
 
     result = reconstruct(image, labels, TINY, progress=stop_after_two)
     assert result.interrupted and len(result.history) == 2
-    assert not result.volume.is_empty()
+    assert not all(v.is_empty() for v in result.volumes)
     assert result.summary["interrupted"] is True
 
 
@@ -336,7 +378,7 @@ def test_labels_of_another_size_or_projection_are_refused(tmp_path, runner, cumu
 def test_corrupted_clouds_npz_is_refused(tmp_path, runner, cumulus_scene):
     image, labels, _ = cumulus_scene
     result = reconstruct(image, labels, TINY, final_renders=False)
-    result.volume.save(tmp_path / "c.npz", reconstruction=result.summary)
+    save_volumes(tmp_path / "c.npz", result.volumes, reconstruction=result.summary)
     raw = (tmp_path / "c.npz").read_bytes()
     (tmp_path / "bad.npz").write_bytes(raw[: len(raw) // 2])
     out = invoke(
@@ -368,8 +410,10 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     extra += ["--json", str(tmp_path / "s.json")]
     result = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "c.npz", *extra)
     assert result.exit_code == 0, result.output
-    volume = load_volume(tmp_path / "c.npz")
+    volumes = load_volumes(tmp_path / "c.npz")
+    volume = volumes[0]
     rec = volume.header["reconstruction"]
+    assert len(volumes) == len(rec["parts"]) >= 1
     assert rec["image"].endswith("sky.exr") and rec["sun"]["source"] == "options"
     assert {"rel_rmse_cloud", "irradiance_rel"} <= set(rec["error"]) and rec["quality"] == "draft"
     assert volume.header["kind"] == "clouds" and "reconstruct-clouds" in volume.header["command"]

@@ -13,8 +13,9 @@ pytest.importorskip("numba")
 
 import itertools
 
+from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CIRRUS, CUMULUS, TYPES, mie_blend
-from skytool.clouds.volume import CloudVolume, load_volume
+from skytool.clouds.volume import CloudVolume, load_volume, load_volumes
 from skytool.render.volume import kernels as K
 from skytool.render.volume.render import CloudSettings, pack
 
@@ -458,8 +459,46 @@ def test_delta_scaling_keeps_the_diffuse_light_and_passes_the_peak_as_transmitta
     total = {}
     trans = {}
     for peak in ("exact", "delta"):
-        L, T, *_ = _trace([v], dirs, 4096, sun, sky_value=1.0, peak=peak)
+        # The transmittance is a hit-or-miss count: 16k samples keep its log within 1.5 % (1 sigma).
+        L, T, *_ = _trace([v], dirs, 16384, sun, sky_value=1.0, peak=peak)
         total[peak], trans[peak] = L[:, 1] + T, T
     np.testing.assert_allclose(total["delta"], total["exact"], rtol=0.03)
     f = 1.0 - mie_blend(20.0)["w_draine"]
     np.testing.assert_allclose(np.log(trans["delta"]) / np.log(trans["exact"]), 1.0 - f * 0.95, rtol=0.05)
+
+
+def test_a_clouds_npz_of_several_parts_round_trips(tmp_path):
+    from skytool.clouds.volume import save_volumes
+    from skytool.errors import ArtefactError
+
+    low = make_clouds("cumulus", seed=4, coverage=0.4, extent=4000.0, voxel=200.0)
+    high = make_clouds("cirrus", seed=5, coverage=0.5, extent=8000.0, voxel=400.0)
+    header = save_volumes(tmp_path / "c.npz", [low, high], note="two layers")
+    assert header["note"] == "two layers" and len(header["parts"]) == 2
+    a, b = load_volumes(tmp_path / "c.npz")
+    for old, new in ((low, a), (high, b)):
+        np.testing.assert_array_equal(new.extinction, old.extinction)
+        np.testing.assert_array_equal(new.type_index, old.type_index)
+        assert new.origin == old.origin and new.voxel == old.voxel and new.types == old.types
+    with pytest.raises(ArtefactError, match="holds 2 cloud volumes"):
+        load_volume(tmp_path / "c.npz")
+
+
+def test_boxes_that_meet_render_as_one():
+    # A slab cut in two at x = 500 m (nearest lookup, so each box ends where its voxels do) gives the
+    # radiance and transmittance of the whole slab, for rays that cross the cut inside the cloud.
+    whole = slab(0.004, 1000.0, 1500.0, half=4000.0, n=16)
+    ext = whole.extinction
+    cut = 9  # voxel 500 m wide: the cut at x = -4000 + 9 * 500 = 500 m
+    left = CloudVolume(ext[:, :, :cut], np.zeros_like(whole.type_index[:, :, :cut]), whole.origin, whole.voxel,
+                       whole.types, curved=False, interpolation="nearest")  # fmt: skip
+    right = CloudVolume(ext[:, :, cut:], np.zeros_like(whole.type_index[:, :, cut:]),
+                        (whole.origin[0] + cut * whole.voxel[0], whole.origin[1], whole.origin[2]), whole.voxel,
+                        whole.types, curved=False, interpolation="nearest")  # fmt: skip
+    sun = _sun_row(40.0, 90.0)
+    dirs = np.array([[1.0, 0.0, 1.0], [1.0, 0.2, 1.5], [-1.0, 0.0, 2.0]])
+    camera = (-700.0, 0.0, 0.0)  # the first two rays cross x = 500 m between 1000 and 1500 m up
+    L1, T1, *_ = _trace([whole], dirs, 16384, sun, sky_value=0.2, camera=camera, seed=1)
+    L2, T2, *_ = _trace([left, right], dirs, 16384, sun, sky_value=0.2, camera=camera, seed=2)
+    np.testing.assert_allclose(T2, T1, atol=0.015)
+    np.testing.assert_allclose(L2, L1, rtol=0.05)

@@ -43,7 +43,13 @@ def _classifier() -> Any:
 
 
 def evaluate_pair(
-    original: list[Any], rec: Any, sky_orig: Any, sky_rec: Any, sun: Any, width: int = EVAL_WIDTH, spp: int = EVAL_SPP
+    original: list[Any],
+    rec: list[Any],
+    sky_orig: Any,
+    sky_rec: Any,
+    sun: Any,
+    width: int = EVAL_WIDTH,
+    spp: int = EVAL_SPP,
 ) -> dict[str, float]:
     """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``."""
     from skytool.clouds.reconstruct import LUMA
@@ -61,7 +67,7 @@ def evaluate_pair(
         ]
 
     oa, ob = renders(sky_orig, original, 100)
-    ra, rb = renders(sky_rec, [rec], 200)
+    ra, rb = renders(sky_rec, rec, 200)
     cloud = (oa.extra["transmittance"] < 0.95) | (ra.extra["transmittance"] < 0.95)
     up = np.broadcast_to(proj.angles()[0] < np.pi / 2, cloud.shape)
     cloud &= up
@@ -110,11 +116,11 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
     seconds = time.perf_counter() - t0
     row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seconds": seconds}
     fitted = FittedSky(rec.fit, sun)
-    row["original_sun"] = evaluate_pair([volume], rec.volume, sky, fitted, sun)
+    row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun)
     relit = sun_from_angles(*RELIT_SUN)
     sky_relit = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
     sky_rec = make_sky("hosek", turbidity=rec.fit.turbidity, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
-    row["relit"] = evaluate_pair([volume], rec.volume, sky_relit, sky_rec, relit)
+    row["relit"] = evaluate_pair([volume], rec.volumes, sky_relit, sky_rec, relit)
     return row
 
 

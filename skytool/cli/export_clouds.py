@@ -3,8 +3,12 @@
 from __future__ import annotations
 
 import json
+from typing import TYPE_CHECKING
 
 import click
+
+if TYPE_CHECKING:
+    from skytool.clouds.volume import CloudVolume
 
 
 @click.command("export-clouds")
@@ -14,35 +18,40 @@ import click
 def export_clouds(clouds: str, output: str, scene: str | None) -> None:
     """Write the extinction grid of CLOUDS (a clouds.npz) in Mitsuba 3's binary .vol format.
 
+    A clouds.npz of several parts (reconstruct-clouds writes one per cloud layer) gives one grid per
+    part, OUTPUT's name with _0, _1... added, and a scene holding them all.
+
     \b
     Example:
       skytool export-clouds cumulus.npz -o cumulus.vol --scene cumulus.xml
     """
     from skytool.clouds.export import dominant_type, export_mitsuba
     from skytool.clouds.types import mean_cosine
-    from skytool.clouds.volume import load_volume
+    from skytool.clouds.volume import load_volumes
     from skytool.errors import ParameterError
 
     if not output.lower().endswith(".vol"):
         raise ParameterError("output", f"must be a .vol file, got {output}")
     if scene is not None and not scene.lower().endswith(".xml"):
         raise ParameterError("scene", f"must be an .xml file, got {scene}")
-    volume = load_volume(clouds)
+    volumes = load_volumes(clouds)
     try:
-        written = export_mitsuba(volume, output, scene)
+        written = export_mitsuba(volumes, output, scene)
     except ValueError as exc:
         raise ParameterError("scene", str(exc)) from None
-    t = dominant_type(volume)
-    nz, ny, nx = volume.extinction.shape
-    click.echo(
-        json.dumps(
-            {
-                "written": [str(p) for p in written],
-                "resolution_xyz": [nx, ny, nz],
-                "bounds_m": [list(map(float, b)) for b in volume.bounds()],
-                "phase_hg_g": mean_cosine(t),
-                "albedo": float(t["single_scattering_albedo"]),
-                "curved_earth_ignored": bool(volume.curved),
-            }
-        )
-    )
+
+    def part(volume: CloudVolume) -> dict[str, object]:
+        t = dominant_type(volume)
+        nz, ny, nx = volume.extinction.shape
+        return {
+            "resolution_xyz": [nx, ny, nz],
+            "bounds_m": [list(map(float, b)) for b in volume.bounds()],
+            "phase_hg_g": mean_cosine(t),
+            "albedo": float(t["single_scattering_albedo"]),
+        }
+
+    parts = [part(v) for v in volumes]
+    report: dict[str, object] = {"written": [str(p) for p in written]}
+    report.update(parts[0] if len(parts) == 1 else {"parts": parts})
+    report["curved_earth_ignored"] = any(v.curved for v in volumes)
+    click.echo(json.dumps(report))

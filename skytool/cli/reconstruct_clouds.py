@@ -61,6 +61,7 @@ def reconstruct_clouds(
 
     from skytool.classify.apply import read_label_map
     from skytool.clouds.reconstruct import QUALITIES, reconstruct
+    from skytool.clouds.volume import save_volumes
     from skytool.errors import ParameterError
 
     if Path(output).suffix.lower() != ".npz":
@@ -90,7 +91,7 @@ def reconstruct_clouds(
             bar.close()
     summary = result.summary
     summary["labels"] = str(labels_path)
-    result.volume.save(output, reconstruction=summary, source_image=str(image))
+    save_volumes(output, result.volumes, reconstruction=summary, source_image=str(image))
     if preview:
         write_reconstruction_preview(preview, result)
     text = json.dumps(summary, indent=2, sort_keys=True, default=str)
@@ -110,7 +111,7 @@ def reconstruct_clouds(
         )
     if fit.fallback:
         click.echo(f"sky fit: {fit.note}", err=True)
-    if result.layout.voxel_index.size == 0:
+    if result.layout.occupied_voxels == 0:
         click.echo(f"{image}: no cloud pixels in {labels_path}; wrote an empty volume to {output}", err=True)
     if result.layout.dropped_pixels:
         click.echo(

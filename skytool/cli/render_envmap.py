@@ -145,17 +145,21 @@ def render_envmap(
     extra = tuple(c.strip() for c in channels.split(",") if c.strip())
     for c in extra:
         _check_choice("channels", c, ("label", "transmittance", "distance"))
-    volumes = []
+    volumes: list = []
+    names: list[str] = []
     if clouds:
-        from skytool.clouds.volume import load_volume
+        from skytool.clouds.volume import load_volumes
         from skytool.render.volume.render import CloudSettings
 
-        volumes = [load_volume(f) for f in clouds]
+        per_file = [load_volumes(f) for f in clouds]
+        volumes = [v for parts in per_file for v in parts]
+        names = [f if len(parts) == 1 else f"{f} (part {k})" for f, parts in zip(clouds, per_file, strict=True)
+                 for k in range(len(parts))]  # fmt: skip
         cloud_settings = CloudSettings(
             spp=spp, max_bounces=max_bounces, seed=seed, sun_light=sun_light, curved=curved, forward_peak=forward_peak
         )
-        for f, v in zip(clouds, volumes, strict=True):
-            if v.is_empty():
+        for f, parts in zip(clouds, per_file, strict=True):
+            if all(v.is_empty() for v in parts):
                 click.echo(f"{f}: the cloud volume is empty; nothing to trace", err=True)
     proj = (
         LatLong(width)
@@ -204,7 +208,7 @@ def render_envmap(
                 sun,
                 volumes,
                 cloud_settings if volumes else CloudSettings(),
-                names=list(clouds),
+                names=names,
                 samples=samples,
                 sun_disk=sun_disk,
                 ground=ground,

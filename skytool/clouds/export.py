@@ -66,30 +66,19 @@ def dominant_type(volume: CloudVolume) -> dict[str, Any]:
     return volume.types[int(np.argmax(weight))]
 
 
-def mitsuba_scene_xml(volume: CloudVolume, vol_file: str) -> str:
-    """A minimal Mitsuba 3 scene (Z up, metres) holding the clouds as a heterogeneous medium in a box.
-
-    Mitsuba has no HG + Draine blend: water clouds get one Henyey-Greenstein lobe of the blend's mean
-    cosine. A volume of several types gets the optics of the one that holds most of the extinction.
-    Add a camera, a sun and a sky to render it.
-    """
+def _medium_xml(volume: CloudVolume, vol_file: str, ident: str) -> str:
     t = dominant_type(volume)
     g = mean_cosine(t)
     lo, hi = volume.bounds()
-    centre = (lo + hi) / 2.0
-    half = (hi - lo) / 2.0
-    size = hi - lo
+    centre, half, size = (lo + hi) / 2.0, (hi - lo) / 2.0, hi - lo
     interp = "trilinear" if volume.interpolation == "trilinear" else "nearest"
 
     def v3(a: np.ndarray) -> str:
         return ", ".join(f"{float(x):.6g}" for x in a)
 
-    return f"""<?xml version="1.0" encoding="utf-8"?>
-<!-- skytool clouds: {t.get("name", "cloud")}, extinction [m-1] in {Path(vol_file).name}; ENU frame, Z up, metres.
-     Phase: Henyey-Greenstein with g = {g:.6f} (the mean cosine of skytool's phase function).
-     Mitsuba's grid is a flat box; skytool's heights follow the curved Earth. -->
-<scene version="3.0.0">
-    <medium type="heterogeneous" id="clouds">
+    return f"""    <!-- {t.get("name", "cloud")}: extinction [m-1] in {Path(vol_file).name};
+         phase: Henyey-Greenstein with g = {g:.6f} (the mean cosine of skytool's phase function). -->
+    <medium type="heterogeneous" id="{ident}">
         <volume name="sigma_t" type="gridvolume">
             <string name="filename" value="{Path(vol_file).name}"/>
             <string name="filter_type" value="{interp}"/>
@@ -110,22 +99,56 @@ def mitsuba_scene_xml(volume: CloudVolume, vol_file: str) -> str:
             <translate value="{v3(centre)}"/>
         </transform>
         <bsdf type="null"/>
-        <ref name="interior" id="clouds"/>
+        <ref name="interior" id="{ident}"/>
     </shape>
-</scene>
 """
 
 
-def export_mitsuba(volume: CloudVolume, vol_path: str | os.PathLike[str], scene_path: str | None = None) -> list[Path]:
-    """Write the ``.vol`` grid and, if asked, the scene file next to it; return the files written."""
-    written = [write_mitsuba_vol(volume, vol_path)]
+def mitsuba_scene_xml(volumes: CloudVolume | list[CloudVolume], vol_files: str | list[str]) -> str:
+    """A minimal Mitsuba 3 scene (Z up, metres) holding each volume as a heterogeneous medium in a box.
+
+    Mitsuba has no HG + Draine blend: water clouds get one Henyey-Greenstein lobe of the blend's mean
+    cosine. A volume of several types gets the optics of the one that holds most of the extinction.
+    Add a camera, a sun and a sky to render it.
+    """
+    parts = [volumes] if isinstance(volumes, CloudVolume) else list(volumes)
+    files = [vol_files] if isinstance(vol_files, str) else list(vol_files)
+    if len(parts) != len(files):
+        raise ValueError(f"{len(parts)} volumes and {len(files)} grid files")
+    ids = ["clouds"] if len(parts) == 1 else [f"clouds_{k}" for k in range(len(parts))]
+    media = "".join(_medium_xml(v, f, i) for v, f, i in zip(parts, files, ids, strict=True))
+    return f"""<?xml version="1.0" encoding="utf-8"?>
+<!-- skytool clouds: ENU frame, Z up, metres. Mitsuba's grids are flat boxes; skytool's heights follow
+     the curved Earth. -->
+<scene version="3.0.0">
+{media}</scene>
+"""
+
+
+def part_paths(vol_path: str | os.PathLike[str], count: int) -> list[Path]:
+    """The grid file of each of ``count`` parts: ``vol_path`` itself for one, ``stem_k.vol`` for several."""
+    p = Path(vol_path)
+    return [p] if count == 1 else [p.with_name(f"{p.stem}_{k}{p.suffix}") for k in range(count)]
+
+
+def export_mitsuba(
+    volumes: CloudVolume | list[CloudVolume], vol_path: str | os.PathLike[str], scene_path: str | None = None
+) -> list[Path]:
+    """Write the ``.vol`` grid of each volume and, if asked, the scene file next to them; return the
+    files written. Several volumes (the parts of one ``clouds.npz``) go to ``stem_0.vol``, ``stem_1.vol``..."""
+    parts = [volumes] if isinstance(volumes, CloudVolume) else list(volumes)
+    if Path(vol_path).suffix.lower() != ".vol":
+        raise ValueError(f"{vol_path}: a Mitsuba grid file must end in .vol")
+    paths = part_paths(vol_path, len(parts))
     if scene_path is not None:
         target = Path(scene_path)
         if target.suffix.lower() != ".xml":
             raise ValueError(f"{target}: a Mitsuba scene file must end in .xml")
         if target.parent.resolve() != Path(vol_path).parent.resolve():
             raise ValueError(f"{target}: put the scene next to {vol_path}, which it names by file name")
+    written = [write_mitsuba_vol(v, p) for v, p in zip(parts, paths, strict=True)]
+    if scene_path is not None:
         with atomic_path(target) as tmp:
-            tmp.write_text(mitsuba_scene_xml(volume, str(vol_path)))
+            tmp.write_text(mitsuba_scene_xml(parts, [str(p) for p in paths]))
         written.append(target)
     return written

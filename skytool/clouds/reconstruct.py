@@ -15,6 +15,14 @@ The steps:
    layer holds the voxel's height: the camera's view of the layer, carved by the labels. So the
    reconstruction covers the cloud pixels and nothing else, at any elevation. Water clouds (cumulus,
    stratocumulus, overcast) get water-droplet optics and ice (cirrus) its own (:mod:`skytool.clouds.types`).
+   - *Parts.* Layers that lie close together share a box (:func:`layer_groups`); cirrus, 6.6 km above
+     cumulus, gets its own, so that each box spends its ``Quality.layers`` voxels on its own clouds.
+   - *Nested grids.* Seen from below, a cloud overhead is six times nearer than one at 10 deg
+     elevation, and a work pixel spans that much less of it. Each box is therefore a set of nested
+     levels (:func:`nested_boxes`), every one ``NEST_RATIO`` times finer than the ring around it, until
+     a voxel is about a work pixel across at the base overhead. A coarse voxel overhead would spread
+     a cloud's edge over the clear pixels beside it. The parts use nearest lookup, so that they meet
+     without blending.
 4. **Optimisation.** One log-density per cloud pixel scales the extinction of the voxels that project
    onto it (times sin(elevation), so that a slanting ray meets about the optical depth of a vertical
    one). The volume is path-traced from the camera with skytool's renderer: multiple scattering,
@@ -213,8 +221,9 @@ def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, 
 
 
 @dataclass
-class Layout:
-    """The volume's grid and which cloud pixel each occupied voxel takes its density from."""
+class Part:
+    """One box of the volume: its grid, its types, and which cloud pixel each occupied voxel takes its
+    density from."""
 
     origin: tuple[float, float, float]
     voxel: tuple[float, float, float]
@@ -222,56 +231,166 @@ class Layout:
     types: list[dict[str, Any]]
     labels: list[int]  # label id of each entry of types
     voxel_index: np.ndarray  # (M,) flat indices of the occupied voxels
-    voxel_pixel: np.ndarray  # (M,) index into the cloud pixels
+    voxel_pixel: np.ndarray  # (M,) index into the volume's cloud pixels
     voxel_type: np.ndarray  # (M,) index into types
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "layers": [LABEL_NAMES[lab] for lab in self.labels],
+            "shape_zyx": list(self.shape),
+            "voxel_m": list(self.voxel),
+            "origin_m": list(self.origin),
+            "occupied_voxels": int(self.voxel_index.size),
+        }
+
+
+@dataclass
+class Layout:
+    """The volume's parts (one box per group of cloud layers) and what the cloud pixels need."""
+
+    parts: list[Part]
+    labels: list[int]  # the cloud labels present
     dropped_pixels: int  # cloud pixels whose base lies beyond the grid
     #: Per cloud pixel, the factor on the typical extinction at log-density 0: sin(elevation), at least
     #: 0.05, so that a slanting ray meets about the optical depth that a vertical one does.
     slant: np.ndarray = field(default_factory=lambda: np.ones(0))
     layers_m: dict[str, tuple[float, float]] = field(default_factory=dict)
 
+    @property
+    def occupied_voxels(self) -> int:
+        return sum(int(p.voxel_index.size) for p in self.parts)
 
-def _layer(label: int) -> tuple[float, float]:
+
+def layer_heights(label: int) -> tuple[float, float]:
     t = cloud_type("overcast" if label == STRATUS else LABEL_NAMES[label])
     return t.base, t.base + t.thickness
 
 
+def layer_groups(layers: dict[int, tuple[float, float]]) -> list[list[int]]:
+    """The labels grouped into height bands that get a box each: layers that overlap, or whose gap is
+    narrower than the thinner of them, share one; a wider gap (cumulus below cirrus) is left empty."""
+    groups: list[list[int]] = []
+    top = -math.inf
+    for lab in sorted(layers, key=lambda k: layers[k]):
+        lo, hi = layers[lab]
+        if groups:
+            thinner = min(hi - lo, min(layers[g][1] - layers[g][0] for g in groups[-1]))
+            if lo - top < thinner:
+                groups[-1].append(lab)
+                top = max(top, hi)
+                continue
+        groups.append([lab])
+        top = hi
+    return groups
+
+
 def build_layout(work: WorkTarget, quality: Quality) -> Layout:
-    """Lift the cloud pixels to their type's layer and carve the voxels the labels allow (see the module)."""
+    """Lift the cloud pixels to their type's layer and carve the voxels the labels allow (see the module).
+
+    Each group of layers (:func:`layer_groups`) gets its own box, ``quality.layers`` voxels high and as
+    wide as its clouds reach, so that a thin layer is resolved however far above it another one lies."""
     cloud = work.volume_cloud
     vol_labels = work.labels if work.filled is None else work.filled
     pix_labels = vol_labels[cloud]
     present = [lab for lab in CLOUD_LABELS if np.any(pix_labels == lab)]
-    types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in present]
     if not present:
-        return Layout((0.0, 0.0, 0.0), (1.0, 1.0, 1.0), (1, 1, 1), [cloud_type("cumulus").optics()], [CUMULUS],
-                      np.zeros(0, np.int64), np.zeros(0, np.int64), np.zeros(0, np.int64), 0)  # fmt: skip
-    layers = {lab: _layer(lab) for lab in present}
-    h_lo = min(lo for lo, _ in layers.values())
-    h_hi = max(hi for _, hi in layers.values())
-    thinnest = min(hi - lo for lo, hi in layers.values())
-    dz = max(thinnest / 6.0, (h_hi - h_lo) / quality.layers)
-    nz = max(2, math.ceil((h_hi - h_lo) / dz))
-    # Horizontal reach: where the cloud pixels' columns meet their layer's top.
+        return Layout([], [], 0)
+    layers = {lab: layer_heights(lab) for lab in present}
     elev = np.pi / 2 - work.theta[cloud]
     tops = np.array([layers[int(lab)][1] for lab in pix_labels])
     bases = np.array([layers[int(lab)][0] for lab in pix_labels])
     reach_top = distance_to_height(elev, tops) * np.cos(elev)
     reach_base = distance_to_height(elev, bases) * np.cos(elev)
-    half = float(min(quality.max_extent_m, max(np.max(reach_top) * 1.02, 2.0 * dz)))
-    dropped = int(np.count_nonzero(reach_base > half))
-    n = max(8, min(quality.columns, math.ceil(2 * half / 20.0)))
-    dxy = 2 * half / n
-    # Every voxel centre: its direction from the camera, the work pixel it falls on, and that pixel's label.
-    xs = -half + (np.arange(n) + 0.5) * dxy
-    hs = h_lo + (np.arange(nz) + 0.5) * dz
     index_of_pixel = np.full(work.labels.shape, -1, dtype=np.int64)
     index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
-    voxel_index, voxel_pixel, voxel_type = [], [], []
-    gx, gy = np.meshgrid(xs, xs, indexing="xy")  # (ny, nx)
+    parts: list[Part] = []
+    dropped = 0
+    for group in layer_groups(layers):
+        h_lo = min(layers[lab][0] for lab in group)
+        h_hi = max(layers[lab][1] for lab in group)
+        nz = max(2, quality.layers)
+        dz = (h_hi - h_lo) / nz
+        mine = np.isin(pix_labels, group)
+        half = float(min(quality.max_extent_m, max(np.max(reach_top[mine]) * 1.02, 2.0 * dz)))
+        dropped += int(np.count_nonzero(mine & (reach_base > half)))
+        # Voxels as wide as a work pixel seen straight up at the group's base, where the view is finest.
+        finest = h_lo * np.pi / work.projection.height
+        types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in group]
+        for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
+            origin = (x0, y0, h_lo)
+            voxel = (dxy, dxy, dz)
+            reach = reach_base if quality.depth_m is not None else None
+            index, owner, kind = _carve(
+                work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx), reach, quality.depth_m
+            )
+            if index.size:
+                parts.append(Part(origin, voxel, (nz, ny, nx), types, list(group), index, owner, kind))
+    return Layout(
+        parts=parts,
+        labels=present,
+        dropped_pixels=dropped,
+        slant=_slant(elev, tops - bases, quality.depth_m),
+        layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
+    )
+
+
+#: Each level of :func:`nested_boxes` is this many times finer than the one around it.
+NEST_RATIO = 3
+
+
+def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, float, int, int, float]]:
+    """Boxes (x0, y0, nx, ny, voxel) that tile the square [-half, half]^2 in nested levels: the outer
+    level has ``columns`` voxels across; while its voxels are coarser than 1.5 ``finest``, it keeps
+    only a ring (four boxes) and a level NEST_RATIO times finer fills the square inside. Nearby clouds,
+    seen large, get fine voxels and distant ones coarse, each about a work pixel across.
+
+    Every box is a whole number of the renderer's majorant cells (4 voxels) across."""
+    n = 4 * max(2, math.ceil(columns / 4))
+    ring = 4 * max(1, round(n * (NEST_RATIO - 1) / (2 * NEST_RATIO) / 4))
+    boxes = []
+    h = half
+    while True:
+        s = 2 * h / n
+        inner = h - ring * s
+        if s <= 1.5 * finest or inner <= 0:
+            boxes.append((-h, -h, n, n, s))
+            return boxes
+        mid = n - 2 * ring
+        boxes += [
+            (-h, -h, n, ring, s),  # south
+            (-h, inner, n, ring, s),  # north
+            (-h, -inner, ring, mid, s),  # west
+            (inner, -inner, ring, mid, s),  # east
+        ]
+        # The level inside: its n voxels span exactly the ring's hole.
+        h = inner
+
+
+def _carve(
+    work: WorkTarget,
+    vol_labels: np.ndarray,
+    index_of_pixel: np.ndarray,
+    layers: dict[int, tuple[float, float]],
+    group: list[int],
+    origin: tuple[float, float, float],
+    voxel: tuple[float, float, float],
+    shape: tuple[int, int, int],
+    reach_base: np.ndarray | None,
+    depth_m: float | None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The voxels of one box whose centres, seen from the camera, fall on a pixel of a label of
+    ``group`` whose layer holds the voxel's height: (flat voxel indices, owning pixel, type in group)."""
+    nz, ny, nx = shape
+    xs = origin[0] + (np.arange(nx) + 0.5) * voxel[0]
+    ys = origin[1] + (np.arange(ny) + 0.5) * voxel[1]
+    gx, gy = np.meshgrid(xs, ys, indexing="xy")  # (ny, nx)
     r2 = gx**2 + gy**2
-    for k, hk in enumerate(hs):
-        holds = [lab for lab in present if layers[lab][0] <= hk <= layers[lab][1]]
+    type_of_label = np.zeros(256, dtype=np.int64)
+    type_of_label[group] = np.arange(len(group))
+    voxel_index, voxel_pixel, voxel_type = [], [], []
+    for k in range(nz):
+        hk = origin[2] + (k + 0.5) * voxel[2]
+        holds = [lab for lab in group if layers[lab][0] <= hk <= layers[lab][1]]
         if not holds:
             continue
         z = np.sqrt((EARTH_RADIUS_M + hk) ** 2 - r2) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
@@ -282,31 +401,19 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
         ok = np.isin(lab, holds) & (theta < np.pi / 2)
         flat = np.flatnonzero(ok)
         owner = index_of_pixel[pix].ravel()[flat]
-        if quality.depth_m is not None:
+        if depth_m is not None and reach_base is not None:
             # A cloud is as deep along the view as its layer is thick, not the whole slant path
             # through the layer: seen at a low elevation, it shows the sunlit side of a cloud.
-            keep = np.sqrt(r2.ravel()[flat]) - reach_base[owner] <= quality.depth_m
+            keep = np.sqrt(r2.ravel()[flat]) - reach_base[owner] <= depth_m
             flat, owner = flat[keep], owner[keep]
-        voxel_index.append(k * n * n + flat)
+        voxel_index.append(k * ny * nx + flat)
         voxel_pixel.append(owner)
-        voxel_type.append(np.searchsorted(present, lab.ravel()[flat]))
+        voxel_type.append(type_of_label[lab.ravel()[flat]])
 
     def cat(parts: list[np.ndarray]) -> np.ndarray:
         return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
 
-    return Layout(
-        origin=(-half, -half, h_lo),
-        voxel=(dxy, dxy, dz),
-        shape=(nz, n, n),
-        types=types,
-        labels=present,
-        voxel_index=cat(voxel_index),
-        voxel_pixel=cat(voxel_pixel),
-        voxel_type=cat(voxel_type),
-        dropped_pixels=dropped,
-        slant=_slant(elev, tops - bases, quality.depth_m),
-        layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
-    )
+    return cat(voxel_index), cat(voxel_pixel), cat(voxel_type)
 
 
 def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) -> np.ndarray:
@@ -317,23 +424,37 @@ def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) ->
     return np.clip(thickness / path, SLANT_FLOOR, 1.0)
 
 
-def make_volume(layout: Layout, log_density: np.ndarray) -> CloudVolume:
-    """The cloud volume of ``layout`` with the per-pixel log-densities ``log_density``."""
-    size = int(np.prod(layout.shape))
-    ext = np.zeros(size, dtype=np.float32)
-    typ = np.zeros(size, dtype=np.uint8)
-    if layout.voxel_index.size:
-        typical = np.array([cloud_type(str(t["name"])).extinction for t in layout.types])
-        per_pixel = layout.slant * np.exp(log_density)
-        ext[layout.voxel_index] = typical[layout.voxel_type] * per_pixel[layout.voxel_pixel]
-        typ[layout.voxel_index] = layout.voxel_type
-    return CloudVolume(
-        extinction=ext.reshape(layout.shape),
-        type_index=typ.reshape(layout.shape),
-        origin=layout.origin,
-        voxel=layout.voxel,
-        types=layout.types,
-    )
+def empty_volume() -> CloudVolume:
+    """A volume with no cloud, for a sky without cloud pixels."""
+    return CloudVolume(np.zeros((1, 1, 1), np.float32), np.zeros((1, 1, 1), np.uint8), (0.0, 0.0, 0.0),
+                       (1.0, 1.0, 1.0), [cloud_type("cumulus").optics()])  # fmt: skip
+
+
+def make_volume(layout: Layout, log_density: np.ndarray) -> list[CloudVolume]:
+    """The cloud volume of ``layout``, one part per box, with the per-pixel log-densities ``log_density``."""
+    if not layout.parts:
+        return [empty_volume()]
+    per_pixel = layout.slant * np.exp(log_density)
+    volumes = []
+    for part in layout.parts:
+        size = int(np.prod(part.shape))
+        ext = np.zeros(size, dtype=np.float32)
+        typ = np.zeros(size, dtype=np.uint8)
+        if part.voxel_index.size:
+            typical = np.array([cloud_type(str(t["name"])).extinction for t in part.types])
+            ext[part.voxel_index] = typical[part.voxel_type] * per_pixel[part.voxel_pixel]
+            typ[part.voxel_index] = part.voxel_type
+        volumes.append(
+            CloudVolume(
+                extinction=ext.reshape(part.shape),
+                type_index=typ.reshape(part.shape),
+                origin=part.origin,
+                voxel=part.voxel,
+                types=part.types,
+                interpolation="nearest",
+            )
+        )
+    return volumes
 
 
 class Renderer:
@@ -352,14 +473,14 @@ class Renderer:
 
         self.only = binary_dilation(work.cloud, iterations=2) & work.valid
 
-    def render(self, volume: CloudVolume, spp: int, seed: int) -> np.ndarray:
+    def render(self, volumes: list[CloudVolume], spp: int, seed: int) -> np.ndarray:
         from skytool.render.volume.render import CloudSettings, render_clouds
 
-        if volume.is_empty():
+        if all(v.is_empty() for v in volumes):
             return np.array(self.clear, dtype=np.float64)
         settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
         out = render_clouds(
-            self.clear, self.work.projection, [volume], self.table, self.sun, self.dni,
+            self.clear, self.work.projection, volumes, self.table, self.sun, self.dni,
             self.sky.turbidity, 0.0, settings, only=self.only,
         )  # fmt: skip
         return out.pixels.astype(np.float64)
@@ -416,7 +537,7 @@ def solve_densities(levels: np.ndarray, curves: np.ndarray, target: np.ndarray, 
 
 @dataclass
 class Reconstruction:
-    volume: CloudVolume
+    volumes: list[CloudVolume]  # the parts of the volume
     work: WorkTarget
     fit: ClearSkyFit
     sun: SunPosition
@@ -469,7 +590,7 @@ def reconstruct(
     interrupted = False
     best_u, best_err = u.copy(), math.inf
     renderer: Renderer | None = None
-    if layout.voxel_index.size and n_cloud:
+    if layout.occupied_voxels and n_cloud:
         renderer = Renderer(work, sky, sun)
         target = work.rgb[cloud] @ LUMA
         levels = np.asarray(quality.levels, dtype=np.float64)
@@ -525,7 +646,7 @@ def reconstruct(
         except KeyboardInterrupt:
             interrupted = True
     timings["optimise"] = time.perf_counter() - t_start - sum(timings.values())
-    volume = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
+    volumes = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
     summary: dict[str, Any] = {
         "image": image.path,
         "image_size": [image.shape[1], image.shape[0]],
@@ -540,18 +661,18 @@ def reconstruct(
         "layers_m": {k: list(v) for k, v in layout.layers_m.items()},
         "dropped_pixels": layout.dropped_pixels,
         "filled_pixels": int(spread.size - n_cloud),
-        "grid": {"shape_zyx": list(layout.shape), "voxel_m": list(layout.voxel), "origin_m": list(layout.origin)},
-        "occupied_voxels": int(layout.voxel_index.size),
+        "parts": [part.describe() for part in layout.parts],
+        "occupied_voxels": layout.occupied_voxels,
         "iterations": len(history),
         "interrupted": interrupted,
         "history": history,
         "timings": timings,
     }
-    result = Reconstruction(volume, work, fit, sun, layout, best_u, history, summary, interrupted=interrupted)
+    result = Reconstruction(volumes, work, fit, sun, layout, best_u, history, summary, interrupted=interrupted)
     if renderer is not None and final_renders and not interrupted:
         t0 = time.perf_counter()
-        a = renderer.render(volume, quality.final_spp, seed=seed + 7919)
-        b = renderer.render(volume, quality.final_spp, seed=seed + 7920)
+        a = renderer.render(volumes, quality.final_spp, seed=seed + 7919)
+        b = renderer.render(volumes, quality.final_spp, seed=seed + 7920)
         timings["final_render"] = time.perf_counter() - t0
         result.render = 0.5 * (a + b)
         summary["error"] = {

@@ -1,4 +1,8 @@
-"""Cloud volumes as data: ``clouds.npz`` (kind ``clouds``).
+"""Cloud volumes as data: ``clouds.npz`` (kind ``clouds``, schema 2).
+
+A ``clouds.npz`` holds one or more volumes ("parts") whose boxes do not overlap, for instance one per
+cloud layer: arrays ``extinction_k`` and ``type_index_k``, and per part in the header's ``parts`` its
+origin, voxel size, shape, types, Earth model and interpolation. Renderers take all the parts together.
 
 A volume is a grid of extinction coefficients [m-1] in a local frame around the observer: voxel
 (k, j, i) covers x in [x0 + i dx, x0 + (i+1) dx] (east), y in [y0 + j dy, ...] (north) and height
@@ -80,40 +84,71 @@ class CloudVolume:
         return not bool(np.any(self.extinction > 0))
 
     def save(self, path: str | os.PathLike[str], **header_fields: Any) -> dict[str, Any]:
-        fields = {k: v for k, v in self.header.items() if k not in _PROVENANCE_KEYS}
-        fields.update(header_fields)
-        fields.update(
-            origin_m=list(self.origin),
-            voxel_m=list(self.voxel),
-            shape_zyx=list(self.shape),
-            types=self.types,
-            curved=self.curved,
-            earth_radius_m=EARTH_RADIUS_M,
-            interpolation=self.interpolation,
-            units=UNITS,
-        )
-        arrays = {"extinction": self.extinction, "type_index": self.type_index}
-        self.header = write_npz(path, KIND, arrays, **fields)
-        return self.header
+        return save_volumes(path, [self], **header_fields)
+
+    def describe(self) -> dict[str, Any]:
+        """The header fields of this volume as one part of a ``clouds.npz``."""
+        return {
+            "origin_m": list(self.origin),
+            "voxel_m": list(self.voxel),
+            "shape_zyx": list(self.shape),
+            "types": self.types,
+            "curved": self.curved,
+            "interpolation": self.interpolation,
+        }
+
+
+def save_volumes(path: str | os.PathLike[str], volumes: list[CloudVolume], **header_fields: Any) -> dict[str, Any]:
+    """Write ``volumes`` (boxes that do not overlap) as one ``clouds.npz``, atomically; return the header."""
+    if not volumes:
+        raise ValueError("a clouds.npz needs at least one volume")
+    fields = {k: v for k, v in volumes[0].header.items() if k not in _PROVENANCE_KEYS and k != "parts"}
+    fields.update(header_fields)
+    fields.update(parts=[v.describe() for v in volumes], earth_radius_m=EARTH_RADIUS_M, units=UNITS)
+    arrays: dict[str, np.ndarray] = {}
+    for k, v in enumerate(volumes):
+        arrays[f"extinction_{k}"] = v.extinction
+        arrays[f"type_index_{k}"] = v.type_index
+    header = write_npz(path, KIND, arrays, **fields)
+    for v in volumes:
+        v.header = header
+    return header
 
 
 _PROVENANCE_KEYS = ("kind", "schema_version", "skytool_version", "command", "created_utc", "conventions")
 
 
-def load_volume(path: str | os.PathLike[str]) -> CloudVolume:
-    """Read a ``clouds.npz``; a foreign, truncated or inconsistent file is refused with one line."""
+def load_volumes(path: str | os.PathLike[str]) -> list[CloudVolume]:
+    """Read every part of a ``clouds.npz``; a foreign, truncated or inconsistent file is refused with one line."""
     header, arrays = read_npz(path, KIND)
     try:
-        volume = CloudVolume(
-            extinction=arrays["extinction"],
-            type_index=arrays["type_index"],
-            origin=tuple(header["origin_m"]),
-            voxel=tuple(header["voxel_m"]),
-            types=list(header["types"]),
-            curved=bool(header.get("curved", True)),
-            interpolation=str(header.get("interpolation", "trilinear")),
-            header=header,
-        )
+        parts = header["parts"]
+        if not isinstance(parts, list) or not parts:
+            raise ValueError("no volume parts recorded")
+        volumes = [
+            CloudVolume(
+                extinction=arrays[f"extinction_{k}"],
+                type_index=arrays[f"type_index_{k}"],
+                origin=tuple(part["origin_m"]),
+                voxel=tuple(part["voxel_m"]),
+                types=list(part["types"]),
+                curved=bool(part.get("curved", True)),
+                interpolation=str(part.get("interpolation", "trilinear")),
+                header=header,
+            )
+            for k, part in enumerate(parts)
+        ]
+        for k, (part, v) in enumerate(zip(parts, volumes, strict=True)):
+            if list(part["shape_zyx"]) != list(v.shape):
+                raise ValueError(f"part {k} is {list(v.shape)}, its header says {part['shape_zyx']}")
     except (KeyError, ValueError, TypeError) as exc:
         raise ArtefactError(f"{path}: not a usable cloud volume ({exc})") from None
-    return volume
+    return volumes
+
+
+def load_volume(path: str | os.PathLike[str]) -> CloudVolume:
+    """Read a ``clouds.npz`` of one volume (see :func:`load_volumes` for files of several)."""
+    volumes = load_volumes(path)
+    if len(volumes) != 1:
+        raise ArtefactError(f"{path}: holds {len(volumes)} cloud volumes, expected one")
+    return volumes[0]

@@ -13,7 +13,7 @@ from skytool import __version__
 SCHEMA_VERSIONS: dict[str, int] = {
     "envmap": 1,
     "sky-model": 1,
-    "clouds": 1,
+    "clouds": 2,  # 2: one or more volume parts
     "labels": 1,
     "classifier": 1,
 }

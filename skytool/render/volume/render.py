@@ -79,8 +79,9 @@ class PackedClouds:
 def _flat_box(volume: CloudVolume, curved: bool) -> tuple[np.ndarray, np.ndarray]:
     """The observer-frame (ENU) box that holds every point where the volume's lookup can be non-zero."""
     lo, hi = volume.bounds()
-    half = 0.5 * np.array(volume.voxel)  # trilinear support reaches half a voxel beyond the centres
-    lo, hi = lo - half, hi + half
+    if volume.interpolation == "trilinear":
+        half = 0.5 * np.array(volume.voxel)  # trilinear support reaches half a voxel beyond the centres
+        lo, hi = lo - half, hi + half
     if not curved:
         return lo, hi
     xs, ys = np.array([lo[0], hi[0]]), np.array([lo[1], hi[1]])
@@ -165,8 +166,11 @@ def pack(
         gi_rows.append(
             [offset, nx, ny, nz, int(curved), int(v.interpolation == "trilinear"), type_offset, maj_offset, *dims]
         )
-        gf_rows.append([*v.origin, *v.voxel, *lo, *cell, *lo, *(lo + dims * cell)])
-        boxes.append((lo, lo + dims * cell))
+        # Rays are tracked in the box itself, not in the majorant cells' whole-cell cover of it, so that
+        # boxes that meet (the parts of a nested grid) meet exactly.
+        top = np.minimum(lo + dims * cell, hi)
+        gf_rows.append([*v.origin, *v.voxel, *lo, *cell, *lo, *top])
+        boxes.append((lo, top))
         ext_parts.append(extinction.reshape(-1))
         typ_parts.append(v.type_index.reshape(-1))
         maj_parts.append(maj.reshape(-1))
@@ -178,7 +182,9 @@ def pack(
     for a in range(len(boxes)):
         for b in range(a + 1, len(boxes)):
             (alo, ahi), (blo, bhi) = boxes[a], boxes[b]
-            if np.all(alo < bhi) and np.all(blo < ahi):
+            # Boxes that meet (the parts of a nested grid) do not overlap, whatever the rounding.
+            tol = 1e-6 * max(1.0, float(np.max(np.abs([alo, ahi, blo, bhi]))))
+            if np.all(alo < bhi - tol) and np.all(blo < ahi - tol):
                 which = f"{names[a]} and {names[b]}" if names else f"volumes {a} and {b}"
                 raise ParameterError("clouds", f"{which} overlap; cloud volumes must occupy separate layers or areas")
     return PackedClouds(
