@@ -9,15 +9,17 @@ import numpy as np
 import pytest
 from conftest import invoke
 
-from skytool.classify.image import SkyImage
+from skytool.classify.image import LUMA, SkyImage
 from skytool.classify.skyfit import ClearSkyFit, FittedSky, model_radiance
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.reconstruct import (
     NEST_RATIO,
+    SUN_COLOUR_RANGE,
     Quality,
     Renderer,
     build_layout,
     distance_to_height,
+    fit_sun_colour,
     layer_groups,
     layer_heights,
     make_volume,
@@ -171,6 +173,21 @@ def test_nested_boxes_tile_the_square_without_overlap(columns):
     assert inner[0] == inner[1] == pytest.approx(-inner[2] * inner[4] / 2)  # centred on the camera
 
 
+def test_sun_colour_from_the_clouds():
+    rng = np.random.default_rng(5)
+    n = 400
+    sky_lit = rng.uniform(0.1, 1.0, (n, 1)) * np.array([0.6, 0.8, 1.2])
+    sunlit = rng.uniform(0.5, 20.0, (n, 1)) * np.array([1.0, 0.95, 0.85])
+    true = np.array([1.3, 0.95, 0.8])
+    true /= float((true * sunlit.mean(0)) @ LUMA / (sunlit.mean(0) @ LUMA))  # unit luminance on the sunlight
+    target = sky_lit + sunlit * true * rng.uniform(0.8, 1.25, (n, 1))  # brightness off, colour exact
+    gain = fit_sun_colour(sky_lit + sunlit, sky_lit, target, np.ones(n))
+    np.testing.assert_allclose(gain, true, rtol=0.03)
+    # A sun rendered white and seen white needs no gain; one that no pixel shows is left alone.
+    np.testing.assert_allclose(fit_sun_colour(sky_lit + sunlit, sky_lit, sky_lit + sunlit, np.ones(n)), 1.0)
+    np.testing.assert_allclose(fit_sun_colour(sky_lit, sky_lit, sky_lit, np.ones(n)), 1.0)
+
+
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     k, j, i = np.unravel_index(part.voxel_index, part.shape)
     return (
@@ -266,6 +283,10 @@ def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
     assert abs(s["error"]["irradiance_rel"]) < 0.1
     assert not all(v.is_empty() for v in result.volumes)
     assert all(np.all(np.isfinite(v.extinction)) for v in result.volumes)
+    # The sunlight's colour from the clouds is recorded, within its bounds, and lights the final renders.
+    colour = np.array(s["sky_fit"]["sun_colour"])
+    assert np.all(colour >= 1 / SUN_COLOUR_RANGE) and np.all(colour <= SUN_COLOUR_RANGE)
+    assert tuple(colour) == result.fit.sun_colour
 
 
 def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):

@@ -42,6 +42,18 @@ def _classifier() -> Any:
     return load_classifier(str(path)) if path.is_file() else None
 
 
+def _renders(sky: Any, volumes: list[Any], sun: Any, seed: int, width: int, spp: int) -> list[Any]:
+    from skytool.geometry import LatLong
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    proj = LatLong(width)
+    return [
+        render_cloudy(sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k), channels=("transmittance",))
+        for k in (0, 1)
+    ]
+
+
 def evaluate_pair(
     original: list[Any],
     rec: list[Any],
@@ -50,24 +62,23 @@ def evaluate_pair(
     sun: Any,
     width: int = EVAL_WIDTH,
     spp: int = EVAL_SPP,
+    cache: dict[Any, list[Any]] | None = None,
 ) -> dict[str, float]:
-    """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``."""
+    """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``
+    (whose two renders are kept in ``cache``, keyed by the sun, for the next preset)."""
     from skytool.clouds.reconstruct import LUMA
     from skytool.geometry import LatLong
     from skytool.metrics import horizontal_irradiance, relative_rmse
-    from skytool.render.cloudy import render_cloudy
-    from skytool.render.volume.render import CloudSettings
 
     proj = LatLong(width)
-
-    def renders(sky: Any, volumes: list[Any], seed: int) -> list[Any]:
-        return [
-            render_cloudy(sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k), channels=("transmittance",))
-            for k in (0, 1)
-        ]
-
-    oa, ob = renders(sky_orig, original, 100)
-    ra, rb = renders(sky_rec, rec, 200)
+    key = (id(original[0]) if original else None, sun.elevation_deg, sun.azimuth_deg, width, spp)
+    if cache is not None and key in cache:
+        oa, ob = cache[key]
+    else:
+        oa, ob = _renders(sky_orig, original, sun, 100, width, spp)
+        if cache is not None:
+            cache[key] = [oa, ob]
+    ra, rb = _renders(sky_rec, rec, sun, 200, width, spp)
     cloud = (oa.extra["transmittance"] < 0.95) | (ra.extra["transmittance"] < 0.95)
     up = np.broadcast_to(proj.angles()[0] < np.pi / 2, cloud.shape)
     cloud &= up
@@ -78,6 +89,11 @@ def evaluate_pair(
         "irradiance_rel": float(e_r / e_o - 1.0),
         "cloud_pixels": int(cloud.sum()),
     }
+
+
+#: The original volumes of the scenes and their evaluation renders, shared by the presets of one run.
+_ORIGINALS: dict[str, Any] = {}
+_EVAL_CACHE: dict[Any, list[Any]] = {}
 
 
 def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -> dict[str, Any]:
@@ -96,7 +112,9 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
     from skytool.sky import make_sky
 
     kind, coverage, seed, elevation, azimuth = SCENES[scene]
-    volume = make_clouds(kind, coverage=coverage, seed=seed)
+    if scene not in _ORIGINALS:
+        _ORIGINALS[scene] = make_clouds(kind, coverage=coverage, seed=seed)
+    volume = _ORIGINALS[scene]
     sun = sun_from_angles(elevation, azimuth)
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=elevation)
     path = workdir / f"{scene}.exr"
@@ -116,11 +134,11 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
     seconds = time.perf_counter() - t0
     row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seconds": seconds}
     fitted = FittedSky(rec.fit, sun)
-    row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun)
+    row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun, cache=_EVAL_CACHE)
     relit = sun_from_angles(*RELIT_SUN)
     sky_relit = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
     sky_rec = make_sky("hosek", turbidity=rec.fit.turbidity, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
-    row["relit"] = evaluate_pair([volume], rec.volumes, sky_relit, sky_rec, relit)
+    row["relit"] = evaluate_pair([volume], rec.volumes, sky_relit, sky_rec, relit, cache=_EVAL_CACHE)
     return row
 
 

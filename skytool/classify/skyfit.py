@@ -45,6 +45,9 @@ class ClearSkyFit:
     white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-channel gains on top of the scale
     #: Log coefficients of a smooth correction over the sky (see :func:`shape_basis`).
     shape: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    #: Per-channel gains on the sunlight alone, of unit luminance: its colour as the clouds show it
+    #: (set by reconstruct-clouds; the clear pixels cannot tell it).
+    sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -57,6 +60,7 @@ class ClearSkyFit:
             "sun_elevation_deg": self.sun_elevation_deg,
             "white_balance": list(self.white_balance),
             "shape_correction": list(self.shape),
+            "sun_colour": list(self.sun_colour),
             "note": self.note,
         }
 
@@ -212,4 +216,4 @@ class FittedSky:
         if self.sun.elevation_deg <= 0.0:
             return None
         e = disc_samples(self.sun.direction, self.turbidity, self.solar_scale, n_rings=16).irradiance
-        return np.asarray(e, dtype=np.float64) * np.asarray(self.fit.white_balance)
+        return np.asarray(e, dtype=np.float64) * np.asarray(self.fit.white_balance) * np.asarray(self.fit.sun_colour)

@@ -49,7 +49,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, field
+from dataclasses import dataclass, field, replace
 from typing import Any
 
 import numpy as np
@@ -473,14 +473,15 @@ class Renderer:
 
         self.only = binary_dilation(work.cloud, iterations=2) & work.valid
 
-    def render(self, volumes: list[CloudVolume], spp: int, seed: int) -> np.ndarray:
+    def render(self, volumes: list[CloudVolume], spp: int, seed: int, sunlight: bool = True) -> np.ndarray:
+        """The work grid with the clouds; without ``sunlight``, lit by the sky alone."""
         from skytool.render.volume.render import CloudSettings, render_clouds
 
         if all(v.is_empty() for v in volumes):
             return np.array(self.clear, dtype=np.float64)
         settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
         out = render_clouds(
-            self.clear, self.work.projection, volumes, self.table, self.sun, self.dni,
+            self.clear, self.work.projection, volumes, self.table, self.sun, self.dni if sunlight else None,
             self.sky.turbidity, 0.0, settings, only=self.only,
         )  # fmt: skip
         return out.pixels.astype(np.float64)
@@ -533,6 +534,31 @@ def solve_densities(levels: np.ndarray, curves: np.ndarray, target: np.ndarray, 
         better = cost < best_cost
         best[better], best_cost[better] = g, cost[better]
     return best
+
+
+#: The sun's colour gains from the clouds are kept within this factor of the clear sky's.
+SUN_COLOUR_RANGE = 2.0
+
+
+def fit_sun_colour(full: np.ndarray, sky_only: np.ndarray, target: np.ndarray, weight: np.ndarray) -> np.ndarray:
+    """Per-channel gains (3,) on the sunlight, of unit luminance, that bring the rendered cloud pixels
+    (``full`` (N, 3), of which ``sky_only`` is the part lit by the sky) closest to ``target`` (N, 3).
+
+    Clouds scatter all colours alike, so the colour of their sunlit part is the sunlight's as the camera
+    saw it. Each pixel counts by ``weight`` over its target luminance squared: relative errors, so
+    that the few bright pixels by the sun do not decide alone. Only the colour changes; the brightness
+    is the densities' business."""
+    sun = np.maximum(full - sky_only, 0.0)
+    want = target - sky_only
+    w = weight / np.maximum(target @ LUMA, 1e-9) ** 2
+    den = np.sum(w[:, None] * sun**2, axis=0)
+    if np.any(den <= 0):
+        return np.ones(3)
+    gain = np.sum(w[:, None] * sun * want, axis=0) / den
+    mean_sun = np.sum(w[:, None] * sun, axis=0)
+    gain = np.maximum(gain, 1e-6)
+    gain *= float(mean_sun @ LUMA) / float((gain * mean_sun) @ LUMA)
+    return np.clip(gain, 1.0 / SUN_COLOUR_RANGE, SUN_COLOUR_RANGE)
 
 
 @dataclass
@@ -645,6 +671,16 @@ def reconstruct(
                 best_u = u
         except KeyboardInterrupt:
             interrupted = True
+    if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
+        # The sunlight's colour, from the clouds (the clear-sky fit's colour gains fit the sky).
+        chosen = make_volume(layout, best_u[spread])
+        full = renderer.render(chosen, quality.spp, seed=seed + 300)[cloud]
+        sky_lit = renderer.render(chosen, quality.spp, seed=seed + 301, sunlight=False)[cloud]
+        solid = np.broadcast_to(work.projection.solid_angles(), cloud.shape)[cloud]
+        gain = fit_sun_colour(full, sky_lit, work.rgb[cloud], solid)
+        fit = replace(fit, sun_colour=(float(gain[0]), float(gain[1]), float(gain[2])))
+        sky = FittedSky(fit, sun)
+        renderer.dni = sky.sun_irradiance()
     timings["optimise"] = time.perf_counter() - t_start - sum(timings.values())
     volumes = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
     summary: dict[str, Any] = {
