@@ -71,7 +71,7 @@ demo: setup
 		--labels $(OUT)/labels_kloofendal.npz -o $(OUT)/clouds_kloofendal.npz --quality $(DEMO_QUALITY) \
 		--preview $(OUT)/reconstruct_kloofendal.png --json $(OUT)/reconstruct_kloofendal.json --no-progress > /dev/null
 	$(BIN)/skytool render-envmap --clouds $(OUT)/clouds_kloofendal.npz --time $(KLOOF_TIMES) --lat $(KLOOF_LAT) \
-		--lon $(KLOOF_LON) --width 256 --spp 4 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
+		--lon $(KLOOF_LON) --width 512 --spp 8 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
 	@echo "demo outputs in $(OUT)/"
 
 test: setup

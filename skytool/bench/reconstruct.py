@@ -29,6 +29,8 @@ SCENES = {
 RELIT_SUN = (15.0, 250.0)
 EVAL_WIDTH = 128
 EVAL_SPP = 64
+#: Pixels within this angle of the sun (the disc, on a 128-px grid) are left out of the RMSE.
+SUN_EXCLUDE_DEG = 3.0
 INPUT_WIDTH = 512
 INPUT_SPP = 64
 TURBIDITY = 3.0
@@ -63,9 +65,10 @@ def evaluate_pair(
     width: int = EVAL_WIDTH,
     spp: int = EVAL_SPP,
     cache: dict[Any, list[Any]] | None = None,
-) -> dict[str, float]:
+) -> dict[str, Any]:
     """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``
     (whose two renders are kept in ``cache``, keyed by the sun, for the next preset)."""
+    from skytool.classify.image import angle_to_sun
     from skytool.clouds.reconstruct import LUMA
     from skytool.geometry import LatLong
     from skytool.metrics import horizontal_irradiance, relative_rmse
@@ -79,15 +82,23 @@ def evaluate_pair(
         if cache is not None:
             cache[key] = [oa, ob]
     ra, rb = _renders(sky_rec, rec, sun, 200, width, spp)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_to(theta, oa.pixels.shape[:2]), np.broadcast_to(phi, oa.pixels.shape[:2])
+    # The solar disc is not a cloud pixel: 1e5 times brighter than a cloud, one pixel of it would be
+    # the whole RMSE. It counts in the irradiance, where whether a cloud covers it matters most.
+    disc = np.degrees(angle_to_sun(theta, phi, sun)) < SUN_EXCLUDE_DEG
     cloud = (oa.extra["transmittance"] < 0.95) | (ra.extra["transmittance"] < 0.95)
-    up = np.broadcast_to(proj.angles()[0] < np.pi / 2, cloud.shape)
-    cloud &= up
+    cloud &= (theta < np.pi / 2) & ~disc
     e_o = 0.5 * (horizontal_irradiance(oa.pixels, proj) + horizontal_irradiance(ob.pixels, proj)) @ LUMA
     e_r = 0.5 * (horizontal_irradiance(ra.pixels, proj) + horizontal_irradiance(rb.pixels, proj)) @ LUMA
+    x, y, _ = proj.pixel_of(np.array(sun.zenith_rad), np.array(np.radians(sun.azimuth_deg)))
+    at_sun = (int(y), int(x))
     return {
         "rel_rmse_cloud": relative_rmse(ra.pixels, oa.pixels, proj, mask=cloud, pred_b=rb.pixels, ref_b=ob.pixels),
         "irradiance_rel": float(e_r / e_o - 1.0),
         "cloud_pixels": int(cloud.sum()),
+        # The view towards the sun through each volume: the direct sunlight's share of the irradiance.
+        "sun_transmittance": [float(oa.extra["transmittance"][at_sun]), float(ra.extra["transmittance"][at_sun])],
     }
 
 
