@@ -305,6 +305,7 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
     index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
     parts: list[Part] = []
     dropped = 0
+    reach = reach_base if quality.depth_m is not None else None
     for group in layer_groups(layers):
         h_lo = min(layers[lab][0] for lab in group)
         h_hi = max(layers[lab][1] for lab in group)
@@ -319,7 +320,6 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
         for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
             origin = (x0, y0, h_lo)
             voxel = (dxy, dxy, dz)
-            reach = reach_base if quality.depth_m is not None else None
             index, owner, kind = _carve(
                 work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx), reach, quality.depth_m
             )
@@ -671,18 +671,17 @@ def reconstruct(
                 best_u = u
         except KeyboardInterrupt:
             interrupted = True
+    volumes = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
     if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
         # The sunlight's colour, from the clouds (the clear-sky fit's colour gains fit the sky).
-        chosen = make_volume(layout, best_u[spread])
-        full = renderer.render(chosen, quality.spp, seed=seed + 300)[cloud]
-        sky_lit = renderer.render(chosen, quality.spp, seed=seed + 301, sunlight=False)[cloud]
+        full = renderer.render(volumes, quality.spp, seed=seed + 300)[cloud]
+        sky_lit = renderer.render(volumes, quality.spp, seed=seed + 301, sunlight=False)[cloud]
         solid = np.broadcast_to(work.projection.solid_angles(), cloud.shape)[cloud]
         gain = fit_sun_colour(full, sky_lit, work.rgb[cloud], solid)
         fit = replace(fit, sun_colour=(float(gain[0]), float(gain[1]), float(gain[2])))
         sky = FittedSky(fit, sun)
         renderer.dni = sky.sun_irradiance()
     timings["optimise"] = time.perf_counter() - t_start - sum(timings.values())
-    volumes = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
     summary: dict[str, Any] = {
         "image": image.path,
         "image_size": [image.shape[1], image.shape[0]],
