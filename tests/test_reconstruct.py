@@ -20,11 +20,13 @@ from skytool.clouds.reconstruct import (
     build_layout,
     distance_to_height,
     fit_sun_colour,
+    floor_curves,
     layer_groups,
     layer_heights,
     make_volume,
     nested_boxes,
     reconstruct,
+    solve_densities,
     to_work_grid,
 )
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, STRATUS
@@ -186,6 +188,33 @@ def test_sun_colour_from_the_clouds():
     # A sun rendered white and seen white needs no gain; one that no pixel shows is left alone.
     np.testing.assert_allclose(fit_sun_colour(sky_lit + sunlit, sky_lit, sky_lit + sunlit, np.ones(n)), 1.0)
     np.testing.assert_allclose(fit_sun_colour(sky_lit, sky_lit, sky_lit, np.ones(n)), 1.0)
+
+
+def test_response_curves_that_fall_to_black_still_solve():
+    """A slab far denser than typical renders black at the top levels: the solve must still find the
+    density that gives each target, on the dense side of the curve's peak, as the pull to 0 prefers."""
+    levels = np.array([-4.5, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0])
+
+    def response(u: np.ndarray) -> np.ndarray:  # brightens as a thin cloud scatters, then darkens
+        tau = 3.0 * np.exp(u)
+        return 5.0 + 40.0 * tau * np.exp(-tau)
+
+    u_true = np.linspace(-0.8, 0.9, 50)
+    target = response(u_true)
+    curves = np.repeat(response(levels)[:, None], u_true.size, axis=1)
+    curves[levels >= 1.0] = 0.0  # no path escapes within the renderer's bounces
+    floored = floor_curves(curves)
+    assert np.all(np.isfinite(np.log(floored)))
+    np.testing.assert_array_equal(floored[levels < 1.0], curves[levels < 1.0])
+    assert np.all(floored >= 1e-3 * curves.max(axis=0))
+    u = solve_densities(levels, floored, target, np.ones(u_true.size))
+    # Between levels the curve is interpolated in log luminance: the solved density gives the target
+    # to within that interpolation's error (the refinements correct the rest), on the dense branch.
+    dense = u_true <= 0.0
+    np.testing.assert_allclose(response(u[dense]), target[dense], rtol=0.2)
+    assert np.all(u[dense] > -1.1)  # past the peak (tau = 1)
+    # Beyond, the curve interpolates towards its floor and the solve stays on the dense side.
+    assert np.all(u[~dense] >= u[dense].max()) and np.all(np.diff(u) >= -1e-9)
 
 
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -29,12 +29,13 @@ The steps:
    sunlight of the strength and colour that reaches each point's height, the fitted sky as the light
    of escaping paths, and so the light scattered between clouds.
    - *Response.* The whole field is rendered at a few uniform log-densities (``Quality.levels``). Each
-     pixel's luminance, smoothed over its cloud neighbours, against the log-density, is fitted with a
-     quadratic in log luminance: a smooth response curve through noisy renders.
+     pixel's luminance, smoothed over its cloud neighbours, against the log-density is its response
+     curve, interpolated in log luminance (:func:`floor_curves`).
    - *Solve.* Each pixel takes the log-density whose response is closest to its target luminance.
    - *Refine.* The field is rendered at the chosen densities. Neighbours now differ from the uniform
      fields of the response, so each pixel's curve is scaled by the mean (over the refinements) of
-     what its render showed against what its curve predicted, and the pixels solve again.
+     what its render showed against what the curves predicted (both smoothed alike), and the pixels
+     solve again.
    The densities with the lowest error so far are kept (smoothed, so that the renderer's noise does
    not pick them), and Ctrl-C stops with them.
 5. **Error.** The re-rendering error is estimated without the renderer's noise: the product of the
@@ -506,12 +507,20 @@ def _curve_at(levels: np.ndarray, curves: np.ndarray, u: np.ndarray) -> np.ndarr
     return np.exp(lo + w * (hi - lo))
 
 
-def denoise_curves(levels: np.ndarray, curves: np.ndarray) -> np.ndarray:
-    """Each pixel's response (levels, N) replaced by a least-squares quadratic in log luminance over
-    the log-density: a smooth curve through noisy renders."""
-    basis = np.stack([np.ones_like(levels), levels, levels**2], axis=1)
-    coef, *_ = np.linalg.lstsq(basis, np.log(np.maximum(curves, 1e-12)), rcond=None)
-    return np.exp(basis @ coef)
+#: A response is kept at least this share of its brightest level (see :func:`floor_curves`).
+CURVE_FLOOR = 1e-3
+
+
+def floor_curves(curves: np.ndarray) -> np.ndarray:
+    """Each pixel's response (levels, N), kept at least ``CURVE_FLOOR`` of its own maximum, so that
+    it can be interpolated in log luminance.
+
+    A slab many times denser than the type's typical cloud renders black (no path escapes within the
+    renderer's bounces), and its log is -inf. The curves used to be replaced by a least-squares
+    quadratic in log luminance, through ``log(1e-12)`` at those levels: the zeros decided the fit, and
+    the curve came out 5-15 times too bright at the levels that the targets need. The responses are
+    already smoothed over each pixel's cloud neighbours, so they are interpolated as they are."""
+    return np.maximum(curves, CURVE_FLOOR * curves.max(axis=0, keepdims=True) + 1e-12)
 
 
 #: Gaussian sigma [work px] of the smoothing behind the error that picks the best volume so far.
@@ -629,8 +638,12 @@ def reconstruct(
             lum_map[cloud] = (img @ LUMA)[cloud]
             return lum_map
 
+        def smoothed_values(values: np.ndarray) -> np.ndarray:
+            lum_map[cloud] = values
+            return np.maximum(_smooth(lum_map, cloud, quality.smooth_px)[cloud], 1e-9)
+
         def smoothed(img: np.ndarray) -> np.ndarray:
-            return np.maximum(_smooth(lum_map_of(img), cloud, quality.smooth_px)[cloud], 1e-9)
+            return smoothed_values((img @ LUMA)[cloud])
 
         try:
             # The response of every pixel to the density of the whole field, at a few levels.
@@ -644,7 +657,7 @@ def reconstruct(
                 done += 1
                 if progress is not None:
                     progress(done, total, err)
-            curves = denoise_curves(levels, curves)
+            curves = floor_curves(curves)
             u = solve_densities(levels, curves, target, np.ones(n_cloud))
             t_check = _smooth(lum_map_of(work.rgb), cloud, CHECK_SMOOTH_PX)[cloud]
             log_ratio = np.zeros(n_cloud)
@@ -661,8 +674,11 @@ def reconstruct(
                                 "seconds": time.perf_counter() - t_it})  # fmt: skip
                 # The neighbours' densities now differ from the uniform fields of the response: each
                 # pixel's curve is scaled by the mean (over the renders so far) log ratio of what it
-                # showed at its chosen density to what the curve predicted; the mean averages the noise.
-                log_ratio += np.log(np.clip(actual / _curve_at(levels, curves, u), 0.2, 5.0))
+                # showed at its chosen density to what the curves predicted, both smoothed alike, so
+                # that the ratio is the neighbours' effect and not the target's own fine structure;
+                # the mean averages the noise.
+                predicted = smoothed_values(_curve_at(levels, curves, u))
+                log_ratio += np.log(np.clip(actual / predicted, 0.2, 5.0))
                 u = solve_densities(levels, curves, target, np.exp(log_ratio / (it + 1)))
                 done += 1
                 if progress is not None:
