@@ -17,7 +17,9 @@ from skytool.clouds.reconstruct import (
     SUN_COLOUR_RANGE,
     Quality,
     Renderer,
+    _fill_masked,
     build_layout,
+    disc_label,
     distance_to_height,
     fit_sun_colour,
     floor_curves,
@@ -387,6 +389,24 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
     )
     x, y, _ = proj.pixel_of(np.array(sun.zenith_rad), np.radians(sun.azimuth_deg))
     assert out.transmittance[int(y), int(x)] < 0.05
+
+
+def test_a_visible_disc_is_clear_among_water_clouds_and_dimmed_among_cirrus():
+    from skytool.classify.image import angle_to_sun
+
+    sun = sun_from_angles(35.0, 90.0)
+    work = to_work_grid(sky_image(hosek_image(128, sun), sun), np.zeros((64, 128), np.uint8), 64)
+    gamma = np.degrees(angle_to_sun(work.theta, work.phi, sun))
+    core = gamma < 2.5
+    for around, expect in ((CIRRUS, CIRRUS), (CUMULUS, CLEAR), (STRATOCUMULUS, CLEAR), (CLEAR, CLEAR)):
+        work.labels = np.where(gamma < 10.0, around, CLEAR).astype(np.uint8)
+        work.valid = (work.theta < np.pi / 2) & ~core  # the glare core is masked
+        filled = _fill_masked(work, sun)
+        assert np.all(filled[core] == expect), (around, np.unique(filled[core]))
+    # The majority of the ring decides: a few misclassified water pixels in cirrus do not clear it.
+    assert disc_label(np.array([CIRRUS] * 6 + [CUMULUS] * 3 + [CLEAR])) == CIRRUS
+    assert disc_label(np.array([CIRRUS] * 4 + [CLEAR] * 6)) == CLEAR
+    assert disc_label(np.zeros(0, np.uint8)) == CLEAR
 
 
 def test_interrupt_keeps_the_best_volume(cumulus_scene):

@@ -42,7 +42,8 @@ The steps:
    errors of two independent renders has the squared error of the expected rendering as its mean.
 
 Masked pixels among clouds (glare around a sun behind cloud, saturation) take the nearest label and
-density, so the volume has no holes there; the visible solar disc stays clear.
+density, so the volume has no holes there; a visible solar disc stays clear unless it is seen
+through cirrus (:func:`disc_label`).
 """
 
 from __future__ import annotations
@@ -207,9 +208,24 @@ def _fill_masked(work: WorkTarget, sun: SunPosition | None) -> np.ndarray:
     _, (iy, ix) = distance_transform_edt(~work.valid, return_indices=True)
     filled = np.where(holes, work.labels[iy, ix], work.labels)
     if sun is not None:
-        core = np.degrees(angle_to_sun(work.theta, work.phi, sun)) < GLARE_CORE_DEG
-        filled = np.where(holes & core, CLEAR, filled)
+        gamma = np.degrees(angle_to_sun(work.theta, work.phi, sun))
+        core = gamma < GLARE_CORE_DEG
+        filled = np.where(
+            holes & core, disc_label(work.labels[work.valid & ~core & (gamma < 2 * GLARE_CORE_DEG)]), filled
+        )
     return filled.astype(np.uint8)
+
+
+def disc_label(ring: np.ndarray) -> int:
+    """The label of the masked core around a visible sun, from the labels of the ring around it.
+
+    Water clouds do not let a solar disc through, so a disc among them is seen through a gap, and
+    the core is clear. Cirrus does (optical depth 0.03-3): a disc whose ring is mostly cirrus is seen
+    through it, dimmed, and the core is cirrus. Left clear, the synthetic cirrus passed 0.93 of the
+    sun where the original passes 0.45 (+35 % irradiance)."""
+    if ring.size and np.count_nonzero(ring == CIRRUS) > 0.5 * ring.size:
+        return CIRRUS
+    return CLEAR
 
 
 def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
