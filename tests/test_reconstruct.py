@@ -392,12 +392,12 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
 
 
 def test_a_visible_disc_is_clear_among_water_clouds_and_dimmed_among_cirrus():
-    from skytool.classify.image import angle_to_sun
+    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
 
     sun = sun_from_angles(35.0, 90.0)
     work = to_work_grid(sky_image(hosek_image(128, sun), sun), np.zeros((64, 128), np.uint8), 64)
     gamma = np.degrees(angle_to_sun(work.theta, work.phi, sun))
-    core = gamma < 2.5
+    core = gamma < GLARE_CORE_DEG
     for around, expect in ((CIRRUS, CIRRUS), (CUMULUS, CLEAR), (STRATOCUMULUS, CLEAR), (CLEAR, CLEAR)):
         work.labels = np.where(gamma < 10.0, around, CLEAR).astype(np.uint8)
         work.valid = (work.theta < np.pi / 2) & ~core  # the glare core is masked

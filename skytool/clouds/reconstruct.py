@@ -650,16 +650,13 @@ def reconstruct(
         total = levels.size + quality.iterations
         done = 0
 
-        def lum_map_of(img: np.ndarray) -> np.ndarray:
-            lum_map[cloud] = (img @ LUMA)[cloud]
-            return lum_map
-
-        def smoothed_values(values: np.ndarray) -> np.ndarray:
+        def smoothed_values(values: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
+            """Per-cloud-pixel ``values``, smoothed over the cloud neighbours (floored at 1e-9)."""
             lum_map[cloud] = values
-            return np.maximum(_smooth(lum_map, cloud, quality.smooth_px)[cloud], 1e-9)
+            return np.maximum(_smooth(lum_map, cloud, sigma)[cloud], 1e-9)
 
-        def smoothed(img: np.ndarray) -> np.ndarray:
-            return smoothed_values((img @ LUMA)[cloud])
+        def smoothed(img: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
+            return smoothed_values((img @ LUMA)[cloud], sigma)
 
         try:
             # The response of every pixel to the density of the whole field, at a few levels.
@@ -675,15 +672,15 @@ def reconstruct(
                     progress(done, total, err)
             curves = floor_curves(curves)
             u = solve_densities(levels, curves, target, np.ones(n_cloud))
-            t_check = _smooth(lum_map_of(work.rgb), cloud, CHECK_SMOOTH_PX)[cloud]
+            t_check = smoothed(work.rgb, CHECK_SMOOTH_PX)
             log_ratio = np.zeros(n_cloud)
             for it in range(quality.iterations):
                 t_it = time.perf_counter()
                 img = renderer.render(make_volume(layout, u[spread]), quality.spp, seed=seed + 100 + it)
                 actual = smoothed(img)
                 err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
-                check = _smooth(lum_map_of(img), cloud, CHECK_SMOOTH_PX)[cloud]
-                log_err = float(np.mean(np.abs(np.log(np.maximum(check, 1e-9) / np.maximum(t_check, 1e-9)))))
+                check = smoothed(img, CHECK_SMOOTH_PX)
+                log_err = float(np.mean(np.abs(np.log(check / t_check))))
                 if log_err < best_err:
                     best_u, best_err = u.copy(), log_err
                 history.append({"stage": "refine", "iteration": it, "error": err, "log_error": log_err,
