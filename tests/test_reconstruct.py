@@ -19,6 +19,7 @@ from skytool.clouds.reconstruct import (
     Renderer,
     _fill_masked,
     build_layout,
+    chroma,
     disc_label,
     distance_to_height,
     fit_sun_colour,
@@ -194,7 +195,7 @@ def test_sun_colour_from_the_clouds():
 
 def test_response_curves_that_fall_to_black_still_solve():
     """A slab far denser than typical renders black at the top levels: the solve must still find the
-    density that gives each target, on the dense side of the curve's peak, as the pull to 0 prefers."""
+    density that gives each target, on the dense side of the curve's peak, as its colour says."""
     levels = np.array([-4.5, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0])
 
     def response(u: np.ndarray) -> np.ndarray:  # brightens as a thin cloud scatters, then darkens
@@ -209,7 +210,12 @@ def test_response_curves_that_fall_to_black_still_solve():
     assert np.all(np.isfinite(np.log(floored)))
     np.testing.assert_array_equal(floored[levels < 1.0], curves[levels < 1.0])
     assert np.all(floored >= 1e-3 * curves.max(axis=0))
-    u = solve_densities(levels, floored, target, np.ones(u_true.size))
+
+    def blue(u: np.ndarray) -> np.ndarray:  # log(B/R), whiter as the cloud thickens; black is white
+        return np.where(u >= 1.0, 0.0, 0.8 * np.exp(-3.0 * np.exp(u)))
+
+    colour = (np.repeat(blue(levels)[:, None], u_true.size, axis=1), blue(u_true), np.zeros(u_true.size))
+    u = solve_densities(levels, floored, target, np.ones(u_true.size), colour)
     # Between levels the curve is interpolated in log luminance: the solved density gives the target
     # to within that interpolation's error (the refinements correct the rest), on the dense branch.
     dense = u_true <= 0.0
@@ -217,6 +223,41 @@ def test_response_curves_that_fall_to_black_still_solve():
     assert np.all(u[dense] > -1.1)  # past the peak (tau = 1)
     # Beyond, the curve interpolates towards its floor and the solve stays on the dense side.
     assert np.all(u[~dense] >= u[dense].max()) and np.all(np.diff(u) >= -1e-9)
+
+
+def test_colour_tells_a_thin_cloud_from_a_thick_one_of_the_same_luminance():
+    """A thin cloud (the sky through it) and a thick one (its shaded base) can show the same
+    luminance; only the colour tells them apart. Each group's colour cast (the camera's against the
+    renderer's) must not move the solution."""
+    levels = np.linspace(-4.5, 2.0, 14)  # fine enough that the interpolation's error stays small
+
+    def luminance(u: np.ndarray) -> np.ndarray:  # brightest between the branches, equal at -3.5 and 0.5
+        return 5.0 + 20.0 * np.exp(-0.5 * (u + 1.5) ** 2)
+
+    def blue(u: np.ndarray) -> np.ndarray:  # log(B/R): the sky's blue when thin, white when thick
+        return 0.8 / (1.0 + np.exp(2.0 * (u + 2.0)))
+
+    rng = np.random.default_rng(3)
+    n = 200
+    thin = rng.random(n) < 0.35  # the luminance-only solution is right for most pixels of each group
+    u_true = np.where(thin, -3.5, 0.5)
+    groups = np.arange(n) % 2
+    cast = np.where(groups == 0, 0.3, -0.25)
+    curves = np.repeat(luminance(levels)[:, None], n, axis=1)
+    curve_chroma = np.repeat(blue(levels)[:, None], n, axis=1)
+    target, target_chroma = luminance(u_true), blue(u_true) + cast
+
+    by_luminance = solve_densities(levels, curves, target, np.ones(n))
+    assert np.all(by_luminance[thin] > -1.0)  # the pull to the typical density takes the thick branch
+    u = solve_densities(levels, curves, target, np.ones(n), (curve_chroma, target_chroma, groups))
+    # The right branch for every pixel, and its luminance within the interpolation's error.
+    assert np.all(u[thin] < -2.5) and np.all(u[~thin] > -0.5)
+    np.testing.assert_allclose(luminance(u), target, rtol=0.05)
+    # With no cast, the same.
+    np.testing.assert_allclose(
+        solve_densities(levels, curves, target, np.ones(n), (curve_chroma, blue(u_true), groups)), u, atol=1e-9
+    )
+    assert np.allclose(chroma(np.array([[1.0, 1.0, 2.0]])), math.log(2.0))
 
 
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

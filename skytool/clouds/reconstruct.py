@@ -543,22 +543,55 @@ def floor_curves(curves: np.ndarray) -> np.ndarray:
 CHECK_SMOOTH_PX = 3.0
 #: Candidate log-densities of the per-pixel solve, and the pull towards the type's typical density.
 SOLVE_STEPS = 81
-SOLVE_PRIOR = 0.02
+SOLVE_PRIOR = 0.005
+#: Weight of the colour term of the solve, per unit of log(blue / red), against log luminance.
+CHROMA_WEIGHT = 1.0
 
 
-def solve_densities(levels: np.ndarray, curves: np.ndarray, target: np.ndarray, correction: np.ndarray) -> np.ndarray:
+def chroma(rgb: np.ndarray) -> np.ndarray:
+    """log(blue / red) of ``rgb`` (..., 3): the sky's blue against the clouds' white."""
+    return np.log(np.maximum(rgb[..., 2], 1e-9) / np.maximum(rgb[..., 0], 1e-9))
+
+
+def _interp_levels(levels: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """``values`` (levels, N), linearly interpolated at each log-density of ``grid``: (grid, N)."""
+    k = np.clip(np.searchsorted(levels, grid) - 1, 0, levels.size - 2)
+    w = np.clip((grid - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)[:, None]
+    return values[k] + w * (values[k + 1] - values[k])
+
+
+def solve_densities(
+    levels: np.ndarray,
+    curves: np.ndarray,
+    target: np.ndarray,
+    correction: np.ndarray,
+    colour: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
     """Per pixel, the log-density whose (corrected) response comes closest to the target luminance in
-    log terms, with a weak pull towards 0 (the typical density) where the response is flat."""
+    log terms, with a weak pull towards 0 (the typical density) where the response is flat.
+
+    ``colour`` = (chroma curves (levels, N), target chroma (N,), group of each pixel (N,)) adds the
+    colour's distance. A cloud's luminance does not tell thin from thick: a thin one lets the sky
+    through and a thick one shades its base, and both can match the target. Its colour does: a thin
+    cloud is blue with the sky behind it, a thick one white (synthetic cumulus: log(B/R) 0.68 where the
+    original passes more than half the sky, -0.08 where it is opaque; the luminance matched at both
+    ends of the curve). The renderer's cloud colour need not be the camera's, so each group's (type's)
+    median offset between the target and the luminance-only solution's colour is taken out first:
+    the colour picks between densities, it does not recolour the clouds."""
     grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
     log_t = np.log(np.maximum(target, 1e-9))
-    best = np.zeros(target.size)
-    best_cost = np.full(target.size, np.inf)
     scaled = curves * correction
-    for g in grid:
-        cost = np.abs(np.log(_curve_at(levels, scaled, np.full(target.size, g))) - log_t) + SOLVE_PRIOR * g * g
-        better = cost < best_cost
-        best[better], best_cost[better] = g, cost[better]
-    return best
+    cost = np.stack([np.abs(np.log(_curve_at(levels, scaled, np.full(target.size, g))) - log_t) for g in grid])
+    cost += (SOLVE_PRIOR * grid * grid)[:, None]
+    if colour is not None and target.size:
+        curve_chroma, target_chroma, groups = colour
+        at = _interp_levels(levels, curve_chroma, grid)
+        offset = target_chroma - at[np.argmin(cost, axis=0), np.arange(target.size)]
+        for g in np.unique(groups):
+            mine = groups == g
+            offset[mine] = np.median(offset[mine])
+        cost += CHROMA_WEIGHT * np.abs(at - (target_chroma - offset))
+    return grid[np.argmin(cost, axis=0)]
 
 
 #: The sun's colour gains from the clouds are kept within this factor of the clear sky's.
@@ -646,6 +679,7 @@ def reconstruct(
         target = work.rgb[cloud] @ LUMA
         levels = np.asarray(quality.levels, dtype=np.float64)
         curves = np.zeros((levels.size, n_cloud))
+        curve_chroma = np.zeros((levels.size, n_cloud))
         lum_map = np.zeros(work.labels.shape)
         total = levels.size + quality.iterations
         done = 0
@@ -664,6 +698,7 @@ def reconstruct(
                 t_it = time.perf_counter()
                 img = renderer.render(make_volume(layout, np.full(spread.size, level)), quality.spp, seed=seed + k)
                 curves[k] = smoothed(img)
+                curve_chroma[k] = np.log(smoothed_values(img[..., 2][cloud]) / smoothed_values(img[..., 0][cloud]))
                 err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
                 history.append({"stage": "response", "log_density": float(level), "error": err,
                                 "seconds": time.perf_counter() - t_it})  # fmt: skip
@@ -671,7 +706,8 @@ def reconstruct(
                 if progress is not None:
                     progress(done, total, err)
             curves = floor_curves(curves)
-            u = solve_densities(levels, curves, target, np.ones(n_cloud))
+            colour = (curve_chroma, chroma(work.rgb[cloud]), work.labels[cloud])
+            u = solve_densities(levels, curves, target, np.ones(n_cloud), colour)
             t_check = smoothed(work.rgb, CHECK_SMOOTH_PX)
             log_ratio = np.zeros(n_cloud)
             for it in range(quality.iterations):
@@ -692,7 +728,7 @@ def reconstruct(
                 # the mean averages the noise.
                 predicted = smoothed_values(_curve_at(levels, curves, u))
                 log_ratio += np.log(np.clip(actual / predicted, 0.2, 5.0))
-                u = solve_densities(levels, curves, target, np.exp(log_ratio / (it + 1)))
+                u = solve_densities(levels, curves, target, np.exp(log_ratio / (it + 1)), colour)
                 done += 1
                 if progress is not None:
                     progress(done, total, err)
