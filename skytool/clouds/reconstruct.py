@@ -31,7 +31,9 @@ The steps:
    - *Response.* The whole field is rendered at a few uniform log-densities (``Quality.levels``). Each
      pixel's luminance, smoothed over its cloud neighbours, against the log-density is its response
      curve, interpolated in log luminance (:func:`floor_curves`).
-   - *Solve.* Each pixel takes the log-density whose response is closest to its target luminance.
+   - *Solve.* Each pixel takes the log-density whose response is closest to its target luminance and
+     colour. Luminance alone does not tell a thin cloud (the sky through it) from a thick one (its
+     shaded base); the colour does, blue against white (:func:`solve_densities`).
    - *Refine.* The field is rendered at the chosen densities. Neighbours now differ from the uniform
      fields of the response, so each pixel's curve is scaled by the mean (over the refinements) of
      what its render showed against what the curves predicted (both smoothed alike), and the pixels
