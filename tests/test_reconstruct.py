@@ -258,6 +258,14 @@ def test_colour_tells_a_thin_cloud_from_a_thick_one_of_the_same_luminance():
         solve_densities(levels, curves, target, np.ones(n), (curve_chroma, blue(u_true), groups)), u, atol=1e-9
     )
     assert np.allclose(chroma(np.array([[1.0, 1.0, 2.0]])), math.log(2.0))
+    # A pixel with no red at all (log ratio +20), far from every colour of the curves, is solved by
+    # its luminance alone: not pulled to the bluest, thinnest density.
+    odd = np.flatnonzero(~thin)[:5]
+    odd_chroma = target_chroma.copy()
+    odd_chroma[odd] = chroma(np.array([0.0, 1.0, 1.0]))
+    u_odd = solve_densities(levels, curves, target, np.ones(n), (curve_chroma, odd_chroma, groups))
+    np.testing.assert_array_equal(u_odd[odd], by_luminance[odd])
+    assert np.all(u_odd[odd] > -0.5)
 
 
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:

@@ -546,8 +546,11 @@ CHECK_SMOOTH_PX = 3.0
 #: Candidate log-densities of the per-pixel solve, and the pull towards the type's typical density.
 SOLVE_STEPS = 81
 SOLVE_PRIOR = 0.005
-#: Weight of the colour term of the solve, per unit of log(blue / red), against log luminance.
+#: Weight of the colour term of the solve, per unit of log(blue / red), against log luminance, and
+#: the colour distance beyond which it no longer grows (a pixel with a channel at 0 has a log ratio of
+#: +-20; the branches of a cloud differ by about 0.8).
 CHROMA_WEIGHT = 1.0
+CHROMA_CAP = 1.0
 
 
 def chroma(rgb: np.ndarray) -> np.ndarray:
@@ -592,7 +595,7 @@ def solve_densities(
         for g in np.unique(groups):
             mine = groups == g
             offset[mine] = np.median(offset[mine])
-        cost += CHROMA_WEIGHT * np.abs(at - (target_chroma - offset))
+        cost += CHROMA_WEIGHT * np.minimum(np.abs(at - (target_chroma - offset)), CHROMA_CAP)
     return grid[np.argmin(cost, axis=0)]
 
 
