@@ -586,7 +586,7 @@ def solve_densities(
     grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
     log_t = np.log(np.maximum(target, 1e-9))
     scaled = curves * correction
-    cost = np.stack([np.abs(np.log(_curve_at(levels, scaled, np.full(target.size, g))) - log_t) for g in grid])
+    cost = np.abs(_interp_levels(levels, np.log(scaled), grid) - log_t)  # log of _curve_at at each step
     cost += (SOLVE_PRIOR * grid * grid)[:, None]
     if colour is not None and target.size:
         curve_chroma, target_chroma, groups = colour
