@@ -516,10 +516,15 @@ def _smooth(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
         return np.where(mask, num / np.maximum(den, 1e-12), 0.0)
 
 
+def _bracket(levels: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each log-density ``u``, the level below it and its weight towards the next (clipped)."""
+    k = np.clip(np.searchsorted(levels, u) - 1, 0, levels.size - 2)
+    return k, np.clip((u - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)
+
+
 def _curve_at(levels: np.ndarray, curves: np.ndarray, u: np.ndarray) -> np.ndarray:
     """Each pixel's response curve (levels, N), interpolated in log luminance, at its log-density ``u``."""
-    k = np.clip(np.searchsorted(levels, u) - 1, 0, levels.size - 2)
-    w = np.clip((u - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)
+    k, w = _bracket(levels, u)
     cols = np.arange(u.size)
     lo, hi = np.log(curves[k, cols]), np.log(curves[k + 1, cols])
     return np.exp(lo + w * (hi - lo))
@@ -560,9 +565,8 @@ def chroma(rgb: np.ndarray) -> np.ndarray:
 
 def _interp_levels(levels: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
     """``values`` (levels, N), linearly interpolated at each log-density of ``grid``: (grid, N)."""
-    k = np.clip(np.searchsorted(levels, grid) - 1, 0, levels.size - 2)
-    w = np.clip((grid - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)[:, None]
-    return values[k] + w * (values[k + 1] - values[k])
+    k, w = _bracket(levels, grid)
+    return values[k] + w[:, None] * (values[k + 1] - values[k])
 
 
 def solve_densities(
