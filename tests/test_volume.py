@@ -502,3 +502,55 @@ def test_boxes_that_meet_render_as_one():
     L2, T2, *_ = _trace([left, right], dirs, 16384, sun, sky_value=0.2, camera=camera, seed=2)
     np.testing.assert_allclose(T2, T1, atol=0.015)
     np.testing.assert_allclose(L2, L1, rtol=0.05)
+
+
+def _disc_irradiance(volumes, width: int, sun, sky) -> float:
+    """The solar disc's light in a cloudy render (luminance, sum of L d(omega)): the render with the disc
+    less the same render (same seed) without it."""
+    from skytool.classify.image import LUMA
+    from skytool.geometry import LatLong
+    from skytool.render.cloudy import render_cloudy
+
+    proj = LatLong(width)
+    args = (sky, proj, sun, volumes, CloudSettings(spp=4, seed=3))
+    with_disc = render_cloudy(*args).pixels.astype(np.float64)
+    without = render_cloudy(*args, sun_disk=False).pixels.astype(np.float64)
+    omega = np.broadcast_to(proj.solid_angles(), with_disc.shape[:2])
+    return float(np.sum(((with_disc - without) @ LUMA) * omega))
+
+
+def test_the_solar_disc_is_dimmed_along_its_own_rays_at_any_resolution():
+    """A dense cloud around the sun, with a hole just wider than the disc: at 32 px across, the sun's
+    pixel is mostly cloud, yet the whole disc shows. A uniform slab passes exp(-tau / sin e) of it."""
+    from skytool.classify.image import LUMA
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.sky import make_sky
+    from skytool.sky.sun_disc import disc_samples
+
+    sun = sun_from_angles(45.0, 180.0)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=45.0)
+    dni = float(disc_samples(sun.direction, 3.0, sky.solar_scale, n_rings=16).irradiance @ LUMA)
+    d = sun.direction
+    # 10 m voxels from 1000 to 1100 m, centred on the sun's ray; the hole is 30 m (1.2 deg) around it.
+    n, vox, z0 = 40, 10.0, 1000.0
+    ext = np.full((5, n, n), 0.2, np.float32)  # optical depth 20 through the layer: opaque
+    centre = np.array(d[:2]) / d[2] * (z0 + 50.0)
+    xs = centre[0] - n * vox / 2 + (np.arange(n) + 0.5) * vox
+    ys = centre[1] - n * vox / 2 + (np.arange(n) + 0.5) * vox
+    for k in range(5):
+        hit = np.array(d[:2]) / d[2] * (z0 + (k + 0.5) * 20.0)
+        gx, gy = np.meshgrid(xs - hit[0], ys - hit[1], indexing="xy")
+        ext[k][np.hypot(gx, gy) < 30.0] = 0.0
+    holed = CloudVolume(ext, np.zeros(ext.shape, np.uint8), (xs[0] - vox / 2, ys[0] - vox / 2, z0),
+                        (vox, vox, 20.0), [_type()], curved=False)  # fmt: skip
+    for width in (32, 256):
+        assert _disc_irradiance([holed], width, sun, sky) == pytest.approx(dni, rel=0.02), width
+    # Without the hole the disc is gone, at either resolution.
+    solid = CloudVolume(np.full_like(ext, 0.2), np.zeros(ext.shape, np.uint8), holed.origin, holed.voxel,
+                        [_type()], curved=False)  # fmt: skip
+    assert _disc_irradiance([solid], 32, sun, sky) < 1e-6 * dni
+    # A uniform slab of vertical optical depth 0.5: exp(-0.5 / sin 45 deg) of the disc.
+    thin = slab(0.001, 1000.0, 1500.0, half=20000.0)
+    want = dni * math.exp(-0.5 / math.sin(math.radians(45.0)))
+    for width in (32, 256):
+        assert _disc_irradiance([thin], width, sun, sky) == pytest.approx(want, rel=0.03), width

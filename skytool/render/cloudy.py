@@ -44,9 +44,18 @@ def render_cloudy(
     ground: str = "black",
     channels: tuple[str, ...] = (),
 ) -> EnvmapResult:
-    """Render ``sky`` with ``volumes`` (a :class:`skytool.render.volume.render.CloudSettings` in ``settings``)."""
-    result = render_sky(sky, projection, sun, samples=samples, sun_disk=sun_disk, ground=ground)
+    """Render ``sky`` with ``volumes`` (a :class:`skytool.render.volume.render.CloudSettings` in ``settings``).
+
+    The solar disc is dimmed by the clouds along its own directions, not by the mean transmittance of
+    the pixels that hold it (:func:`skytool.render.volume.render.render_clouds`)."""
     live = [v for v in volumes if not v.is_empty()]
+    solar_scale = getattr(sky, "solar_scale", None)
+    disc = None
+    if live and sun_disk and solar_scale is not None:
+        from skytool.render.envmap import disc_for
+
+        disc = disc_for(projection, sun, sky.turbidity, solar_scale)
+    result = render_sky(sky, projection, sun, samples=samples, sun_disk=sun_disk and disc is None, ground=ground)
     result.metadata["clouds"] = [
         {"file": n, "empty": v.is_empty(), "height_range_m": list(v.height_range)}
         for n, v in zip(names or [""] * len(volumes), volumes, strict=True)
@@ -61,7 +70,6 @@ def render_cloudy(
 
     t0 = time.perf_counter()
     table = sky_table(sky, sun, SKY_TABLE_WIDTH)
-    solar_scale = getattr(sky, "solar_scale", None)
     dni = None
     if solar_scale is not None and sun.elevation_deg > 0.0:
         dni = disc_samples(sun.direction, sky.turbidity, solar_scale, n_rings=16).irradiance
@@ -71,11 +79,19 @@ def render_cloudy(
     ]
     clouds = render_clouds(
         result.pixels, projection, live, table, sun, dni, sky.turbidity,
-        sky.albedo if ground == "lambert" else 0.0, settings, live_names,
+        sky.albedo if ground == "lambert" else 0.0, settings, live_names, disc=disc,
     )  # fmt: skip
     result.pixels = clouds.pixels.astype(np.float32)
     result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})
-    effects = result.metadata["effects"].split(",") + clouds.effects
+    effects = result.metadata["effects"].split(",")
+    if disc is not None:
+        effects.insert(1, "sun_disk")
+        result.metadata.update(
+            sun_disk=True,
+            sun_dni_rgb=[float(v) for v in disc.irradiance],
+            sun_disk_transmittance=clouds.disc_transmittance,
+        )
+    effects += clouds.effects
     result.metadata.update(
         effects=",".join(effects),
         cloud_spp=settings.spp,

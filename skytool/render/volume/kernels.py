@@ -427,6 +427,39 @@ def sun_at(h: float, sun: np.ndarray, out: np.ndarray) -> None:
 
 
 @njit(cache=True, parallel=True)
+def ray_transmittances(
+    ext: np.ndarray,
+    typ: np.ndarray,
+    maj: np.ndarray,
+    gi: np.ndarray,
+    gf: np.ndarray,
+    n_types: int,
+    camera: np.ndarray,
+    directions: np.ndarray,
+    estimates: int,
+    seed: int,
+    out: np.ndarray,
+) -> None:
+    """The mean of ``estimates`` ratio-tracked transmittances from ``camera`` along each of
+    ``directions`` (N, 3) into ``out`` (N,): the light of the solar disc that reaches the camera."""
+    for i in prange(directions.shape[0]):
+        state = seed_state(seed, i)
+        o = np.empty(3)
+        d = np.empty(3)
+        acc = np.zeros(1 + n_types)
+        rec = np.empty((RECORDS, 3))
+        nrec = np.zeros(1, dtype=np.int64)
+        total = 0.0
+        for _s in range(estimates):
+            for c in range(3):
+                o[c] = camera[c]
+                d[c] = directions[i, c]
+            nrec[0] = 0
+            total += transmittance(ext, typ, maj, gi, gf, o, d, state, acc, rec, nrec)
+        out[i] = total / estimates
+
+
+@njit(cache=True, parallel=True)
 def render_pixels(
     ext: np.ndarray,
     typ: np.ndarray,

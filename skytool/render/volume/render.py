@@ -267,6 +267,8 @@ class CloudRender:
     traced_pixels: int
     timings: dict[str, float]
     effects: list[str]
+    #: The share of the solar disc's light (luminance) that passes the clouds, where a disc was given.
+    disc_transmittance: float | None = None
 
 
 def render_clouds(
@@ -281,11 +283,17 @@ def render_clouds(
     settings: CloudSettings,
     names: list[str] | None = None,
     only: np.ndarray | None = None,
+    disc: Any = None,
 ) -> CloudRender:
     """Composite the clouds over the clear render ``clear`` (H, W, 3).
 
-    ``only`` (H, W) bool restricts the tracing to those pixels (the others keep ``clear``)."""
-    from skytool.render.volume.kernels import render_pixels
+    ``only`` (H, W) bool restricts the tracing to those pixels (the others keep ``clear``).
+
+    ``disc`` (:class:`skytool.sky.sun_disc.DiscSamples`, or None) is the solar disc, not in ``clear``:
+    each of its samples is dimmed by the transmittance along its own direction and splatted into its
+    pixel. A pixel's own transmittance is the mean over the whole pixel, and a pixel is many times the
+    disc: at 128 px across, a cirrus pixel passing 0.67 held a disc behind 0.45."""
+    from skytool.render.volume.kernels import ray_transmittances, render_pixels
 
     timings: dict[str, float] = {}
     h, w = projection.height, projection.width
@@ -334,6 +342,26 @@ def render_clouds(
             effects.append("cloud_sun_light")
         if ground[3]:
             effects.append("cloud_ground_bounce")
+    disc_t = None
+    if disc is not None:
+        from skytool.classify.image import LUMA
+        from skytool.render.envmap import disc_pixels
+        from skytool.sky.sun_disc import DiscSamples
+
+        t2 = time.perf_counter()
+        through = np.ones(disc.directions.shape[0])
+        if live:
+            ray_transmittances(
+                packed.ext, packed.typ, packed.maj, packed.gi, packed.gf, packed.tp.shape[0], camera,
+                np.ascontiguousarray(disc.directions, dtype=np.float64), max(4, settings.spp),
+                settings.seed + DISC_SEED, through,
+            )  # fmt: skip
+        dimmed = DiscSamples(disc.directions, disc.solid_angles, disc.radiance * through[:, None])
+        rows, cols, radiance = disc_pixels(projection, dimmed)
+        np.add.at(out, rows * w + cols, radiance.astype(np.float32))
+        power = disc.radiance @ LUMA * disc.solid_angles
+        disc_t = float(np.sum(power * through) / np.sum(power)) if np.sum(power) > 0 else 1.0
+        timings["sun_disk"] = time.perf_counter() - t2
     return CloudRender(
         pixels=out.reshape(h, w, 3),
         transmittance=trans.reshape(h, w).astype(np.float32),
@@ -342,4 +370,9 @@ def render_clouds(
         traced_pixels=traced,
         timings=timings,
         effects=effects,
+        disc_transmittance=disc_t,
     )
+
+
+#: Offset of the random streams of the disc's transmittance from the pixels' (which use the seed).
+DISC_SEED = 0x5D15C
