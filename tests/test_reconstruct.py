@@ -574,3 +574,61 @@ def test_sun_visibility_is_read_from_the_image():
     image.masks["saturated"][int(y), int(x)] = True  # a clipped sun counts as seen
     assert sun_visible(image)
     assert not sun_visible(sky_image(image.pixels, sun_from_angles(-5.0, 120.0)))
+
+
+def _disc_image(width: int, sun, transmittance: float):
+    """A Hosek sky with its solar disc dimmed to ``transmittance``; and the disc's luminance DNI."""
+    from skytool.render.envmap import disc_for, disc_pixels
+    from skytool.sky.sun_disc import DiscSamples
+
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=sun.elevation_deg)
+    proj = LatLong(width)
+    pixels = render_sky(sky, proj, sun, sun_disk=False).pixels.astype(np.float64)
+    disc = disc_for(proj, sun, 3.0, sky.solar_scale)
+    rows, cols, radiance = disc_pixels(
+        proj, DiscSamples(disc.directions, disc.solid_angles, disc.radiance * transmittance)
+    )
+    pixels[rows, cols] += radiance
+    return sky_image(pixels, sun), float(disc.irradiance @ LUMA)
+
+
+@pytest.mark.parametrize("transmittance", [1.0, 0.45, 0.05])
+def test_the_disc_measures_the_transmittance_towards_the_sun(transmittance):
+    from skytool.clouds.reconstruct import disc_transmittance
+
+    sun = sun_from_angles(35.0, 90.0)
+    image, dni = _disc_image(512, sun, transmittance)
+    assert disc_transmittance(image, dni) == pytest.approx(transmittance, rel=0.03, abs=0.003)
+    # A clipped disc measures nothing, nor does a sun below the horizon.
+    image.masks["saturated"] = np.zeros(image.shape, dtype=bool)
+    x, y, _ = image.projection.pixel_of(np.array(sun.zenith_rad), np.radians(sun.azimuth_deg))
+    image.masks["saturated"][int(y), int(x)] = True
+    assert disc_transmittance(image, dni) is None
+    image.masks["saturated"][:] = False
+    image.sun = sun_from_angles(-2.0, 90.0)
+    assert disc_transmittance(image, dni) is None
+
+
+def test_a_disc_seen_through_cirrus_keeps_its_measured_transmittance():
+    """Cirrus all around a visible, dimmed disc: the masked core takes the density that the disc's
+    brightness measures, and the reconstruction passes that share of the sun."""
+    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    sun = sun_from_angles(35.0, 90.0)
+    image, _ = _disc_image(256, sun, 0.45)
+    gamma = np.degrees(angle_to_sun(image.theta, image.phi, sun))
+    veil = gamma < 15.0
+    haze = veil & (gamma > 2.0)  # whiter, the disc left as it is
+    image.pixels[haze] = 0.6 * image.pixels[haze] + 0.4 * np.median(image.pixels[haze], axis=0)
+    image.masks["glare"] = gamma < GLARE_CORE_DEG
+    labels = np.where(veil, CIRRUS, CLEAR).astype(np.uint8)
+    labels[image.theta >= np.pi / 2] = MASKED
+    result = reconstruct(image, labels, TINY, final_renders=False)
+    measured = result.summary["sun"]["disc_transmittance"]
+    assert measured == pytest.approx(0.45, rel=0.05)
+    assert result.summary["sun"]["disc_core"] is not None
+    sky = FittedSky(result.fit, sun)
+    out = render_cloudy(sky, LatLong(64), sun, result.volumes, CloudSettings(spp=16, seed=4))
+    assert out.metadata["sun_disk_transmittance"] == pytest.approx(measured, abs=0.05)

@@ -230,6 +230,41 @@ def disc_label(ring: np.ndarray) -> int:
     return CLEAR
 
 
+#: The disc's own light is summed within this angle of the sun [deg] (at least two pixels), against
+#: the median of the ring from 1.5 to 3 times as far.
+DISC_RADIUS_DEG = 1.0
+
+
+def disc_transmittance(image: SkyImage, dni_luminance: float) -> float | None:
+    """The share of the sunlight that the image's solar disc shows: its light above the sky around it,
+    summed over its solid angle, over the direct normal luminance of the fitted clear sky.
+
+    A disc seen through cirrus measures the cloud's transmittance towards the sun directly; the
+    densities fitted around it (in the forward-scattering peak, at the masked glare's edge) do not
+    (synthetic cirrus: the ring gave 0.59, the disc 0.48, the original 0.45). None where the disc is
+    clipped (saturated), not in the image, or the sun below the horizon."""
+    from skytool.classify.image import angle_to_sun
+
+    if image.sun is None or image.sun.elevation_deg <= 0 or not dni_luminance > 0:
+        return None
+    gamma = np.degrees(angle_to_sun(image.theta, image.phi, image.sun))
+    omega = np.broadcast_to(image.projection.solid_angles(), image.shape)
+    seen = ~image.masks.get("outside", np.zeros(image.shape, dtype=bool)) & np.all(np.isfinite(image.pixels), axis=-1)
+    near = seen & (gamma < 3.0 * DISC_RADIUS_DEG)
+    if not near.any():
+        return None
+    pitch = float(np.degrees(np.sqrt(np.median(omega[near]))))
+    radius = max(DISC_RADIUS_DEG, 2.0 * pitch)
+    core = seen & (gamma < radius)
+    ring = seen & (gamma >= 1.5 * radius) & (gamma < 3.0 * radius)
+    saturated = image.masks.get("saturated", np.zeros(image.shape, dtype=bool))
+    if not core.any() or not ring.any() or np.any(saturated[gamma < radius]):
+        return None
+    lum = image.pixels @ LUMA
+    disc = float(np.sum((lum[core] - np.median(lum[ring])) * omega[core]))
+    return float(np.clip(disc / dni_luminance, 0.0, 1.0))
+
+
 def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
     """Distance [m] along a ray of ``elevation_rad`` from ``camera_m`` up to ``height_m`` above the curved
     Earth: the root of |c + t d| = R + h, t = -r0 sin(e) + sqrt(r0^2 sin^2(e) + (R + h)^2 - r0^2)."""
@@ -441,6 +476,44 @@ def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) ->
     s, c = np.maximum(np.sin(elevation), 1e-6), np.maximum(np.cos(elevation), 1e-6)
     path = thickness / s if depth is None else np.minimum(thickness / s, depth / c)
     return np.clip(thickness / path, SLANT_FLOOR, 1.0)
+
+
+def disc_core(
+    work: WorkTarget, layout: Layout, sun: SunPosition, transmittance: float | None, depth_m: float | None = None
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """The cirrus pixels of the volume around a visible disc (indices among the volume's cloud pixels),
+    and the log-density for each that gives the sun's ray through the layer the measured
+    ``transmittance``; None where there is no such pixel or no measurement.
+
+    They are the masked core around the sun and the pixels within 1.5 pixels of it: the sun's ray
+    crosses voxels whose centres lie up to about a pixel to its side, and these take the density of
+    the pixel that they project onto (at 128 px across, a pixel is 2.8 deg, and often no centre lies
+    within the core)."""
+    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+
+    if transmittance is None or work.filled is None or sun.elevation_deg <= 0:
+        return None
+    cloud = work.volume_cloud
+    gamma = np.degrees(angle_to_sun(work.theta, work.phi, sun))
+    pitch = 180.0 / work.projection.height  # a lat-long pixel's height [deg]
+    near = gamma < max(GLARE_CORE_DEG, 1.5 * pitch)
+    core = (cloud & near & (work.filled == CIRRUS))[cloud]
+    if not core.any():
+        return None
+    lo, hi = layer_heights(CIRRUS)
+    thickness = hi - lo
+    e = math.radians(sun.elevation_deg)
+    s, c = max(math.sin(e), 1e-6), max(math.cos(e), 1e-6)
+    path = thickness / s if depth_m is None else min(thickness / s, depth_m / c)
+    tau = -math.log(max(transmittance, 1e-6))
+    typical = cloud_type(LABEL_NAMES[CIRRUS]).extinction
+    with np.errstate(divide="ignore"):
+        u = np.log(tau / (typical * layout.slant[core] * path))
+    return np.flatnonzero(core), np.clip(u, DISC_LOG_DENSITY_MIN, None)
+
+
+#: The thinnest core of :func:`disc_core` (a disc that shows all of the sun): 1/400 of the typical cirrus.
+DISC_LOG_DENSITY_MIN = -6.0
 
 
 def empty_volume() -> CloudVolume:
@@ -678,6 +751,18 @@ def reconstruct(
     cloud = work.cloud
     n_cloud = int(np.count_nonzero(cloud))
     spread = work.nearest_fitted()  # the volume's cloud pixels take the density of the nearest fitted one
+    # A disc seen through cirrus: the masked core takes the density that its brightness measures.
+    dni = sky.sun_irradiance()
+    measured = disc_transmittance(image, float(dni @ LUMA)) if visible and dni is not None else None
+    core = disc_core(work, layout, sun, measured, quality.depth_m)
+
+    def volume_field(u_fitted: np.ndarray) -> np.ndarray:
+        """The log-density of every volume pixel from those of the fitted pixels."""
+        out = np.array(u_fitted[spread], dtype=np.float64)
+        if core is not None:
+            out[core[0]] = core[1]
+        return out
+
     u = np.zeros(n_cloud)
     history: list[dict[str, Any]] = []
     interrupted = False
@@ -705,7 +790,8 @@ def reconstruct(
             # The response of every pixel to the density of the whole field, at a few levels.
             for k, level in enumerate(levels):
                 t_it = time.perf_counter()
-                img = renderer.render(make_volume(layout, np.full(spread.size, level)), quality.spp, seed=seed + k)
+                volume = make_volume(layout, volume_field(np.full(n_cloud, level)))
+                img = renderer.render(volume, quality.spp, seed=seed + k)
                 curves[k] = smoothed(img)
                 curve_chroma[k] = np.log(smoothed_values(img[..., 2][cloud]) / smoothed_values(img[..., 0][cloud]))
                 err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
@@ -721,7 +807,7 @@ def reconstruct(
             log_ratio = np.zeros(n_cloud)
             for it in range(quality.iterations):
                 t_it = time.perf_counter()
-                img = renderer.render(make_volume(layout, u[spread]), quality.spp, seed=seed + 100 + it)
+                img = renderer.render(make_volume(layout, volume_field(u)), quality.spp, seed=seed + 100 + it)
                 actual = smoothed(img)
                 err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
                 check = smoothed(img, CHECK_SMOOTH_PX)
@@ -745,7 +831,7 @@ def reconstruct(
                 best_u = u
         except KeyboardInterrupt:
             interrupted = True
-    volumes = make_volume(layout, best_u[spread] if n_cloud else np.zeros(spread.size))
+    volumes = make_volume(layout, volume_field(best_u) if n_cloud else np.zeros(spread.size))
     if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
         # The sunlight's colour, from the clouds (the clear-sky fit's colour gains fit the sky).
         full = renderer.render(volumes, quality.spp, seed=seed + 300)[cloud]
@@ -760,7 +846,13 @@ def reconstruct(
         "image": image.path,
         "image_size": [image.shape[1], image.shape[0]],
         "projection": image.projection.describe()["projection"],
-        "sun": {**sun.describe(), "source": image.sun_source, "visible": visible},
+        "sun": {
+            **sun.describe(),
+            "source": image.sun_source,
+            "visible": visible,
+            "disc_transmittance": measured,
+            "disc_core": "cirrus of the measured transmittance" if core is not None else None,
+        },
         "sky_fit": fit.describe(),
         "quality": quality.name,
         "work_grid": {"projection": "latlong", "width": work.projection.width, "cloud_pixels": n_cloud},
