@@ -632,3 +632,30 @@ def test_a_disc_seen_through_cirrus_keeps_its_measured_transmittance():
     sky = FittedSky(result.fit, sun)
     out = render_cloudy(sky, LatLong(64), sun, result.volumes, CloudSettings(spp=16, seed=4))
     assert out.metadata["sun_disk_transmittance"] == pytest.approx(measured, abs=0.05)
+
+
+def test_a_disc_seen_through_a_gap_narrower_than_a_pixel_stays_in_view():
+    """A visible disc in a small gap among cumulus: at 64 px across, the pixel that holds the sun is
+    cloud, yet the reconstruction passes the whole disc, as the image shows it."""
+    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    sun = sun_from_angles(35.0, 90.0)
+    image, _ = _disc_image(256, sun, 1.0)
+    gamma = np.degrees(angle_to_sun(image.theta, image.phi, sun))
+    cloud = (gamma > 1.5) & (gamma < 12.0)
+    image.pixels[cloud] = 3.0 * np.median(image.pixels[cloud], axis=0)  # bright cloud around the gap
+    image.masks["glare"] = gamma < GLARE_CORE_DEG
+    labels = np.where(cloud, CUMULUS, CLEAR).astype(np.uint8)
+    labels[image.theta >= np.pi / 2] = MASKED
+    result = reconstruct(image, labels, TINY, final_renders=False)
+    assert result.summary["sun"]["visible"] and result.layout.occupied_voxels > 0
+    proj = LatLong(64)
+    settings = CloudSettings(spp=16, seed=4)
+    out = render_cloudy(FittedSky(result.fit, sun), proj, sun, result.volumes, settings, channels=("transmittance",))
+    assert out.metadata["sun_disk_transmittance"] > 0.97
+    # The clouds beside the sun are still there.
+    theta, phi, _ = proj.angles()
+    around = np.degrees(angle_to_sun(*np.broadcast_arrays(theta, phi), sun)) < 12.0
+    assert np.min(out.extra["transmittance"][around]) < 0.5

@@ -45,7 +45,9 @@ The steps:
 
 Masked pixels among clouds (glare around a sun behind cloud, saturation) take the nearest label and
 density, so the volume has no holes there; a visible solar disc stays clear unless it is seen
-through cirrus (:func:`disc_label`).
+through cirrus (:func:`disc_label`). There the disc's own brightness, against the fitted sky's
+sunlight, measures the cirrus' transmittance towards the sun (:func:`disc_transmittance`), and the
+cirrus around the sun takes the density that passes it (:func:`disc_core`).
 """
 
 from __future__ import annotations
@@ -478,6 +480,39 @@ def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) ->
     return np.clip(thickness / path, SLANT_FLOOR, 1.0)
 
 
+def clear_sun_ray(layout: Layout, sun: SunPosition) -> Layout:
+    """The layout without the water-cloud voxels that the ray from the camera to a visible disc crosses.
+
+    Water clouds do not let a disc through, so one seen among them is seen through a gap. The gap can
+    be narrower than a work pixel: at 128 px across (2.8 deg) the pixel that holds the sun is often
+    cloud, and its voxels covered the disc (synthetic stratocumulus at draft: 0.19 of the disc passed
+    where the original passes all of it). A voxel goes when its centre lies within half its diagonal
+    (and the disc's radius) of the ray; cirrus ones stay, for :func:`disc_core`."""
+    from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
+
+    d = np.asarray(sun.direction, dtype=np.float64)
+    parts = []
+    for part in layout.parts:
+        ny, nx = part.shape[1:]
+        k, rest = np.divmod(part.voxel_index, ny * nx)
+        j, i = np.divmod(rest, nx)
+        x = part.origin[0] + (i + 0.5) * part.voxel[0]
+        y = part.origin[1] + (j + 0.5) * part.voxel[1]
+        h = part.origin[2] + (k + 0.5) * part.voxel[2]
+        z = np.sqrt(np.maximum((EARTH_RADIUS_M + h) ** 2 - x * x - y * y, 0.0)) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+        t = x * d[0] + y * d[1] + z * d[2]
+        off = np.sqrt(np.maximum(x * x + y * y + z * z - t * t, 0.0))
+        reach = 0.5 * math.sqrt(sum(v * v for v in part.voxel)) + t * math.tan(SOLAR_RADIUS_RAD)
+        water = np.asarray(part.labels)[part.voxel_type] != CIRRUS
+        keep = ~((t > 0) & (off < reach) & water)
+        if keep.all():
+            parts.append(part)
+        elif keep.any():
+            parts.append(replace(part, voxel_index=part.voxel_index[keep], voxel_pixel=part.voxel_pixel[keep],
+                                 voxel_type=part.voxel_type[keep]))  # fmt: skip
+    return replace(layout, parts=parts)
+
+
 def disc_core(
     work: WorkTarget, layout: Layout, sun: SunPosition, transmittance: float | None, depth_m: float | None = None
 ) -> tuple[np.ndarray, np.ndarray] | None:
@@ -747,6 +782,8 @@ def reconstruct(
     visible = sun_visible(image)
     work = to_work_grid(image, labels, quality.work_width, disc_visible=visible)
     layout = build_layout(work, quality)
+    if visible:
+        layout = clear_sun_ray(layout, sun)
     timings["lift"] = time.perf_counter() - t0
     cloud = work.cloud
     n_cloud = int(np.count_nonzero(cloud))
