@@ -45,9 +45,11 @@ The steps:
 
 Masked pixels among clouds (glare around a sun behind cloud, saturation) take the nearest label and
 density, so the volume has no holes there; a visible solar disc stays clear unless it is seen
-through cirrus (:func:`disc_label`). There the disc's own brightness, against the fitted sky's
-sunlight, measures the cirrus' transmittance towards the sun (:func:`disc_transmittance`), and the
-cirrus around the sun takes the density that passes it (:func:`disc_core`).
+through cirrus (:func:`disc_label`), and no water-cloud voxel stays on its ray, even where the gap
+is narrower than a work pixel (:func:`clear_sun_ray`). Through cirrus, the disc's own brightness,
+against the fitted sky's sunlight, measures the cirrus' transmittance towards the sun
+(:func:`disc_transmittance`), and the cirrus around the sun takes the density that passes it
+(:func:`disc_core`).
 """
 
 from __future__ import annotations
