@@ -474,12 +474,17 @@ def _carve(
     return cat(voxel_index), cat(voxel_pixel), cat(voxel_type)
 
 
+def _path(elevation: np.ndarray, thickness: Any, depth: float | None) -> np.ndarray:
+    """The length of a ray at ``elevation`` through a cloud of ``thickness``, at most ``depth`` deep
+    along the view."""
+    s, c = np.maximum(np.sin(elevation), 1e-6), np.maximum(np.cos(elevation), 1e-6)
+    return thickness / s if depth is None else np.minimum(thickness / s, depth / c)
+
+
 def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) -> np.ndarray:
     """The factor that gives a ray at ``elevation`` through a cloud of ``thickness`` (and at most
     ``depth`` deep along the view) the optical depth of a vertical ray: vertical path / slant path."""
-    s, c = np.maximum(np.sin(elevation), 1e-6), np.maximum(np.cos(elevation), 1e-6)
-    path = thickness / s if depth is None else np.minimum(thickness / s, depth / c)
-    return np.clip(thickness / path, SLANT_FLOOR, 1.0)
+    return np.clip(thickness / _path(elevation, thickness, depth), SLANT_FLOOR, 1.0)
 
 
 def clear_sun_ray(layout: Layout, sun: SunPosition) -> Layout:
@@ -538,10 +543,7 @@ def disc_core(
     if not core.any():
         return None
     lo, hi = layer_heights(CIRRUS)
-    thickness = hi - lo
-    e = math.radians(sun.elevation_deg)
-    s, c = max(math.sin(e), 1e-6), max(math.cos(e), 1e-6)
-    path = thickness / s if depth_m is None else min(thickness / s, depth_m / c)
+    path = float(_path(np.radians(sun.elevation_deg), hi - lo, depth_m))
     tau = -math.log(max(transmittance, 1e-6))
     typical = cloud_type(LABEL_NAMES[CIRRUS]).extinction
     with np.errstate(divide="ignore"):
