@@ -424,6 +424,12 @@ def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, 
         h = inner
 
 
+def _camera_z(height: Any, r2: np.ndarray) -> np.ndarray:
+    """The vertical coordinate, from the camera, of points ``height`` above the curved Earth at the
+    squared horizontal distance ``r2`` from it."""
+    return np.sqrt(np.maximum((EARTH_RADIUS_M + height) ** 2 - r2, 0.0)) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+
+
 def _carve(
     work: WorkTarget,
     vol_labels: np.ndarray,
@@ -451,7 +457,7 @@ def _carve(
         holds = [lab for lab in group if layers[lab][0] <= hk <= layers[lab][1]]
         if not holds:
             continue
-        z = np.sqrt((EARTH_RADIUS_M + hk) ** 2 - r2) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+        z = _camera_z(hk, r2)
         theta, phi_v = angles_from_direction(np.stack([gx, gy, z], axis=-1))
         px, py, _ = work.projection.pixel_of(theta, phi_v)
         pix = (py.astype(np.int64), px.astype(np.int64))
@@ -506,7 +512,7 @@ def clear_sun_ray(layout: Layout, sun: SunPosition) -> Layout:
         x = part.origin[0] + (i + 0.5) * part.voxel[0]
         y = part.origin[1] + (j + 0.5) * part.voxel[1]
         h = part.origin[2] + (k + 0.5) * part.voxel[2]
-        z = np.sqrt(np.maximum((EARTH_RADIUS_M + h) ** 2 - x * x - y * y, 0.0)) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+        z = _camera_z(h, x * x + y * y)
         t = x * d[0] + y * d[1] + z * d[2]
         off = np.sqrt(np.maximum(x * x + y * y + z * z - t * t, 0.0))
         reach = 0.5 * math.sqrt(sum(v * v for v in part.voxel)) + t * math.tan(SOLAR_RADIUS_RAD)
