@@ -9,6 +9,10 @@ Both take an optional pixel ``mask`` (the cloud pixels, the valid ones). Path-tr
 so the relative RMSE also has a noise-free form: given a second render independent of the first (and a
 second reference, when the reference is a render too), ``sum w (p - r)(p' - r')`` has the squared
 error of the expected images as its mean, where ``sum w (p - r)^2`` adds both images' variance.
+
+The relative RMSE can also be taken at a coarser scale (``sigma_px``): every image is first smoothed
+by a Gaussian within the mask (:func:`smooth_within`), so that it measures how well the shapes and the
+shading match, without each pixel's own detail.
 """
 
 from __future__ import annotations
@@ -32,6 +36,38 @@ def upper_weights(projection: Projection, mask: np.ndarray | None = None) -> tup
     return solid, np.cos(theta)
 
 
+#: The scale of the coarse relative RMSE of the cloud stages (Gaussian sigma): 1.4 pixels of the
+#: 128-px evaluation grid. A cloud pixel there is well predicted from its neighbours only to 31-36 %
+#: (README), so the per-pixel figure is mostly each pixel's own detail; at this scale it is the shapes.
+COARSE_SIGMA_DEG = 4.0
+
+
+def sigma_px_of(degrees: float, width: int) -> float:
+    """A Gaussian sigma of ``degrees`` in pixels of a lat-long grid ``width`` pixels wide."""
+    return degrees * width / 360.0
+
+
+def smooth_within(values: np.ndarray, mask: np.ndarray, sigma_px: float) -> np.ndarray:
+    """Gaussian smoothing of ``values`` (H, W) or (H, W, C) over the pixels of ``mask`` (H, W) alone
+    (normalised convolution), wrapping across the columns as a lat-long map does in azimuth, and 0
+    outside ``mask``. ``sigma_px`` is in pixels of the grid."""
+    from scipy.ndimage import gaussian_filter
+
+    v = np.asarray(values, dtype=np.float64)
+    m = np.asarray(mask, dtype=bool)
+    den = gaussian_filter(m.astype(np.float64), sigma_px, mode=("nearest", "wrap"))
+    if v.ndim == 2:
+        num = gaussian_filter(np.where(m, v, 0.0), sigma_px, mode=("nearest", "wrap"))
+    else:
+        num = gaussian_filter(
+            np.where(m[..., None], v, 0.0), (sigma_px, sigma_px, 0.0), mode=("nearest", "wrap", "nearest")
+        )
+        den = den[..., None]
+        m = m[..., None]
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(m, num / np.maximum(den, 1e-12), 0.0)
+
+
 def relative_rmse(
     pred: np.ndarray,
     ref: np.ndarray,
@@ -40,10 +76,20 @@ def relative_rmse(
     mask: np.ndarray | None = None,
     pred_b: np.ndarray | None = None,
     ref_b: np.ndarray | None = None,
+    sigma_px: float = 0.0,
 ) -> float:
     """DOMAIN.md's relative RMSE of ``pred`` against ``ref`` (H, W, C) over the upper hemisphere (and
-    ``mask``); with ``pred_b`` (and ``ref_b``), independent second renders, its noise-free form."""
+    ``mask``); with ``pred_b`` (and ``ref_b``), independent second renders, its noise-free form; with
+    ``sigma_px`` > 0, of the images smoothed within the pixels that count (:func:`smooth_within`)."""
     w, _ = upper_weights(projection, mask)
+    if sigma_px > 0:
+        inside = w > 0
+
+        def coarse(image: np.ndarray | None) -> np.ndarray | None:
+            return None if image is None else smooth_within(image, inside, sigma_px)
+
+        pred, ref = smooth_within(pred, inside, sigma_px), smooth_within(ref, inside, sigma_px)
+        pred_b, ref_b = coarse(pred_b), coarse(ref_b)
     p = np.asarray(pred, dtype=np.float64)
     r = np.asarray(ref, dtype=np.float64)
     wc = w[..., None] * np.ones(p.shape[-1])

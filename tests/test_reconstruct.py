@@ -36,7 +36,7 @@ from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, 
 from skytool.clouds.volume import EARTH_RADIUS_M, load_volumes, save_volumes
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
-from skytool.metrics import horizontal_irradiance, relative_rmse
+from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
 from skytool.render.envmap import render_sky
 from skytool.sky import make_sky
 
@@ -329,6 +329,31 @@ def test_relative_rmse_removes_the_noise_of_independent_renders():
     outside_changed = np.where(half[..., None], biased, 9.0)
     assert relative_rmse(outside_changed, truth, proj, mask=half) == relative_rmse(biased, truth, proj, mask=half)
     assert relative_rmse(outside_changed, truth, proj) > 3 * expected
+
+
+def test_coarse_relative_rmse_keeps_a_bias_and_drops_pixel_detail():
+    proj = LatLong(128)
+    yy, xx = np.mgrid[0:64, 0:128]
+    ref = np.full((64, 128, 3), 2.0)
+    checker = np.where((yy + xx) % 2 == 0, 1.2, 0.8)[..., None]  # +-20 % from pixel to pixel
+    detail = ref * checker
+    sigma = sigma_px_of(COARSE_SIGMA_DEG, 128)
+    assert relative_rmse(detail, ref, proj) == pytest.approx(0.2, rel=1e-6)
+    assert relative_rmse(detail, ref, proj, sigma_px=sigma) < 0.02  # the detail averages out
+    # A bias of the whole field stays whole at any scale.
+    assert relative_rmse(ref * 1.1, ref, proj, sigma_px=sigma) == pytest.approx(0.1, rel=1e-6)
+    # Only the masked pixels are smoothed together: a bright field outside does not bleed in.
+    mask = np.zeros((64, 128), dtype=bool)
+    mask[10:30, 40:80] = True
+    outside = np.where(mask[..., None], ref, 1e5)
+    assert relative_rmse(outside, ref, proj, mask=mask, sigma_px=sigma) == pytest.approx(0.0, abs=1e-9)
+    # The columns wrap, as azimuth does: a cloud across the seam is smoothed as one.
+    seam = np.zeros((64, 128), dtype=bool)
+    seam[10:30, :2] = seam[10:30, -2:] = True  # without the wrap, each side would keep its 30 %
+    left = np.where((xx < 64)[..., None], ref * 1.3, ref * 0.7)  # +30 % on the seam's east side
+    one_side = relative_rmse(left, ref, proj, mask=seam)
+    assert one_side == pytest.approx(0.3, rel=1e-6)
+    assert relative_rmse(left, ref, proj, mask=seam, sigma_px=sigma) < 0.6 * one_side
 
 
 def test_fitted_sky_is_the_fit_in_the_image_units():

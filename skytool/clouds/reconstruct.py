@@ -70,7 +70,7 @@ from skytool.errors import ParameterError
 from skytool.geometry import LatLong
 from skytool.geometry.frames import angles_from_direction
 from skytool.geometry.sun import SunPosition
-from skytool.metrics import horizontal_irradiance, relative_rmse
+from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of, smooth_within
 
 CLOUD_LABELS = (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)
 #: A work pixel counts as cloud when at least this share of its good input pixels is cloud.
@@ -624,16 +624,6 @@ class Renderer:
         return out.pixels.astype(np.float64)
 
 
-def _smooth(values: np.ndarray, mask: np.ndarray, sigma: float) -> np.ndarray:
-    """Gaussian smoothing of ``values`` (H, W) within ``mask`` (normalised convolution, wrapping in azimuth)."""
-    from scipy.ndimage import gaussian_filter
-
-    num = gaussian_filter(np.where(mask, values, 0.0), sigma, mode=("nearest", "wrap"))
-    den = gaussian_filter(mask.astype(np.float64), sigma, mode=("nearest", "wrap"))
-    with np.errstate(invalid="ignore", divide="ignore"):
-        return np.where(mask, num / np.maximum(den, 1e-12), 0.0)
-
-
 def _bracket(levels: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     """For each log-density ``u``, the level below it and its weight towards the next (clipped)."""
     k = np.clip(np.searchsorted(levels, u) - 1, 0, levels.size - 2)
@@ -828,7 +818,7 @@ def reconstruct(
         def smoothed_values(values: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
             """Per-cloud-pixel ``values``, smoothed over the cloud neighbours (floored at 1e-9)."""
             lum_map[cloud] = values
-            return np.maximum(_smooth(lum_map, cloud, sigma)[cloud], 1e-9)
+            return np.maximum(smooth_within(lum_map, cloud, sigma)[cloud], 1e-9)
 
         def smoothed(img: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
             return smoothed_values((img @ LUMA)[cloud], sigma)
@@ -923,13 +913,19 @@ def reconstruct(
         b = renderer.render(volumes, quality.final_spp, seed=seed + 7920)
         timings["final_render"] = time.perf_counter() - t0
         result.render = 0.5 * (a + b)
+        coarse_px = sigma_px_of(COARSE_SIGMA_DEG, work.projection.width)
         summary["error"] = {
             "rel_rmse_cloud": relative_rmse(a, work.rgb, work.projection, mask=cloud, pred_b=b),
             "rel_rmse_cloud_one_render": relative_rmse(a, work.rgb, work.projection, mask=cloud),
+            "rel_rmse_cloud_coarse": relative_rmse(
+                a, work.rgb, work.projection, mask=cloud, pred_b=b, sigma_px=coarse_px
+            ),
+            "coarse_sigma_deg": COARSE_SIGMA_DEG,
             "final_spp": quality.final_spp,
             "irradiance_rel": float(_irradiance_error(result.render, work)),
             "definition": "relative RMSE (skytool.metrics, solid-angle weighted) over the cloud pixels of "
-            "the work grid, noise-free estimate from two independent renders; irradiance: horizontal, over "
+            "the work grid, noise-free estimate from two independent renders (coarse: of both smoothed by a "
+            "Gaussian of coarse_sigma_deg within those pixels); irradiance: horizontal, over "
             "the valid work pixels (sun glare and saturated pixels excluded), luminance",
         }
     elif renderer is None:
