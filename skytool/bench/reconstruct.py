@@ -6,6 +6,9 @@
   volume rendered the same way, both as the noise-free estimate from two independent renders each:
   the relative RMSE on cloud pixels and the horizontal irradiance of the whole envmap (sun included),
   at the original sun and relit at another one.
+  The RMSE is also given at a coarser scale (``skytool.metrics.COARSE_SIGMA_DEG``): both images
+  smoothed within the cloud pixels, which keeps the shapes and their shading and leaves out each
+  pixel's own detail.
 * **Real captures** (``--captures``): the partly cloudy and the thin-cloud Poly Haven skies,
   reconstructed at the default preset, with the error of the re-rendering against the capture.
 
@@ -71,7 +74,7 @@ def evaluate_pair(
     from skytool.classify.image import angle_to_sun
     from skytool.clouds.reconstruct import LUMA
     from skytool.geometry import LatLong
-    from skytool.metrics import horizontal_irradiance, relative_rmse
+    from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
 
     proj = LatLong(width)
     key = (id(original[0]) if original else None, sun.elevation_deg, sun.azimuth_deg, width, spp)
@@ -93,8 +96,14 @@ def evaluate_pair(
     e_r = 0.5 * (horizontal_irradiance(ra.pixels, proj) + horizontal_irradiance(rb.pixels, proj)) @ LUMA
     x, y, _ = proj.pixel_of(np.array(sun.zenith_rad), np.array(np.radians(sun.azimuth_deg)))
     at_sun = (int(y), int(x))
+    pair = {"mask": cloud, "pred_b": rb.pixels, "ref_b": ob.pixels}
     return {
-        "rel_rmse_cloud": relative_rmse(ra.pixels, oa.pixels, proj, mask=cloud, pred_b=rb.pixels, ref_b=ob.pixels),
+        "rel_rmse_cloud": relative_rmse(ra.pixels, oa.pixels, proj, **pair),
+        # The same at a coarser scale: the shapes and their shading, without each pixel's own detail.
+        "rel_rmse_cloud_coarse": relative_rmse(
+            ra.pixels, oa.pixels, proj, **pair, sigma_px=sigma_px_of(COARSE_SIGMA_DEG, width)
+        ),
+        "coarse_sigma_deg": COARSE_SIGMA_DEG,
         "irradiance_rel": float(e_r / e_o - 1.0),
         "cloud_pixels": int(cloud.sum()),
         # The view towards the sun through each volume: the direct sunlight's share of the irradiance.
@@ -181,13 +190,16 @@ def run(
     plot: str | None = "bench_reconstruct.png",
     workdir: str = "out/bench_reconstruct",
 ) -> list[dict[str, Any]]:
+    from skytool.metrics import COARSE_SIGMA_DEG
+
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     classifier = _classifier()
     rows = []
+    coarse = f"at {COARSE_SIGMA_DEG:g}d"
     print(
-        f"{'scene':<20} {'quality':<8} {'time [s]':>9} {'rel RMSE':>9} {'irrad.':>8} "
-        f"{'relit RMSE':>11} {'relit irr.':>10}"
+        f"{'scene':<20} {'quality':<8} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8} "
+        f"{'relit RMSE':>11} {coarse:>8} {'relit irr.':>10}"
     )
     # With the classifier's labels, as a user would run it; at the default preset also with the true
     # labels, which separates the classification's share of the error from the reconstruction's.
@@ -200,7 +212,8 @@ def run(
         name = scene if clf is not None else f"{scene} (true)"
         print(
             f"{name:<20} {preset:<8} {r['seconds']:9.1f} {100 * o['rel_rmse_cloud']:8.1f}% "
-            f"{100 * o['irradiance_rel']:+7.1f}% {100 * rl['rel_rmse_cloud']:10.1f}% "
+            f"{100 * o['rel_rmse_cloud_coarse']:7.1f}% {100 * o['irradiance_rel']:+7.1f}% "
+            f"{100 * rl['rel_rmse_cloud']:10.1f}% {100 * rl['rel_rmse_cloud_coarse']:7.1f}% "
             f"{100 * rl['irradiance_rel']:+9.1f}%",
             flush=True,
         )
@@ -208,12 +221,13 @@ def run(
     for r in rows:
         print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
     if captures and classifier is not None:
-        print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {'irrad.':>8}")
+        print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
         for name in CAPTURES:
             c = capture(Path(captures) / name, classifier)
             rows.append(c)
             print(
-                f"{name:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% {100 * c['irradiance_rel']:+7.1f}%"
+                f"{name:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% "
+                f"{100 * c['rel_rmse_cloud_coarse']:7.1f}% {100 * c['irradiance_rel']:+7.1f}%"
             )
     if plot:
         _plot([r for r in rows if "scene" in r], plot)
@@ -228,13 +242,20 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
-    for scene in dict.fromkeys(r["scene"] for r in rows):
+    from skytool.metrics import COARSE_SIGMA_DEG
+
+    for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
         pts = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
         t = [r["seconds"] for r in pts]
-        axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", label=f"{scene}")
-        axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", label=f"{scene}, relit")
-        axes[1].plot(t, [100 * abs(r["original_sun"]["irradiance_rel"]) for r in pts], "o-", label=f"{scene}")
-        axes[1].plot(t, [100 * abs(r["relit"]["irradiance_rel"]) for r in pts], "s--", label=f"{scene}, relit")
+        c = f"C{i}"  # one colour per scene
+        axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", c=c, label=f"{scene}")
+        axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", c=c, label=f"{scene}, relit")
+        axes[0].plot(
+            t, [100 * r["original_sun"]["rel_rmse_cloud_coarse"] for r in pts], "^:", c=c,
+            label=f"{scene}, at {COARSE_SIGMA_DEG:g} deg",
+        )  # fmt: skip
+        axes[1].plot(t, [100 * abs(r["original_sun"]["irradiance_rel"]) for r in pts], "o-", c=c, label=f"{scene}")
+        axes[1].plot(t, [100 * abs(r["relit"]["irradiance_rel"]) for r in pts], "s--", c=c, label=f"{scene}, relit")
         for r, x in zip(pts, t, strict=True):
             axes[0].annotate(r["quality"], (x, 100 * r["original_sun"]["rel_rmse_cloud"]), fontsize=8)
     axes[0].set(xlabel="reconstruction time [s]", ylabel="relative RMSE on cloud pixels [%]", xscale="log")
