@@ -241,19 +241,17 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     from skytool.metrics import COARSE_SIGMA_DEG
 
+    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
         pts = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
         t = [r["seconds"] for r in pts]
         c = f"C{i}"  # one colour per scene
         axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", c=c, label=f"{scene}")
         axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", c=c, label=f"{scene}, relit")
-        axes[0].plot(
-            t, [100 * r["original_sun"]["rel_rmse_cloud_coarse"] for r in pts], "^:", c=c,
-            label=f"{scene}, at {COARSE_SIGMA_DEG:g} deg",
-        )  # fmt: skip
+        coarse = [100 * r["original_sun"]["rel_rmse_cloud_coarse"] for r in pts]
+        axes[0].plot(t, coarse, "^:", c=c, label=f"{scene}, at {COARSE_SIGMA_DEG:g} deg")
         axes[1].plot(t, [100 * abs(r["original_sun"]["irradiance_rel"]) for r in pts], "o-", c=c, label=f"{scene}")
         axes[1].plot(t, [100 * abs(r["relit"]["irradiance_rel"]) for r in pts], "s--", c=c, label=f"{scene}, relit")
         for r, x in zip(pts, t, strict=True):
