@@ -105,7 +105,8 @@ bench: peer-setup classify-data
 		--captures ../shared/datasets/hdr_skies --plot $(OUT)/bench_reconstruct.png
 
 # The labelled synthetic set (train and test splits, disjoint by seed and sun elevation), and the
-# classifier shipped in data_samples/ (fitted on the training split).
+# classifier shipped in data_samples/: its representative vectors are kept (a fit of an earlier
+# release; README, "Cloud classification"), and its sun stage is refitted on the training split.
 classify-data: $(SYNTH)/test_manifest.json
 
 $(SYNTH)/test_manifest.json: $(STAMP)
@@ -113,7 +114,7 @@ $(SYNTH)/test_manifest.json: $(STAMP)
 	$(BIN)/skytool classify synth -o $(SYNTH) --split test --count 50 --resume
 
 classifier: classify-data
-	$(BIN)/skytool classify fit $(SYNTH)/train_*.exr -o data_samples/classifier.npz
+	$(BIN)/skytool classify fit $(SYNTH)/train_*.exr --base data_samples/classifier.npz -o data_samples/classifier.npz
 	$(BIN)/skytool classify evaluate $(SYNTH)/test_*.exr -c data_samples/classifier.npz
 
 clean:

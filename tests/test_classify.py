@@ -248,6 +248,74 @@ def test_classifier_round_trip_and_refusals(tmp_path):
         load_classifier(str(tmp_path / "broken.npz"))
 
 
+def _near_sun_rows(n: int = 20000, seed: int = 3) -> tuple[FeatureConfig, np.ndarray, np.ndarray, np.ndarray]:
+    """Rows where one feature tells cirrus from cumulus far from the sun, and another within 30 deg."""
+    config = FeatureConfig(patch_sizes=(3,), scene=())
+    rng = np.random.default_rng(seed)
+    rows = rng.normal(size=(n, len(config.names))).astype(np.float32)
+    cos_gamma = config.names.index("cos_gamma")
+    rows[:, cos_gamma] = rng.uniform(-1.0, 1.0, n)
+    near = rows[:, cos_gamma] > np.cos(np.radians(30.0))
+    ice = np.where(near, rows[:, 2] > 0, rows[:, 1] > 0)
+    labels = np.where(rows[:, 0] < -0.5, CLEAR, np.where(ice, CIRRUS, CUMULUS)).astype(np.uint8)
+    return config, rows, labels, near
+
+
+def test_sun_stage_decides_ice_or_water_near_the_sun_only(tmp_path):
+    config, rows, labels, _ = _near_sun_rows()
+    plain = fit_kmeans(rows, labels, config, clusters=16, sun_stage=False)
+    staged = fit_kmeans(rows, labels, config, clusters=16)
+    assert plain.sun_stage is None and staged.sun_stage is not None
+    assert staged.header["sun_stage"]["fitted"] and staged.header["sun_stage"]["zone_deg"] == 30.0
+    _, test_rows, truth, test_near = _near_sun_rows(seed=4)
+    before, after = plain.predict(test_rows), staged.predict(test_rows)
+    # Cloud near the sun, found as cloud: the k-means model learnt the far-from-sun rule, a guess there.
+    pick = test_near & (truth != CLEAR) & (before != CLEAR)
+    assert np.mean(before[pick] == truth[pick]) < 0.7
+    assert np.mean(after[pick] == truth[pick]) > 0.95
+    # Far from the sun, and wherever the nearest centre says clear, nothing changes; no cloud becomes clear.
+    np.testing.assert_array_equal(after[~test_near], before[~test_near])
+    np.testing.assert_array_equal(after == CLEAR, before == CLEAR)
+    # The stage travels in the file, and the read-back classifier predicts the same.
+    path = tmp_path / "clf.npz"
+    save_classifier(str(path), staged)
+    back = load_classifier(str(path))
+    assert back.sun_stage is not None and back.sun_stage.zone_deg == 30.0
+    np.testing.assert_array_equal(back.predict(test_rows), after)
+
+
+def test_sun_stage_needs_the_sun_angle_and_enough_pixels_and_a_sound_file(tmp_path):
+    config, rows, labels, _ = _near_sun_rows(n=3000)
+    few = fit_kmeans(rows, labels, config, clusters=8)
+    assert few.sun_stage is None and "fewer than" in few.header["sun_stage"]["why"]
+    no_angle = FeatureConfig(patch_sizes=(3,), geometry=("cos_theta",), scene=())
+    keep = [config.names.index(n) for n in no_angle.names]
+    blind = fit_kmeans(rows[:, keep], labels, no_angle, clusters=8)
+    assert blind.sun_stage is None and "cos_gamma" in blind.header["sun_stage"]["why"]
+    config, rows, labels, _ = _near_sun_rows()
+    clf = fit_kmeans(rows, labels, config, clusters=8)
+    from skytool.io.artefacts import write_npz
+
+    arrays = {
+        k: getattr(clf, k) for k in ("mean", "scale", "transform", "offset", "centres", "classes", "purity", "counts")
+    }
+    assert clf.sun_stage is not None
+    for extra, match in (
+        ({"sun_stage_weights": clf.sun_stage.weights}, "incomplete sun stage"),
+        (
+            {"sun_stage_weights": clf.sun_stage.weights[:-1], "sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0},
+            "sun stage does not match",
+        ),
+        (
+            {"sun_stage_weights": clf.sun_stage.weights, "sun_stage_bias": np.nan, "sun_stage_zone_deg": 30.0},
+            "sun stage does not match",
+        ),
+    ):
+        write_npz(tmp_path / "bad.npz", "classifier", {**arrays, **extra}, features=config.describe())
+        with pytest.raises(ArtefactError, match=match):
+            load_classifier(str(tmp_path / "bad.npz"))
+
+
 def test_filtering_removes_specks_and_takes_the_cloud_majority():
     raw = np.zeros((60, 60), dtype=np.uint8)
     raw[10:40, 10:40] = CUMULUS
@@ -397,6 +465,30 @@ def test_cli_fit_and_evaluate_on_label_channels(tmp_path, runner):
     assert conf.shape == (5, 5)
     assert data["pixel_accuracy"] == pytest.approx(np.trace(conf) / conf.sum())
     assert "whole-sky accuracy" in result.output
+
+
+def test_cli_fit_base_adds_a_sun_stage_and_keeps_the_clusters(tmp_path, runner):
+    paths = []
+    for i, layers in enumerate([(("cirrus", 0.6, 1.0, 41),), (("cumulus", 0.5, 1.0, 42),)]):
+        paths.append(str(cloudy(tmp_path / f"sky{i}.exr", layers, width=64, spp=2)))
+    base = tmp_path / "base.npz"
+    args = ["classify", "fit", *paths, "--clusters", "8", "--no-progress"]
+    result = invoke(runner, [*args, "-o", str(base), "--no-sun-stage"])
+    assert result.exit_code == 0, result.output
+    assert json.loads(result.output)["sun_stage"]["fitted"] is False and load_classifier(str(base)).sun_stage is None
+    staged = tmp_path / "staged.npz"
+    result = invoke(runner, [*args, "-o", str(staged), "--base", str(base)])
+    assert result.exit_code == 0, result.output
+    before, after = load_classifier(str(base)), load_classifier(str(staged))
+    assert after.sun_stage is not None and after.header["sun_stage_base"] == str(base)
+    np.testing.assert_array_equal(after.centres, before.centres)
+    np.testing.assert_array_equal(after.classes, before.classes)
+    # Images without labels cannot fit a stage: a usage error that says so, and nothing written.
+    bare = tmp_path / "bare.exr"
+    img = load_sky_image(paths[0])
+    write_exr(bare, img.pixels, img.metadata)
+    refused = invoke(runner, ["classify", "fit", str(bare), "-o", str(tmp_path / "x.npz"), "--base", str(base)])
+    assert refused.exit_code == 2 and "no labels" in refused.output and not (tmp_path / "x.npz").exists()
 
 
 def test_cli_usage_errors_exit_2(tmp_path, runner, classifier):

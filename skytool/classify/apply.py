@@ -65,7 +65,7 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
     raw = np.full((s, s), MASKED, dtype=np.uint8)
     rows = feats.rows()
     if rows.shape[0]:
-        raw[work.valid] = clf.classes[clf.nearest(rows)].astype(np.uint8)
+        raw[work.valid] = clf.predict(rows).astype(np.uint8)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     work_labels = overcast_rule(filter_labels(raw, work.valid), work.theta, work.valid) if filtering else raw

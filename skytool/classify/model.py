@@ -5,6 +5,10 @@ cluster centres (the representative feature vectors) and the class of every cent
 each valid pixel the class of its nearest centre, then filters the map: small isolated regions take
 the class around them, and within cloud regions each pixel takes the majority cloud type of its
 neighbourhood.
+
+Within ``SUN_ZONE_DEG`` of the sun a second, linear stage decides whether a cloud pixel is ice
+(cirrus) or water (see :class:`SunStage`): there cirrus' forward-scattering glow is as bright and white
+as sunlit water cloud, and the nearest representative calls it cumulus.
 """
 
 from __future__ import annotations
@@ -18,7 +22,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.classify.features import FeatureConfig
-from skytool.clouds.types import CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
 from skytool.errors import ArtefactError
 
 CLASS_IDS = tuple(sorted(LABEL_NAMES))  # 0..4
@@ -33,6 +37,10 @@ OVERCAST_ZENITH_DEG = 70.0
 OVERCAST_MAX_CLEAR = 0.01
 #: The whole sky is called clear below this cloud fraction, else by its most common cloud type.
 CLEAR_SKY_BELOW = 0.05
+#: The sun stage decides ice or water for cloud pixels within this angle of the sun; it is fitted when the
+#: training labels hold at least this many such pixels of each.
+SUN_ZONE_DEG = 30.0
+SUN_STAGE_MIN_ROWS = 200
 
 
 def class_id(name: str) -> int:
@@ -43,6 +51,27 @@ def class_id(name: str) -> int:
         if n == key:
             return i
     raise ValueError(f"unknown cloud class {name!r}; expected one of {', '.join(CLASS_NAMES)}")
+
+
+@dataclass
+class SunStage:
+    """Ice or water for cloud pixels near the sun: a logistic regression on the standardised features.
+
+    Near the sun the nearest representative mistakes cirrus' forward-scattering glow (bright, white)
+    for sunlit water cloud. The texture tells them apart there (cirrus is smooth at every patch size)
+    but it is one direction among many in the discriminants of all classes. This stage is fitted on
+    the training cloud pixels within ``zone_deg`` of the sun alone, so it weighs what separates the
+    two there. It only chooses between ice and water: clear stays clear, and far from the sun nothing
+    changes.
+    """
+
+    zone_deg: float
+    weights: np.ndarray  # (F,) on the standardised features
+    bias: float
+
+    def ice(self, z: np.ndarray) -> np.ndarray:
+        """(N,) bool: ice, for (N, F) standardised feature rows."""
+        return np.asarray(z, dtype=np.float32) @ self.weights.astype(np.float32) + np.float32(self.bias) > 0.0
 
 
 @dataclass
@@ -59,6 +88,7 @@ class Classifier:
     purity: np.ndarray  # (K,) fraction of a cluster's labelled training pixels of its class (nan: none)
     counts: np.ndarray  # (K,) training pixels per cluster
     header: dict[str, Any] = field(default_factory=dict)
+    sun_stage: SunStage | None = None
 
     @property
     def named(self) -> bool:
@@ -84,6 +114,29 @@ class Classifier:
             out[s : s + block] = np.argmin(c2[None, :] - 2.0 * (z @ c.T), axis=1)
         return out
 
+    def predict(self, rows: np.ndarray) -> np.ndarray:
+        """The class id of every (N, F) row of raw features: its nearest centre's, then the sun stage's."""
+        classes = self.classes[self.nearest(rows)]
+        stage = self.sun_stage
+        if stage is None or "cos_gamma" not in self.config.names:
+            return classes
+        near = rows[:, self.config.names.index("cos_gamma")] > np.cos(np.radians(stage.zone_deg))
+        idx = np.flatnonzero(near & (classes != CLEAR))
+        if idx.size == 0:
+            return classes
+        z = (rows[idx] - self.mean) / self.scale
+        ice = stage.ice(z)
+        classes[idx[ice]] = CIRRUS
+        # Water by the stage but cirrus by the nearest centre: the nearest water centre's type.
+        water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
+        flip = idx[~ice & (classes[idx] == CIRRUS)]
+        if flip.size and water_centres.size:
+            c = self.centres[water_centres].astype(np.float32)
+            zc = self.project(rows[flip])
+            d = np.einsum("kf,kf->k", c, c)[None, :] - 2.0 * (zc @ c.T)
+            classes[flip] = self.classes[water_centres[np.argmin(d, axis=1)]]
+        return classes
+
 
 def standardise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
     mean = rows.mean(axis=0)
@@ -101,6 +154,7 @@ def fit_kmeans(
     clusters: int = 96,
     seed: int = 0,
     discriminant: bool = True,
+    sun_stage: bool = True,
 ) -> Classifier:
     """k-means over ``rows`` (N, F); name each cluster by the majority of its labelled rows.
 
@@ -108,7 +162,8 @@ def fit_kmeans(
     cluster stays unnamed, for a person to name). With labels of two or more classes and
     ``discriminant``, the standardised features are first projected onto their linear discriminants
     (scikit-learn's LDA), so that distances weigh the features that separate the classes. More clusters
-    than distinct rows are reduced to the number of distinct rows, with a warning.
+    than distinct rows are reduced to the number of distinct rows, with a warning. With ``sun_stage``
+    and enough labelled cloud pixels of ice and of water near the sun, :class:`SunStage` is fitted too.
     """
     from sklearn.cluster import KMeans, MiniBatchKMeans
 
@@ -181,7 +236,50 @@ def fit_kmeans(
         "notes": notes,
     }
     header["space"] = "linear discriminants" if transform.shape[1] != z.shape[1] or offset.any() else "standardised"
-    return Classifier(config, mean, scale, transform, offset, centres, classes, purity, counts, header)
+    stage = None
+    if sun_stage and labels is not None:
+        stage, why = fit_sun_stage(rows, z, labels, config, seed=seed)
+        header["sun_stage"] = why
+    return Classifier(config, mean, scale, transform, offset, centres, classes, purity, counts, header, stage)
+
+
+def fit_sun_stage(
+    rows: np.ndarray,
+    z: np.ndarray,
+    labels: np.ndarray,
+    config: FeatureConfig,
+    *,
+    zone_deg: float = SUN_ZONE_DEG,
+    seed: int = 0,
+) -> tuple[SunStage | None, dict[str, Any]]:
+    """The :class:`SunStage` of raw rows ``rows``, standardised ``z``, and their labels; and what the
+    header records.
+
+    None (and the reason) without the angle to the sun among the features, or with fewer than
+    ``SUN_STAGE_MIN_ROWS`` labelled cloud pixels of ice or of water within ``zone_deg`` of the sun.
+    """
+    if "cos_gamma" not in config.names:
+        return None, {"fitted": False, "why": "the features hold no angle to the sun (cos_gamma)"}
+    near = rows[:, config.names.index("cos_gamma")] > np.cos(np.radians(zone_deg))
+    cloud = near & np.isin(labels, (*WATER_TYPES, CIRRUS))
+    ice = labels[cloud] == CIRRUS
+    n_ice, n_water = int(ice.sum()), int((~ice).sum())
+    record: dict[str, Any] = {"zone_deg": zone_deg, "rows_ice": n_ice, "rows_water": n_water}
+    if min(n_ice, n_water) < SUN_STAGE_MIN_ROWS:
+        return None, {**record, "fitted": False, "why": f"fewer than {SUN_STAGE_MIN_ROWS} labelled pixels of each"}
+    from sklearn.linear_model import LogisticRegression
+
+    t0 = time.perf_counter()
+    model = LogisticRegression(max_iter=2000, random_state=seed)
+    model.fit(z[cloud], ice.astype(np.int64))
+    stage = SunStage(float(zone_deg), np.asarray(model.coef_[0], dtype=np.float64), float(model.intercept_[0]))
+    record.update(
+        fitted=True,
+        model="logistic regression (scikit-learn), standardised features",
+        training_accuracy=float(np.mean(stage.ice(z[cloud]) == ice)),
+        seconds=time.perf_counter() - t0,
+    )
+    return stage, record
 
 
 def _distinct_at_least(x: np.ndarray, k: int) -> int:
@@ -295,21 +393,22 @@ def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
         **extra,
         "named": clf.named,
     }
-    return write_npz(
-        path,
-        "classifier",
-        {
-            "mean": clf.mean,
-            "scale": clf.scale,
-            "transform": clf.transform,
-            "offset": clf.offset,
-            "centres": clf.centres,
-            "classes": clf.classes,
-            "purity": clf.purity,
-            "counts": clf.counts,
-        },
-        **header,
-    )
+    arrays = {
+        "mean": clf.mean,
+        "scale": clf.scale,
+        "transform": clf.transform,
+        "offset": clf.offset,
+        "centres": clf.centres,
+        "classes": clf.classes,
+        "purity": clf.purity,
+        "counts": clf.counts,
+    }
+    if clf.sun_stage is not None:
+        arrays["sun_stage_weights"] = clf.sun_stage.weights
+        arrays["sun_stage_bias"] = np.asarray(clf.sun_stage.bias, dtype=np.float64)
+        arrays["sun_stage_zone_deg"] = np.asarray(clf.sun_stage.zone_deg, dtype=np.float64)
+        header["units"] += "; sun stage: weights on the standardised features, zone in degrees from the sun"
+    return write_npz(path, "classifier", arrays, **header)
 
 
 def load_classifier(path: str) -> Classifier:
@@ -341,4 +440,29 @@ def load_classifier(path: str) -> Classifier:
     bad = ~np.isin(classes, (*CLASS_IDS, UNNAMED))
     if bad.any():
         raise ArtefactError(f"{path}: cluster classes {sorted(set(classes[bad].tolist()))} are not cloud classes")
-    return Classifier(config, mean, scale, transform, offset, centres, classes.astype(np.int64), purity, counts, header)
+    stage = _load_sun_stage(path, arrays, f)
+    return Classifier(
+        config, mean, scale, transform, offset, centres, classes.astype(np.int64), purity, counts, header, stage
+    )
+
+
+def _load_sun_stage(path: str, arrays: dict[str, np.ndarray], f: int) -> SunStage | None:
+    """The optional sun stage of a classifier file (older files have none)."""
+    keys = ("sun_stage_weights", "sun_stage_bias", "sun_stage_zone_deg")
+    present = [k in arrays for k in keys]
+    if not any(present):
+        return None
+    if not all(present):
+        raise ArtefactError(f"{path}: incomplete sun stage (needs {', '.join(keys)})")
+    weights = np.asarray(arrays["sun_stage_weights"], dtype=np.float64)
+    bias, zone = np.asarray(arrays["sun_stage_bias"]), np.asarray(arrays["sun_stage_zone_deg"])
+    if (
+        weights.shape != (f,)
+        or bias.shape != ()
+        or zone.shape != ()
+        or not np.all(np.isfinite(weights))
+        or not np.isfinite(bias)
+        or not 0.0 < float(zone) <= 180.0
+    ):
+        raise ArtefactError(f"{path}: sun stage does not match its {f} features (or its zone is not 0-180 deg)")
+    return SunStage(float(zone), weights, float(bias))

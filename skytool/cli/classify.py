@@ -243,6 +243,17 @@ def _patch_sizes(text: str) -> tuple[int, ...]:
     help="Give each training image a random camera: exposure, colour balance, a smooth field over the sky.",
 )
 @click.option(
+    "--sun-stage/--no-sun-stage",
+    default=True,
+    show_default=True,
+    help="With labels: fit a second stage that decides ice or water for cloud within 30 deg of the sun.",
+)
+@click.option(
+    "--base",
+    type=click.Path(dir_okay=False),
+    help="Keep this classifier's features, clusters and names, and fit only its sun stage on the labelled IMAGES.",
+)
+@click.option(
     "--cluster-labels", type=click.Path(dir_okay=False), help="A filled-in TOML template: names the clusters."
 )
 @click.option("--sheets", help="Directory for the contact sheets of unlabelled training (default: next to -o).")
@@ -258,6 +269,8 @@ def fit(
     rows_per_image: int,
     seed: int,
     augment: bool,
+    sun_stage: bool,
+    base: str | None,
     cluster_labels: str | None,
     sheets: str | None,
     no_progress: bool,
@@ -289,6 +302,11 @@ def fit(
         return
     if not images:
         raise click.UsageError("give the training IMAGES (or --cluster-labels TEMPLATE)")
+    if base:
+        _fit_sun_stage_only(
+            list(images), base, output, labels_template, rows_per_image, seed, augment, no_progress, opts
+        )
+        return
     try:
         config = FeatureConfig(patch_sizes=_patch_sizes(patch_sizes), work_size=work_size)
     except ValueError as exc:
@@ -312,7 +330,7 @@ def fit(
 
     with warnings.catch_warnings(record=True) as caught:
         warnings.simplefilter("always")
-        clf = fit_kmeans(data.rows, data.labels, config, clusters=clusters, seed=seed)
+        clf = fit_kmeans(data.rows, data.labels, config, clusters=clusters, seed=seed, sun_stage=sun_stage)
     for w in caught:
         click.echo(f"warning: {w.message}", err=True)
     seconds = time.perf_counter() - t0
@@ -341,9 +359,56 @@ def fit(
             clusters=clf.k,
             classes_present=sorted({str(c) for c in clf.classes.tolist()}),
             mean_cluster_purity=float(purity.mean()) if purity.size else None,
+            sun_stage=clf.header.get("sun_stage", {"fitted": False, "why": "--no-sun-stage"}),
         )
     summary["seconds"] = round(seconds, 2)
     click.echo(json.dumps(summary))
+
+
+def _fit_sun_stage_only(
+    images: list[str],
+    base: str,
+    output: str,
+    labels_template: str | None,
+    rows_per_image: int,
+    seed: int,
+    augment: bool,
+    no_progress: bool,
+    opts: dict[str, Any],
+) -> None:
+    """``classify fit --base``: the base classifier with a sun stage fitted on ``images``' labels."""
+    import time
+
+    from skytool.classify.model import fit_sun_stage, load_classifier, save_classifier
+    from skytool.classify.train import gather
+
+    t0 = time.perf_counter()
+    clf = load_classifier(base)
+    if not clf.named:
+        raise click.BadParameter(f"{base}: its clusters are not named yet", param_hint="'--base'")
+    step, bar = _progress(not no_progress, len(images), "features")
+    data = gather(
+        images,
+        clf.config,
+        labels=labels_template,
+        rows_per_image=rows_per_image,
+        seed=seed,
+        augment=augment,
+        loader=_loader(opts),
+        progress=step,
+    )
+    if bar is not None:
+        bar.close()
+    if data.labels is None:
+        raise click.UsageError("--base fits the sun stage on labelled IMAGES, and these have no labels")
+    stage, record = fit_sun_stage(data.rows, (data.rows - clf.mean) / clf.scale, data.labels, clf.config, seed=seed)
+    if stage is None:
+        raise click.UsageError(f"no sun stage can be fitted on these IMAGES: {record['why']}")
+    clf.sun_stage = stage
+    clf.header = {**clf.header, "sun_stage": record}
+    seconds = time.perf_counter() - t0
+    save_classifier(output, clf, sun_stage_base=base, sun_stage_images=data.images, sun_stage_fit_seconds=seconds)
+    click.echo(json.dumps({"output": output, "base": base, "images": len(images), "sun_stage": record}))
 
 
 @classify.command("evaluate")
