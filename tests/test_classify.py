@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import dataclasses
 import json
 from pathlib import Path
 
@@ -256,6 +257,7 @@ def _near_sun_rows(n: int = 20000, seed: int = 3) -> tuple[FeatureConfig, np.nda
     cos_gamma = config.names.index("cos_gamma")
     rows[:, cos_gamma] = rng.uniform(-1.0, 1.0, n)
     near = rows[:, cos_gamma] > np.cos(np.radians(30.0))
+    rows[near, 2] += np.sign(rows[near, 2])  # a margin, so that the stage can be sure
     ice = np.where(near, rows[:, 2] > 0, rows[:, 1] > 0)
     labels = np.where(rows[:, 0] < -0.5, CLEAR, np.where(ice, CIRRUS, CUMULUS)).astype(np.uint8)
     return config, rows, labels, near
@@ -273,6 +275,11 @@ def test_sun_stage_decides_ice_or_water_near_the_sun_only(tmp_path):
     pick = test_near & (truth != CLEAR) & (before != CLEAR)
     assert np.mean(before[pick] == truth[pick]) < 0.7
     assert np.mean(after[pick] == truth[pick]) > 0.95
+    # Where the stage is less sure than its confidence, the nearest centre's type stands.
+    assert staged.sun_stage.confidence == 0.95
+    surer = dataclasses.replace(staged, sun_stage=dataclasses.replace(staged.sun_stage, confidence=0.9999))
+    changed, changed_surer = after != before, surer.predict(test_rows) != before
+    assert np.all(changed[changed_surer]) and 0 < changed_surer.sum() < changed.sum()
     # Far from the sun, and wherever the nearest centre says clear, nothing changes; no cloud becomes clear.
     np.testing.assert_array_equal(after[~test_near], before[~test_near])
     np.testing.assert_array_equal(after == CLEAR, before == CLEAR)
@@ -302,16 +309,15 @@ def test_sun_stage_needs_the_sun_angle_and_enough_pixels_and_a_sound_file(tmp_pa
     assert clf.sun_stage is not None
     for extra, match in (
         ({"sun_stage_weights": clf.sun_stage.weights}, "incomplete sun stage"),
-        (
-            {"sun_stage_weights": clf.sun_stage.weights[:-1], "sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0},
-            "sun stage does not match",
-        ),
-        (
-            {"sun_stage_weights": clf.sun_stage.weights, "sun_stage_bias": np.nan, "sun_stage_zone_deg": 30.0},
-            "sun stage does not match",
-        ),
+        ({"sun_stage_weights": clf.sun_stage.weights[:-1]}, "sun stage does not match"),
+        ({"sun_stage_bias": np.nan}, "sun stage does not match"),
+        ({"sun_stage_confidence": 1.0}, "sun stage does not match"),
     ):
-        write_npz(tmp_path / "bad.npz", "classifier", {**arrays, **extra}, features=config.describe())
+        whole = {"sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0, "sun_stage_confidence": 0.95}
+        stage = {"sun_stage_weights": clf.sun_stage.weights, **whole, **extra}
+        if "incomplete" in match:
+            stage = extra
+        write_npz(tmp_path / "bad.npz", "classifier", {**arrays, **stage}, features=config.describe())
         with pytest.raises(ArtefactError, match=match):
             load_classifier(str(tmp_path / "bad.npz"))
 

@@ -41,6 +41,8 @@ CLEAR_SKY_BELOW = 0.05
 #: training labels hold at least this many such pixels of each.
 SUN_ZONE_DEG = 30.0
 SUN_STAGE_MIN_ROWS = 200
+#: ... and it overrides the nearest centre only where its probability of ice (or of water) reaches this.
+SUN_STAGE_CONFIDENCE = 0.95
 
 
 def class_id(name: str) -> int:
@@ -62,16 +64,23 @@ class SunStage:
     but it is one direction among many in the discriminants of all classes. This stage is fitted on
     the training cloud pixels within ``zone_deg`` of the sun alone, so it weighs what separates the
     two there. It only chooses between ice and water: clear stays clear, and far from the sun nothing
-    changes.
+    changes. Where it is less sure than ``confidence`` either way, the nearest centre's type stands.
     """
 
     zone_deg: float
     weights: np.ndarray  # (F,) on the standardised features
     bias: float
+    confidence: float = SUN_STAGE_CONFIDENCE
 
-    def ice(self, z: np.ndarray) -> np.ndarray:
-        """(N,) bool: ice, for (N, F) standardised feature rows."""
-        return np.asarray(z, dtype=np.float32) @ self.weights.astype(np.float32) + np.float32(self.bias) > 0.0
+    def logit(self, z: np.ndarray) -> np.ndarray:
+        """(N,) log odds of ice, for (N, F) standardised feature rows."""
+        return np.asarray(z, dtype=np.float32) @ self.weights.astype(np.float32) + np.float32(self.bias)
+
+    def decide(self, z: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """(N,) bool each: surely ice, surely water (neither where the stage is not sure)."""
+        odds = self.logit(z)
+        edge = np.float32(np.log(self.confidence / (1.0 - self.confidence)))
+        return odds >= edge, odds <= -edge
 
 
 @dataclass
@@ -124,12 +133,11 @@ class Classifier:
         idx = np.flatnonzero(near & (classes != CLEAR))
         if idx.size == 0:
             return classes
-        z = (rows[idx] - self.mean) / self.scale
-        ice = stage.ice(z)
+        ice, water = stage.decide((rows[idx] - self.mean) / self.scale)
         classes[idx[ice]] = CIRRUS
         # Water by the stage but cirrus by the nearest centre: the nearest water centre's type.
         water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
-        flip = idx[~ice & (classes[idx] == CIRRUS)]
+        flip = idx[water & (classes[idx] == CIRRUS)]
         if flip.size and water_centres.size:
             c = self.centres[water_centres].astype(np.float32)
             zc = self.project(rows[flip])
@@ -276,7 +284,8 @@ def fit_sun_stage(
     record.update(
         fitted=True,
         model="logistic regression (scikit-learn), standardised features",
-        training_accuracy=float(np.mean(stage.ice(z[cloud]) == ice)),
+        confidence=stage.confidence,
+        training_accuracy=float(np.mean((stage.logit(z[cloud]) > 0.0) == ice)),
         seconds=time.perf_counter() - t0,
     )
     return stage, record
@@ -407,6 +416,7 @@ def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
         arrays["sun_stage_weights"] = clf.sun_stage.weights
         arrays["sun_stage_bias"] = np.asarray(clf.sun_stage.bias, dtype=np.float64)
         arrays["sun_stage_zone_deg"] = np.asarray(clf.sun_stage.zone_deg, dtype=np.float64)
+        arrays["sun_stage_confidence"] = np.asarray(clf.sun_stage.confidence, dtype=np.float64)
         header["units"] += "; sun stage: weights on the standardised features, zone in degrees from the sun"
     return write_npz(path, "classifier", arrays, **header)
 
@@ -448,7 +458,7 @@ def load_classifier(path: str) -> Classifier:
 
 def _load_sun_stage(path: str, arrays: dict[str, np.ndarray], f: int) -> SunStage | None:
     """The optional sun stage of a classifier file (older files have none)."""
-    keys = ("sun_stage_weights", "sun_stage_bias", "sun_stage_zone_deg")
+    keys = ("sun_stage_weights", "sun_stage_bias", "sun_stage_zone_deg", "sun_stage_confidence")
     present = [k in arrays for k in keys]
     if not any(present):
         return None
@@ -456,13 +466,19 @@ def _load_sun_stage(path: str, arrays: dict[str, np.ndarray], f: int) -> SunStag
         raise ArtefactError(f"{path}: incomplete sun stage (needs {', '.join(keys)})")
     weights = np.asarray(arrays["sun_stage_weights"], dtype=np.float64)
     bias, zone = np.asarray(arrays["sun_stage_bias"]), np.asarray(arrays["sun_stage_zone_deg"])
+    confidence = np.asarray(arrays["sun_stage_confidence"])
     if (
         weights.shape != (f,)
         or bias.shape != ()
         or zone.shape != ()
+        or confidence.shape != ()
         or not np.all(np.isfinite(weights))
         or not np.isfinite(bias)
         or not 0.0 < float(zone) <= 180.0
+        or not 0.5 <= float(confidence) < 1.0
     ):
-        raise ArtefactError(f"{path}: sun stage does not match its {f} features (or its zone is not 0-180 deg)")
-    return SunStage(float(zone), weights, float(bias))
+        raise ArtefactError(
+            f"{path}: sun stage does not match its {f} features (or its zone is not 0-180 deg, "
+            "or its confidence not 0.5-1)"
+        )
+    return SunStage(float(zone), weights, float(bias), float(confidence))

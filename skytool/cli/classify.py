@@ -250,7 +250,7 @@ def _patch_sizes(text: str) -> tuple[int, ...]:
 )
 @click.option(
     "--base",
-    type=click.Path(dir_okay=False),
+    type=click.Path(dir_okay=False, exists=True),
     help="Keep this classifier's features, clusters and names, and fit only its sun stage on the labelled IMAGES.",
 )
 @click.option(
@@ -285,7 +285,7 @@ def fit(
 
     from skytool.classify.features import FeatureConfig
     from skytool.classify.model import fit_kmeans, save_classifier
-    from skytool.classify.train import apply_cluster_labels, gather, write_contact_sheets, write_template
+    from skytool.classify.train import apply_cluster_labels, write_contact_sheets, write_template
 
     if not output.lower().endswith(".npz"):
         raise click.BadParameter(f"must be a .npz file, got {output}", param_hint="'--output'")
@@ -302,30 +302,27 @@ def fit(
         return
     if not images:
         raise click.UsageError("give the training IMAGES (or --cluster-labels TEMPLATE)")
+    import functools
+
+    collect = functools.partial(
+        _gather,
+        list(images),
+        labels_template=labels_template,
+        rows_per_image=rows_per_image,
+        seed=seed,
+        augment=augment,
+        no_progress=no_progress,
+        opts=opts,
+    )
     if base:
-        _fit_sun_stage_only(
-            list(images), base, output, labels_template, rows_per_image, seed, augment, no_progress, opts
-        )
+        _fit_sun_stage_only(base, output, collect, seed)
         return
     try:
         config = FeatureConfig(patch_sizes=_patch_sizes(patch_sizes), work_size=work_size)
     except ValueError as exc:
         raise click.BadParameter(str(exc), param_hint="'--patch-sizes'") from None
     t0 = time.perf_counter()
-    step, bar = _progress(not no_progress, len(images), "features")
-    data = gather(
-        list(images),
-        config,
-        labels=labels_template,
-        rows_per_image=rows_per_image,
-        seed=seed,
-        keep_rgb=True,
-        augment=augment,
-        loader=_loader(opts),
-        progress=step,
-    )
-    if bar is not None:
-        bar.close()
+    data = collect(config, rgb=True)
     import warnings
 
     with warnings.catch_warnings(record=True) as caught:
@@ -365,40 +362,50 @@ def fit(
     click.echo(json.dumps(summary))
 
 
-def _fit_sun_stage_only(
+def _gather(
     images: list[str],
-    base: str,
-    output: str,
+    config: Any,
+    *,
     labels_template: str | None,
     rows_per_image: int,
     seed: int,
     augment: bool,
     no_progress: bool,
     opts: dict[str, Any],
-) -> None:
-    """``classify fit --base``: the base classifier with a sun stage fitted on ``images``' labels."""
-    import time
-
-    from skytool.classify.model import fit_sun_stage, load_classifier, save_classifier
+    rgb: bool = False,
+) -> Any:
+    """The training rows of ``images``, with a progress bar unless ``no_progress``."""
     from skytool.classify.train import gather
 
-    t0 = time.perf_counter()
-    clf = load_classifier(base)
-    if not clf.named:
-        raise click.BadParameter(f"{base}: its clusters are not named yet", param_hint="'--base'")
     step, bar = _progress(not no_progress, len(images), "features")
     data = gather(
         images,
-        clf.config,
+        config,
         labels=labels_template,
         rows_per_image=rows_per_image,
         seed=seed,
+        keep_rgb=rgb,
         augment=augment,
         loader=_loader(opts),
         progress=step,
     )
     if bar is not None:
         bar.close()
+    return data
+
+
+def _fit_sun_stage_only(base: str, output: str, collect: Any, seed: int) -> None:
+    """``classify fit --base``: the base classifier with a sun stage fitted on the labels of the rows
+    that ``collect(config)`` gathers."""
+    import time
+
+    from skytool.classify.model import fit_sun_stage, load_classifier, save_classifier
+
+    t0 = time.perf_counter()
+    clf = load_classifier(base)
+    if not clf.named:
+        raise click.BadParameter(f"{base}: its clusters are not named yet", param_hint="'--base'")
+    data = collect(clf.config)
     if data.labels is None:
         raise click.UsageError("--base fits the sun stage on labelled IMAGES, and these have no labels")
     stage, record = fit_sun_stage(data.rows, (data.rows - clf.mean) / clf.scale, data.labels, clf.config, seed=seed)
@@ -408,7 +415,7 @@ def _fit_sun_stage_only(
     clf.header = {**clf.header, "sun_stage": record}
     seconds = time.perf_counter() - t0
     save_classifier(output, clf, sun_stage_base=base, sun_stage_images=data.images, sun_stage_fit_seconds=seconds)
-    click.echo(json.dumps({"output": output, "base": base, "images": len(images), "sun_stage": record}))
+    click.echo(json.dumps({"output": output, "base": base, "images": len(data.images), "sun_stage": record}))
 
 
 @classify.command("evaluate")
