@@ -289,6 +289,10 @@ def test_sun_stage_decides_ice_or_water_near_the_sun_only(tmp_path):
     back = load_classifier(str(path))
     assert back.sun_stage is not None and back.sun_stage.zone_deg == 30.0
     np.testing.assert_array_equal(back.predict(test_rows), after)
+    save_classifier(str(tmp_path / "again.npz"), back)  # a read-back file saved again says it once
+    from skytool.io.artefacts import read_header
+
+    assert read_header(tmp_path / "again.npz")["units"].count("sun stage") == 1
 
 
 def test_sun_stage_needs_the_sun_angle_and_enough_pixels_and_a_sound_file(tmp_path):

@@ -260,8 +260,8 @@ def fit_sun_stage(
     zone_deg: float = SUN_ZONE_DEG,
     seed: int = 0,
 ) -> tuple[SunStage | None, dict[str, Any]]:
-    """The :class:`SunStage` of raw rows ``rows``, standardised ``z``, and their labels; and what the
-    header records.
+    """Fit the :class:`SunStage` on training ``rows`` (raw features), the same rows standardised
+    (``z``) and their ``labels``; return it and the record that the classifier's header keeps.
 
     None (and the reason) without the angle to the sun among the features, or with fewer than
     ``SUN_STAGE_MIN_ROWS`` labelled cloud pixels of ice or of water within ``zone_deg`` of the sun.
@@ -393,13 +393,16 @@ def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
 
     own = {"kind", "schema_version", "skytool_version", "command", "created_utc", "conventions"}
     kept = {k: v for k, v in clf.header.items() if k not in own}
+    units = "raw features in their own units; centres in the space (standardised features) @ transform + offset"
+    if clf.sun_stage is not None:
+        units += "; sun stage: weights on the standardised features, zone in degrees from the sun"
     header = {
-        "units": "raw features in their own units; centres in the space (standardised features) @ transform + offset",
         "features": clf.config.describe(),
         "feature_names": clf.config.names,
         "class_names": {str(i): LABEL_NAMES[i] for i in CLASS_IDS},
         **kept,
         **extra,
+        "units": units,
         "named": clf.named,
     }
     arrays = {
@@ -417,7 +420,6 @@ def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
         arrays["sun_stage_bias"] = np.asarray(clf.sun_stage.bias, dtype=np.float64)
         arrays["sun_stage_zone_deg"] = np.asarray(clf.sun_stage.zone_deg, dtype=np.float64)
         arrays["sun_stage_confidence"] = np.asarray(clf.sun_stage.confidence, dtype=np.float64)
-        header["units"] += "; sun stage: weights on the standardised features, zone in degrees from the sun"
     return write_npz(path, "classifier", arrays, **header)
 
 
