@@ -311,16 +311,15 @@ def test_sun_stage_needs_the_sun_angle_and_enough_pixels_and_a_sound_file(tmp_pa
         k: getattr(clf, k) for k in ("mean", "scale", "transform", "offset", "centres", "classes", "purity", "counts")
     }
     assert clf.sun_stage is not None
-    for extra, match in (
-        ({"sun_stage_weights": clf.sun_stage.weights}, "incomplete sun stage"),
-        ({"sun_stage_weights": clf.sun_stage.weights[:-1]}, "sun stage does not match"),
-        ({"sun_stage_bias": np.nan}, "sun stage does not match"),
-        ({"sun_stage_confidence": 1.0}, "sun stage does not match"),
+    weights = clf.sun_stage.weights
+    whole = {"sun_stage_weights": weights, "sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0}
+    whole["sun_stage_confidence"] = 0.95
+    for stage, match in (
+        ({"sun_stage_weights": weights}, "incomplete sun stage"),
+        ({**whole, "sun_stage_weights": weights[:-1]}, "sun stage does not match"),
+        ({**whole, "sun_stage_bias": np.nan}, "sun stage does not match"),
+        ({**whole, "sun_stage_confidence": 1.0}, "sun stage does not match"),
     ):
-        whole = {"sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0, "sun_stage_confidence": 0.95}
-        stage = {"sun_stage_weights": clf.sun_stage.weights, **whole, **extra}
-        if "incomplete" in match:
-            stage = extra
         write_npz(tmp_path / "bad.npz", "classifier", {**arrays, **stage}, features=config.describe())
         with pytest.raises(ArtefactError, match=match):
             load_classifier(str(tmp_path / "bad.npz"))
