@@ -246,22 +246,24 @@ def fit_kmeans(
     header["space"] = "linear discriminants" if transform.shape[1] != z.shape[1] or offset.any() else "standardised"
     stage = None
     if sun_stage and labels is not None:
-        stage, why = fit_sun_stage(rows, z, labels, config, seed=seed)
+        stage, why = fit_sun_stage(rows, labels, config, mean, scale, seed=seed)
         header["sun_stage"] = why
     return Classifier(config, mean, scale, transform, offset, centres, classes, purity, counts, header, stage)
 
 
 def fit_sun_stage(
     rows: np.ndarray,
-    z: np.ndarray,
     labels: np.ndarray,
     config: FeatureConfig,
+    mean: np.ndarray,
+    scale: np.ndarray,
     *,
     zone_deg: float = SUN_ZONE_DEG,
     seed: int = 0,
 ) -> tuple[SunStage | None, dict[str, Any]]:
-    """Fit the :class:`SunStage` on training ``rows`` (raw features), the same rows standardised
-    (``z``) and their ``labels``; return it and the record that the classifier's header keeps.
+    """Fit the :class:`SunStage` on training ``rows`` (raw features) and their ``labels``, on the
+    features standardised by the classifier's ``mean`` and ``scale``; return it and the record that
+    the classifier's header keeps. Only the rows it fits on are standardised.
 
     None (and the reason) without the angle to the sun among the features, or with fewer than
     ``SUN_STAGE_MIN_ROWS`` labelled cloud pixels of ice or of water within ``zone_deg`` of the sun.
@@ -278,14 +280,15 @@ def fit_sun_stage(
     from sklearn.linear_model import LogisticRegression
 
     t0 = time.perf_counter()
+    z = (rows[cloud] - mean) / scale
     model = LogisticRegression(max_iter=2000, random_state=seed)
-    model.fit(z[cloud], ice.astype(np.int64))
+    model.fit(z, ice.astype(np.int64))
     stage = SunStage(float(zone_deg), np.asarray(model.coef_[0], dtype=np.float64), float(model.intercept_[0]))
     record.update(
         fitted=True,
         model="logistic regression (scikit-learn), standardised features",
         confidence=stage.confidence,
-        training_accuracy=float(np.mean((stage.logit(z[cloud]) > 0.0) == ice)),
+        training_accuracy=float(np.mean((stage.logit(z) > 0.0) == ice)),
         seconds=time.perf_counter() - t0,
     )
     return stage, record

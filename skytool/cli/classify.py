@@ -408,7 +408,7 @@ def _fit_sun_stage_only(base: str, output: str, collect: Any, seed: int) -> None
     data = collect(clf.config)
     if data.labels is None:
         raise click.UsageError("--base fits the sun stage on labelled IMAGES, and these have no labels")
-    stage, record = fit_sun_stage(data.rows, (data.rows - clf.mean) / clf.scale, data.labels, clf.config, seed=seed)
+    stage, record = fit_sun_stage(data.rows, data.labels, clf.config, clf.mean, clf.scale, seed=seed)
     if stage is None:
         raise click.UsageError(f"no sun stage can be fitted on these IMAGES: {record['why']}")
     clf.sun_stage = stage
