@@ -113,23 +113,25 @@ class Classifier:
         b = (self.offset - (self.mean / self.scale) @ self.transform).astype(np.float32)
         return np.asarray(rows, dtype=np.float32) @ w + b
 
-    def nearest(self, rows: np.ndarray, block: int = 65536) -> np.ndarray:
-        """Index of the nearest centre of every (N, F) row of raw features."""
-        c = self.centres.astype(np.float32)
+    def nearest(self, rows: np.ndarray, block: int = 65536, among: np.ndarray | None = None) -> np.ndarray:
+        """Index of the nearest centre of every (N, F) row of raw features (only of the centres
+        ``among``, when given)."""
+        pick = np.arange(self.k) if among is None else np.asarray(among)
+        c = self.centres[pick].astype(np.float32)
         c2 = np.einsum("kf,kf->k", c, c)
         out = np.empty(rows.shape[0], dtype=np.int64)
         for s in range(0, rows.shape[0], block):
             z = self.project(rows[s : s + block])
-            out[s : s + block] = np.argmin(c2[None, :] - 2.0 * (z @ c.T), axis=1)
+            out[s : s + block] = pick[np.argmin(c2[None, :] - 2.0 * (z @ c.T), axis=1)]
         return out
 
     def predict(self, rows: np.ndarray) -> np.ndarray:
         """The class id of every (N, F) row of raw features: its nearest centre's, then the sun stage's."""
         classes = self.classes[self.nearest(rows)]
         stage = self.sun_stage
-        if stage is None or "cos_gamma" not in self.config.names:
+        near = None if stage is None else near_sun(rows, self.config, stage.zone_deg)
+        if stage is None or near is None:
             return classes
-        near = rows[:, self.config.names.index("cos_gamma")] > np.cos(np.radians(stage.zone_deg))
         idx = np.flatnonzero(near & (classes != CLEAR))
         if idx.size == 0:
             return classes
@@ -139,11 +141,15 @@ class Classifier:
         water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
         flip = idx[water & (classes[idx] == CIRRUS)]
         if flip.size and water_centres.size:
-            c = self.centres[water_centres].astype(np.float32)
-            zc = self.project(rows[flip])
-            d = np.einsum("kf,kf->k", c, c)[None, :] - 2.0 * (zc @ c.T)
-            classes[flip] = self.classes[water_centres[np.argmin(d, axis=1)]]
+            classes[flip] = self.classes[self.nearest(rows[flip], among=water_centres)]
         return classes
+
+
+def near_sun(rows: np.ndarray, config: FeatureConfig, zone_deg: float) -> np.ndarray | None:
+    """(N,) bool: the rows within ``zone_deg`` of the sun (None: the features hold no angle to it)."""
+    if "cos_gamma" not in config.names:
+        return None
+    return np.asarray(rows[:, config.names.index("cos_gamma")] > np.cos(np.radians(zone_deg)))
 
 
 def standardise(rows: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
@@ -268,9 +274,9 @@ def fit_sun_stage(
     None (and the reason) without the angle to the sun among the features, or with fewer than
     ``SUN_STAGE_MIN_ROWS`` labelled cloud pixels of ice or of water within ``zone_deg`` of the sun.
     """
-    if "cos_gamma" not in config.names:
+    near = near_sun(rows, config, zone_deg)
+    if near is None:
         return None, {"fitted": False, "why": "the features hold no angle to the sun (cos_gamma)"}
-    near = rows[:, config.names.index("cos_gamma")] > np.cos(np.radians(zone_deg))
     cloud = near & np.isin(labels, (*WATER_TYPES, CIRRUS))
     ice = labels[cloud] == CIRRUS
     n_ice, n_water = int(ice.sum()), int((~ice).sum())
