@@ -12,12 +12,15 @@
 * **Real captures** (``--captures``): the partly cloudy and the thin-cloud Poly Haven skies,
   reconstructed at the default preset, with the error of the re-rendering against the capture.
 
-It prints a table and writes a PNG plot of error against reconstruction time.
+It prints a table and writes a PNG plot of error against reconstruction time. The reconstruction
+depends on the path tracer's seed (its renders are noisy, and each pixel's density is solved from
+them): with ``--seeds``, each row is the mean over several seeds, with each error's range under it.
 """
 
 from __future__ import annotations
 
 import time
+from collections.abc import Callable, Sequence
 from pathlib import Path
 from typing import Any
 
@@ -116,9 +119,9 @@ _ORIGINALS: dict[str, Any] = {}
 _EVAL_CACHE: dict[Any, list[Any]] = {}
 
 
-def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -> dict[str, Any]:
-    """Render, classify, reconstruct and compare one synthetic scene at one preset (with the renderer's
-    true labels when ``classifier`` is None)."""
+def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, seed: int = 0) -> dict[str, Any]:
+    """Render, classify, reconstruct (with the path tracer's ``seed``) and compare one synthetic scene at
+    one preset (with the renderer's true labels when ``classifier`` is None)."""
     from skytool.classify.apply import classify_image
     from skytool.classify.image import load_sky_image
     from skytool.classify.skyfit import FittedSky
@@ -131,15 +134,15 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
     from skytool.render.volume.render import CloudSettings
     from skytool.sky import make_sky
 
-    kind, coverage, seed, elevation, azimuth = SCENES[scene]
+    kind, coverage, scene_seed, elevation, azimuth = SCENES[scene]
     if scene not in _ORIGINALS:
-        _ORIGINALS[scene] = make_clouds(kind, coverage=coverage, seed=seed)
+        _ORIGINALS[scene] = make_clouds(kind, coverage=coverage, seed=scene_seed)
     volume = _ORIGINALS[scene]
     sun = sun_from_angles(elevation, azimuth)
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=elevation)
     path = workdir / f"{scene}.exr"
     if not path.is_file():
-        settings = CloudSettings(spp=INPUT_SPP, seed=seed)
+        settings = CloudSettings(spp=INPUT_SPP, seed=scene_seed)
         result = render_cloudy(sky, LatLong(INPUT_WIDTH), sun, [volume], settings, channels=("label",))
         write_envmap(result, str(path))
     image = load_sky_image(str(path))
@@ -150,9 +153,9 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
         labels = image.extra["label"].astype(np.uint8)
         label_source = "truth"
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset], final_renders=False)
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False)
     seconds = time.perf_counter() - t0
-    row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seconds": seconds}
+    row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seed": seed, "seconds": seconds}
     fitted = FittedSky(rec.fit, sun)
     row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun, cache=_EVAL_CACHE)
     relit = sun_from_angles(*RELIT_SUN)
@@ -162,7 +165,7 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None) -
     return row
 
 
-def capture(path: Path, classifier: Any, preset: str = "default") -> dict[str, Any]:
+def capture(path: Path, classifier: Any, preset: str = "default", seed: int = 0) -> dict[str, Any]:
     """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
     from skytool.classify.apply import classify_image
     from skytool.classify.image import load_sky_image
@@ -171,10 +174,11 @@ def capture(path: Path, classifier: Any, preset: str = "default") -> dict[str, A
     image = load_sky_image(str(path))
     labels = classify_image(image, classifier).labels
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset])
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed)
     return {
         "capture": path.name,
         "quality": preset,
+        "seed": seed,
         "seconds": time.perf_counter() - t0,
         "sun_elevation_deg": rec.sun.elevation_deg,
         "sun_source": image.sun_source,
@@ -183,13 +187,50 @@ def capture(path: Path, classifier: Any, preset: str = "default") -> dict[str, A
     }
 
 
+def combine_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """The rows of one scene (or capture) and preset at several seeds, as one: every number is the seeds'
+    mean, ``seeds`` lists them, and ``range`` holds each number's (min, max) over them."""
+
+    def merge(values: list[Any], pick: Callable[[list[float]], Any]) -> Any:
+        first = values[0]
+        if isinstance(first, dict):
+            return {k: merge([v[k] for v in values], pick) for k in first if k != "seed"}
+        if isinstance(first, list):
+            return [merge([v[i] for v in values], pick) for i in range(len(first))]
+        if isinstance(first, (int, float)) and not isinstance(first, bool):
+            return pick([float(v) for v in values])
+        return first
+
+    out = merge(rows, lambda v: float(np.mean(v)))
+    out["seeds"] = [r["seed"] for r in rows]
+    out["range"] = merge(rows, lambda v: (min(v), max(v)))
+    return out
+
+
+def _spread(row: dict[str, Any], keys: Sequence[tuple[str, ...]], labels: list[str], signed: set[str]) -> str:
+    """One line: each error's range over the seeds of ``row``, in percent."""
+    parts = []
+    for key, label in zip(keys, labels, strict=True):
+        span = row["range"]
+        for k in key:
+            span = span[k]
+        lo, hi = span
+        fmt = "{:+.1f}" if label in signed else "{:.1f}"
+        parts.append(f"{label} {fmt.format(100 * lo)} to {fmt.format(100 * hi)} %")
+    return f"    over seeds {','.join(str(s) for s in row['seeds'])}: " + ", ".join(parts)
+
+
 def run(
     scenes: tuple[str, ...] = ("cumulus",),
     presets: tuple[str, ...] = ("draft", "default", "high"),
     captures: str | None = None,
     plot: str | None = "bench_reconstruct.png",
     workdir: str = "out/bench_reconstruct",
+    seeds: tuple[int, ...] = (0,),
 ) -> list[dict[str, Any]]:
+    """The table (and plot) of every scene at every preset; with several ``seeds``, each row is the
+    mean of the reconstructions with those seeds of the path tracer (the input and the original's
+    renders stay the same), and a line under it gives each error's range."""
     from skytool.metrics import COARSE_SIGMA_DEG
 
     work = Path(workdir)
@@ -205,8 +246,11 @@ def run(
     # labels, which separates the classification's share of the error from the reconstruction's.
     runs = [(s, p, classifier) for s in scenes for p in presets]
     runs += [(s, "default", None) for s in scenes if "default" in presets and classifier is not None]
+    metrics = ("rel_rmse_cloud", "rel_rmse_cloud_coarse", "irradiance_rel")
+    errors = [(sun, m) for sun in ("original_sun", "relit") for m in metrics]
+    names = ["RMSE", coarse, "irradiance", "relit RMSE", f"relit {coarse}", "relit irradiance"]
     for scene, preset, clf in runs:
-        r = round_trip(scene, preset, work, clf)
+        r = combine_seeds([round_trip(scene, preset, work, clf, seed) for seed in seeds])
         rows.append(r)
         o, rl = r["original_sun"], r["relit"]
         name = scene if clf is not None else f"{scene} (true)"
@@ -217,18 +261,23 @@ def run(
             f"{100 * rl['irradiance_rel']:+9.1f}%",
             flush=True,
         )
+        if len(seeds) > 1:
+            print(_spread(r, errors, names, {"irradiance", "relit irradiance"}), flush=True)
     base = rows[0]["seconds"] if rows else 1.0
     for r in rows:
         print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
     if captures and classifier is not None:
         print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
         for name in CAPTURES:
-            c = capture(Path(captures) / name, classifier)
+            c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed) for seed in seeds])
             rows.append(c)
             print(
                 f"{name:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% "
                 f"{100 * c['rel_rmse_cloud_coarse']:7.1f}% {100 * c['irradiance_rel']:+7.1f}%"
             )
+            if len(seeds) > 1:
+                keys = [("rel_rmse_cloud",), ("rel_rmse_cloud_coarse",), ("irradiance_rel",)]
+                print(_spread(c, keys, names[:3], {"irradiance"}), flush=True)
     if plot:
         _plot([r for r in rows if "scene" in r], plot)
         print(f"plot: {plot}")
@@ -249,6 +298,11 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
         t = [r["seconds"] for r in pts]
         c = f"C{i}"  # one colour per scene
         axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", c=c, label=f"{scene}")
+        if pts and len(pts[0]["seeds"]) > 1:  # the range over the seeds
+            for sun in ("original_sun", "relit"):
+                lo = [100 * r["range"][sun]["rel_rmse_cloud"][0] for r in pts]
+                hi = [100 * r["range"][sun]["rel_rmse_cloud"][1] for r in pts]
+                axes[0].vlines(t, lo, hi, colors=c, alpha=0.5)
         axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", c=c, label=f"{scene}, relit")
         coarse = [100 * r["original_sun"]["rel_rmse_cloud_coarse"] for r in pts]
         axes[0].plot(t, coarse, "^:", c=c, label=f"{scene}, at {COARSE_SIGMA_DEG:g} deg")

@@ -65,7 +65,13 @@ def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: 
 @click.option("--captures", help="Folder of the real captures (../shared/datasets/hdr_skies) to reconstruct too.")
 @click.option("--workdir", default="out/bench_reconstruct", show_default=True, help="Where the inputs are cached.")
 @click.option("--plot", default="bench_reconstruct.png", show_default=True, help="Where to write the PNG plot.")
-def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: str, plot: str) -> None:
+@click.option(
+    "--seeds",
+    default="0",
+    show_default=True,
+    help="Path-tracer seeds of the reconstruction, comma-separated: each row is their mean, with each error's range.",
+)
+def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: str, plot: str, seeds: str) -> None:
     """Cloud reconstruction: re-rendering error and irradiance against time per --quality preset."""
     from skytool.bench.reconstruct import SCENES, run
     from skytool.clouds.reconstruct import QUALITIES
@@ -79,4 +85,10 @@ def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: 
     for q in qs:
         if q not in QUALITIES:
             raise ParameterError("presets", f"unknown preset {q!r}; known: {', '.join(QUALITIES)}")
-    run(scenes=names, presets=qs, captures=captures, plot=plot, workdir=workdir)
+    try:
+        seed_list = tuple(int(x) for x in seeds.split(",") if x.strip())
+    except ValueError:
+        raise ParameterError("seeds", f"expected comma-separated integers, got {seeds!r}") from None
+    if not seed_list or len(set(seed_list)) != len(seed_list):
+        raise ParameterError("seeds", f"expected one or more different integers, got {seeds!r}")
+    run(scenes=names, presets=qs, captures=captures, plot=plot, workdir=workdir, seeds=seed_list)
