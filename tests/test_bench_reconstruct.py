@@ -5,7 +5,7 @@ from __future__ import annotations
 import pytest
 from conftest import invoke
 
-from skytool.bench.reconstruct import _spread, combine_seeds
+from skytool.bench.reconstruct import _plot, _spread, combine_seeds
 
 
 def _row(seed: int, rmse: float, irradiance: float, seconds: float) -> dict:
@@ -44,3 +44,11 @@ def test_bad_seeds_are_a_usage_error(runner, seeds):
     res = invoke(runner, ["bench", "reconstruct", "--seeds", seeds, "--presets", "draft"])
     assert res.exit_code == 2
     assert "--seeds" in res.output and "Traceback" not in res.output
+
+
+def test_the_plot_of_several_seeds_is_written(tmp_path):
+    rows = [combine_seeds([_row(s, 0.3 + 0.05 * s, 0.02 - 0.03 * s, 10.0 + s) for s in range(3)])]
+    rows.append(dict(rows[0], quality="default", seconds=40.0))
+    path = tmp_path / "plot.png"
+    _plot(rows, str(path))
+    assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

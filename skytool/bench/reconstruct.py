@@ -303,6 +303,9 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
                 lo = [100 * r["range"][sun]["rel_rmse_cloud"][0] for r in pts]
                 hi = [100 * r["range"][sun]["rel_rmse_cloud"][1] for r in pts]
                 axes[0].vlines(t, lo, hi, colors=c, alpha=0.5)
+                spans = [r["range"][sun]["irradiance_rel"] for r in pts]
+                lo = [0.0 if a < 0 < b else 100 * min(abs(a), abs(b)) for a, b in spans]
+                axes[1].vlines(t, lo, [100 * max(abs(a), abs(b)) for a, b in spans], colors=c, alpha=0.5)
         axes[0].plot(t, [100 * r["relit"]["rel_rmse_cloud"] for r in pts], "s--", c=c, label=f"{scene}, relit")
         coarse = [100 * r["original_sun"]["rel_rmse_cloud_coarse"] for r in pts]
         axes[0].plot(t, coarse, "^:", c=c, label=f"{scene}, at {COARSE_SIGMA_DEG:g} deg")
