@@ -91,7 +91,6 @@ class Quality:
     spp: int  # samples per pixel of each render in the loop
     final_spp: int  # samples per pixel of each of the two final renders
     max_extent_m: float = 50000.0  # horizontal half-extent at most
-    depth_m: float | None = None  # how deep a cloud reaches along the view from its base (None: all)
     smooth_px: float = 1.5  # Gaussian sigma of the smoothing of rendered luminance [work px]
     #: Log-densities of the response renders: 1/90x to 7.4x the type's typical extinction.
     levels: tuple[float, ...] = (-4.5, -3.0, -2.0, -1.0, 0.0, 1.0, 2.0)
@@ -363,7 +362,6 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
     index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
     parts: list[Part] = []
     dropped = 0
-    reach = reach_base if quality.depth_m is not None else None
     for group in layer_groups(layers):
         h_lo = min(layers[lab][0] for lab in group)
         h_hi = max(layers[lab][1] for lab in group)
@@ -378,16 +376,14 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
         for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
             origin = (x0, y0, h_lo)
             voxel = (dxy, dxy, dz)
-            index, owner, kind = _carve(
-                work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx), reach, quality.depth_m
-            )
+            index, owner, kind = _carve(work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx))
             if index.size:
                 parts.append(Part(origin, voxel, (nz, ny, nx), types, list(group), index, owner, kind))
     return Layout(
         parts=parts,
         labels=present,
         dropped_pixels=dropped,
-        slant=_slant(elev, tops - bases, quality.depth_m),
+        slant=_slant(elev, tops - bases),
         layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
     )
 
@@ -439,8 +435,6 @@ def _carve(
     origin: tuple[float, float, float],
     voxel: tuple[float, float, float],
     shape: tuple[int, int, int],
-    reach_base: np.ndarray | None,
-    depth_m: float | None,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """The voxels of one box whose centres, seen from the camera, fall on a pixel of a label of
     ``group`` whose layer holds the voxel's height: (flat voxel indices, owning pixel, type in group)."""
@@ -465,11 +459,6 @@ def _carve(
         ok = np.isin(lab, holds) & (theta < np.pi / 2)
         flat = np.flatnonzero(ok)
         owner = index_of_pixel[pix].ravel()[flat]
-        if depth_m is not None and reach_base is not None:
-            # A cloud is as deep along the view as its layer is thick, not the whole slant path
-            # through the layer: seen at a low elevation, it shows the sunlit side of a cloud.
-            keep = np.sqrt(r2.ravel()[flat]) - reach_base[owner] <= depth_m
-            flat, owner = flat[keep], owner[keep]
         voxel_index.append(k * ny * nx + flat)
         voxel_pixel.append(owner)
         voxel_type.append(type_of_label[lab.ravel()[flat]])
@@ -480,17 +469,15 @@ def _carve(
     return cat(voxel_index), cat(voxel_pixel), cat(voxel_type)
 
 
-def _path(elevation: np.ndarray, thickness: Any, depth: float | None) -> np.ndarray:
-    """The length of a ray at ``elevation`` through a cloud of ``thickness``, at most ``depth`` deep
-    along the view."""
-    s, c = np.maximum(np.sin(elevation), 1e-6), np.maximum(np.cos(elevation), 1e-6)
-    return thickness / s if depth is None else np.minimum(thickness / s, depth / c)
+def _path(elevation: Any, thickness: Any) -> np.ndarray:
+    """The length of a ray at ``elevation`` through a layer of ``thickness``."""
+    return thickness / np.maximum(np.sin(elevation), 1e-6)
 
 
-def _slant(elevation: np.ndarray, thickness: np.ndarray, depth: float | None) -> np.ndarray:
-    """The factor that gives a ray at ``elevation`` through a cloud of ``thickness`` (and at most
-    ``depth`` deep along the view) the optical depth of a vertical ray: vertical path / slant path."""
-    return np.clip(thickness / _path(elevation, thickness, depth), SLANT_FLOOR, 1.0)
+def _slant(elevation: np.ndarray, thickness: np.ndarray) -> np.ndarray:
+    """The factor that gives a ray at ``elevation`` through a layer of ``thickness`` the optical depth of
+    a vertical ray: vertical path / slant path."""
+    return np.clip(thickness / _path(elevation, thickness), SLANT_FLOOR, 1.0)
 
 
 def clear_sun_ray(layout: Layout, sun: SunPosition) -> Layout:
@@ -527,7 +514,7 @@ def clear_sun_ray(layout: Layout, sun: SunPosition) -> Layout:
 
 
 def disc_core(
-    work: WorkTarget, layout: Layout, sun: SunPosition, transmittance: float | None, depth_m: float | None = None
+    work: WorkTarget, layout: Layout, sun: SunPosition, transmittance: float | None
 ) -> tuple[np.ndarray, np.ndarray] | None:
     """The cirrus pixels of the volume around a visible disc (indices among the volume's cloud pixels),
     and the log-density for each that gives the sun's ray through the layer the measured
@@ -549,7 +536,7 @@ def disc_core(
     if not core.any():
         return None
     lo, hi = layer_heights(CIRRUS)
-    path = float(_path(np.radians(sun.elevation_deg), hi - lo, depth_m))
+    path = float(_path(np.radians(sun.elevation_deg), hi - lo))
     tau = -math.log(max(transmittance, 1e-6))
     typical = cloud_type(LABEL_NAMES[CIRRUS]).extinction
     with np.errstate(divide="ignore"):
@@ -791,7 +778,7 @@ def reconstruct(
     # A disc seen through cirrus: the masked core takes the density that its brightness measures.
     dni = sky.sun_irradiance()
     measured = disc_transmittance(image, float(dni @ LUMA)) if visible and dni is not None else None
-    core = disc_core(work, layout, sun, measured, quality.depth_m)
+    core = disc_core(work, layout, sun, measured)
 
     def volume_field(u_fitted: np.ndarray) -> np.ndarray:
         """The log-density of every volume pixel from those of the fitted pixels."""
