@@ -74,7 +74,9 @@ demo: setup
 		--lon $(KLOOF_LON) --width 512 --spp 8 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
 	@echo "demo outputs in $(OUT)/"
 
-test: setup
+# The tests install libllvm19 where they can (root and apt-get), so that the Mitsuba peer runs its llvm
+# variant; elsewhere they run Mitsuba's scalar variant and skip the volume peer.
+test: peer-setup
 	$(BIN)/pytest
 
 test-fast: setup

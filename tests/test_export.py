@@ -89,7 +89,8 @@ def test_mitsuba_loads_the_grid_and_the_scene(tmp_path, volume):
     params = mi.traverse(medium)
     loaded = np.array(params["sigma_t.data"]).reshape(nz, ny, nx)
     np.testing.assert_array_equal(loaded, volume.extinction)
-    assert float(params["phase_function.g"][0]) == pytest.approx(mean_cosine(volume.types[0]), abs=1e-6)
+    g = np.ravel(np.array(params["phase_function.g"]))[0]  # an array in the llvm variants, a float in scalar
+    assert float(g) == pytest.approx(mean_cosine(volume.types[0]), abs=1e-6)
     bbox = scene.shapes()[0].bbox()
     lo, hi = volume.bounds()
     np.testing.assert_allclose(np.array(bbox.min).ravel(), lo, rtol=1e-5)

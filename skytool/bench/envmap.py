@@ -43,12 +43,15 @@ def _naive(width: int) -> np.ndarray:
 
 
 def _mitsuba_eval(width: int) -> Callable[[], Any] | None:
+    from skytool.bench.mitsuba_volume import llvm_variant_works
+
     try:
         import drjit as dr
         import mitsuba as mi
 
+        if not llvm_variant_works():  # timing the scalar variant would not compare like with like
+            return None
         mi.set_variant("llvm_ad_rgb")
-        np.array(mi.Float(1.0) + 1.0)  # fails here without libLLVM
     except Exception:
         return None
     proj = LatLong(width)

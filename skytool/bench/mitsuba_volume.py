@@ -8,21 +8,55 @@ this: Mitsuba is imported only here, by the tests and the benchmark.
 
 from __future__ import annotations
 
+import functools
+import subprocess
+import sys
 from typing import Any
 
 import numpy as np
 
 from skytool.clouds.volume import CloudVolume
 
+#: What the LLVM probe runs in a child process: a sunsky lookup and a volpath render through a medium.
+_LLVM_PROBE = """
+import drjit as dr, mitsuba as mi
+mi.set_variant("llvm_ad_rgb")
+sky = mi.load_dict({"type": "sunsky", "sun_direction": mi.ScalarVector3f(0, 0.6, 0.8), "sun_scale": 0.0})
+si = dr.zeros(mi.SurfaceInteraction3f, 4)
+si.wi = mi.Vector3f(0, 0, -1)
+dr.eval(sky.eval(si))
+medium = {"type": "homogeneous", "sigma_t": 1.0, "albedo": 0.9, "phase": {"type": "hg", "g": 0.8}}
+scene = mi.load_dict({"type": "scene", "integrator": {"type": "volpath"},
+                      "box": {"type": "cube", "bsdf": {"type": "null"}, "interior": medium},
+                      "sky": {"type": "constant"},
+                      "sensor": {"type": "perspective", "film": {"type": "hdrfilm", "width": 4, "height": 4}}})
+dr.eval(mi.render(scene, spp=1))
+"""
+
+
+@functools.cache
+def llvm_variant_works() -> bool:
+    """Whether Mitsuba's LLVM variants run here. They need libLLVM 19 (``make peer-setup``). With an
+    older libLLVM on the library path they load and run simple kernels, then abort the whole process
+    on others (LLVM 15: "LLVM ERROR: Cannot select: fminimum" in sunsky), which no exception catches.
+    So they are tried once, in a child process."""
+    try:
+        done = subprocess.run([sys.executable, "-c", _LLVM_PROBE], capture_output=True, timeout=300, check=False)
+    except (OSError, subprocess.TimeoutExpired):
+        return False
+    return done.returncode == 0
+
 
 def set_variant() -> str:
-    """The fastest usable Mitsuba variant (llvm, else scalar); raises ImportError without Mitsuba."""
+    """The fastest usable Mitsuba variant (llvm where :func:`llvm_variant_works`, else scalar); raises
+    ImportError without Mitsuba."""
     import mitsuba as mi
 
-    for name in ("llvm_ad_rgb", "scalar_rgb"):
+    names = ("llvm_ad_rgb", "scalar_rgb") if llvm_variant_works() else ("scalar_rgb",)
+    for name in names:
         try:
             mi.set_variant(name)
-            np.array(mi.Float(1.0) + 1.0)  # the LLVM variants need libLLVM at the first kernel
+            np.array(mi.Float(1.0) + 1.0)
             return name
         except Exception:
             continue
