@@ -312,8 +312,12 @@ def test_sun_stage_needs_the_sun_angle_and_enough_pixels_and_a_sound_file(tmp_pa
     }
     assert clf.sun_stage is not None
     weights = clf.sun_stage.weights
-    whole = {"sun_stage_weights": weights, "sun_stage_bias": 0.0, "sun_stage_zone_deg": 30.0}
-    whole["sun_stage_confidence"] = 0.95
+    whole = {
+        "sun_stage_weights": weights,
+        "sun_stage_bias": 0.0,
+        "sun_stage_zone_deg": 30.0,
+        "sun_stage_confidence": 0.95,
+    }
     for stage, match in (
         ({"sun_stage_weights": weights}, "incomplete sun stage"),
         ({**whole, "sun_stage_weights": weights[:-1]}, "sun stage does not match"),

@@ -129,8 +129,10 @@ class Classifier:
         """The class id of every (N, F) row of raw features: its nearest centre's, then the sun stage's."""
         classes = self.classes[self.nearest(rows)]
         stage = self.sun_stage
-        near = None if stage is None else near_sun(rows, self.config, stage.zone_deg)
-        if stage is None or near is None:
+        if stage is None:
+            return classes
+        near = near_sun(rows, self.config, stage.zone_deg)
+        if near is None:
             return classes
         idx = np.flatnonzero(near & (classes != CLEAR))
         if idx.size == 0:
