@@ -17,9 +17,12 @@ shading match, without each pixel's own detail.
 
 from __future__ import annotations
 
+from typing import TYPE_CHECKING
+
 import numpy as np
 
-from skytool.geometry.projection import Projection
+if TYPE_CHECKING:  # metrics lies below geometry: it takes any projection, and imports none
+    from skytool.geometry.projection import Projection
 
 
 def upper_weights(projection: Projection, mask: np.ndarray | None = None) -> tuple[np.ndarray, np.ndarray]:

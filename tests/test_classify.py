@@ -12,17 +12,17 @@ from conftest import REPO, invoke
 
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.features import FeatureConfig, compute_features, image_features
-from skytool.classify.image import detect_fisheye_circle, load_sky_image, to_work
 from skytool.classify.model import CLASS_IDS, Classifier, filter_labels, fit_kmeans, load_classifier, save_classifier
-from skytool.classify.skyfit import fit_clear_sky
-from skytool.classify.synth import SynthScene, plan, render_scene
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATUS
+from skytool.datasets.synth import SynthScene, plan, render_scene
 from skytool.errors import ArtefactError
 from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import write_exr
+from skytool.photo.image import detect_fisheye_circle, load_sky_image, to_work
 from skytool.render.envmap import render_sky, write_envmap
 from skytool.sky import make_sky
+from skytool.sky.skyfit import fit_clear_sky
 
 SAMPLES = REPO / "data_samples"
 CLASSIFIER = SAMPLES / "classifier.npz"

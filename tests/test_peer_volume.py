@@ -11,8 +11,8 @@ pytest.importorskip("numba")
 from skytool.bench import mitsuba_volume as peer
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry.frames import sun_direction
-from skytool.render.volume import kernels as K
-from skytool.render.volume.render import pack
+from skytool.render.volume import integrator
+from skytool.render.volume.packing import pack
 
 pytestmark = pytest.mark.peer
 
@@ -44,13 +44,13 @@ def _grid(seed: int = 0) -> CloudVolume:
 def _ours(volume, dirs, sun, e_sun, sky, spp, seed):
     p = pack([volume], curved=False)
     n = dirs.shape[0]
-    out, tr, di, lab = np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 5))
+    traced = integrator.Traced.zeros(n, 5)
     row = np.array([*sun, 1.0, e_sun, e_sun, e_sun, 1.0, 0, 0, 0, 0, 0, 0, 8000.0, 1200.0])
     zero = np.zeros_like(dirs)
-    K.render_pixels(p.ext, p.typ, p.maj, p.gi, p.gf, p.tp, 5, np.full((8, 32, 3), sky), row,
-                    np.array([0, 0, 0, 0, 0, 0.0]), np.zeros(3), dirs, zero, zero, np.arange(n, dtype=np.int64),
-                    spp, 100000, seed, out, tr, di, lab)  # fmt: skip
-    return out[:, 1] + tr * sky  # scattered light plus the sky seen through the cloud
+    light = integrator.Light(np.full((8, 32, 3), sky), row, np.array([0, 0, 0, 0, 0, 0.0]))
+    rays = integrator.Rays(np.zeros(3), dirs, zero, zero, np.arange(n, dtype=np.int64))
+    integrator.render_pixels(p.medium, light, rays, spp, 100000, seed, traced)
+    return traced.radiance[:, 1] + traced.trans * sky  # scattered light plus the sky seen through the cloud
 
 
 def test_skytool_and_mitsuba_volpath_agree_within_their_noise():

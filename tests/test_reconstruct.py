@@ -9,36 +9,31 @@ import numpy as np
 import pytest
 from conftest import invoke
 
-from skytool.classify.image import LUMA, SkyImage
-from skytool.classify.skyfit import ClearSkyFit, FittedSky, model_radiance
 from skytool.clouds.procedural import make_clouds
-from skytool.clouds.reconstruct import (
-    NEST_RATIO,
-    SUN_COLOUR_RANGE,
-    Quality,
-    Renderer,
-    _fill_masked,
-    build_layout,
-    chroma,
-    disc_label,
-    distance_to_height,
-    fit_sun_colour,
-    floor_curves,
-    layer_groups,
-    layer_heights,
-    make_volume,
-    nested_boxes,
-    reconstruct,
-    solve_densities,
-    to_work_grid,
-)
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, STRATUS
 from skytool.clouds.volume import EARTH_RADIUS_M, load_volumes, save_volumes
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
+from skytool.photo.image import SkyImage
+from skytool.reconstruct.layout import (
+    NEST_RATIO,
+    build_layout,
+    distance_to_height,
+    layer_groups,
+    layer_heights,
+    make_volume,
+    nested_boxes,
+)
+from skytool.reconstruct.pipeline import reconstruct
+from skytool.reconstruct.quality import Quality
+from skytool.reconstruct.solve import Renderer, chroma, floor_curves, solve_densities
+from skytool.reconstruct.sun import SUN_COLOUR_RANGE, fit_sun_colour
+from skytool.reconstruct.target import disc_label, fill_masked, to_work_grid
 from skytool.render.envmap import render_sky
 from skytool.sky import make_sky
+from skytool.sky.colour import LUMA
+from skytool.sky.skyfit import ClearSkyFit, FittedSky, model_radiance
 
 #: A tiny preset: the tests check behaviour, the bench checks accuracy.
 TINY = Quality("tiny", work_width=64, columns=48, layers=12, iterations=1, spp=4, final_spp=8)
@@ -466,7 +461,7 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
 
 
 def test_a_visible_disc_is_clear_among_water_clouds_and_dimmed_among_cirrus():
-    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+    from skytool.photo.image import GLARE_CORE_DEG, angle_to_sun
 
     sun = sun_from_angles(35.0, 90.0)
     work = to_work_grid(sky_image(hosek_image(128, sun), sun), np.zeros((64, 128), np.uint8), 64)
@@ -475,7 +470,7 @@ def test_a_visible_disc_is_clear_among_water_clouds_and_dimmed_among_cirrus():
     for around, expect in ((CIRRUS, CIRRUS), (CUMULUS, CLEAR), (STRATOCUMULUS, CLEAR), (CLEAR, CLEAR)):
         work.labels = np.where(gamma < 10.0, around, CLEAR).astype(np.uint8)
         work.valid = (work.theta < np.pi / 2) & ~core  # the glare core is masked
-        filled = _fill_masked(work, sun)
+        filled = fill_masked(work, sun)
         assert np.all(filled[core] == expect), (around, np.unique(filled[core]))
     # The majority of the ring decides: a few misclassified water pixels in cirrus do not clear it.
     assert disc_label(np.array([CIRRUS] * 6 + [CUMULUS] * 3 + [CLEAR])) == CIRRUS
@@ -586,7 +581,7 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
 
 
 def test_sun_visibility_is_read_from_the_image():
-    from skytool.clouds.reconstruct import sun_visible
+    from skytool.reconstruct.sun import sun_visible
 
     sun = sun_from_angles(50.0, 120.0)
     image = sky_image(hosek_image(256, sun), sun)
@@ -619,7 +614,7 @@ def _disc_image(width: int, sun, transmittance: float):
 
 @pytest.mark.parametrize("transmittance", [1.0, 0.45, 0.05])
 def test_the_disc_measures_the_transmittance_towards_the_sun(transmittance):
-    from skytool.clouds.reconstruct import disc_transmittance
+    from skytool.reconstruct.sun import disc_transmittance
 
     sun = sun_from_angles(35.0, 90.0)
     image, dni = _disc_image(512, sun, transmittance)
@@ -637,7 +632,7 @@ def test_the_disc_measures_the_transmittance_towards_the_sun(transmittance):
 def test_a_disc_seen_through_cirrus_keeps_its_measured_transmittance():
     """Cirrus all around a visible, dimmed disc: the masked core takes the density that the disc's
     brightness measures, and the reconstruction passes that share of the sun."""
-    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+    from skytool.photo.image import GLARE_CORE_DEG, angle_to_sun
     from skytool.render.cloudy import render_cloudy
     from skytool.render.volume.render import CloudSettings
 
@@ -662,7 +657,7 @@ def test_a_disc_seen_through_cirrus_keeps_its_measured_transmittance():
 def test_a_disc_seen_through_a_gap_narrower_than_a_pixel_stays_in_view():
     """A visible disc in a small gap among cumulus: at 64 px across, the pixel that holds the sun is
     cloud, yet the reconstruction passes the whole disc, as the image shows it."""
-    from skytool.classify.image import GLARE_CORE_DEG, angle_to_sun
+    from skytool.photo.image import GLARE_CORE_DEG, angle_to_sun
     from skytool.render.cloudy import render_cloudy
     from skytool.render.volume.render import CloudSettings
 

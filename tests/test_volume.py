@@ -16,8 +16,9 @@ import itertools
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CIRRUS, CUMULUS, TYPES, mie_blend
 from skytool.clouds.volume import CloudVolume, load_volume, load_volumes
-from skytool.render.volume import kernels as K
-from skytool.render.volume.render import CloudSettings, pack
+from skytool.render.volume import integrator, phase, rng, tracking
+from skytool.render.volume.packing import pack
+from skytool.render.volume.render import CloudSettings
 
 R = 6371.0e3
 NR = (np.empty((0, 3)), np.zeros(1, dtype=np.int64))  # no record of tentative collisions
@@ -58,19 +59,15 @@ def _trace(
 ):  # fmt: skip
     p = pack(volumes, curved, forward_peak=peak)
     n = len(dirs)
-    out = np.zeros((n, 3))
-    tr, di = np.zeros(n), np.zeros(n)
-    lab = np.zeros((n, 5))
+    traced = integrator.Traced.zeros(n, 5)
     dirs = np.asarray(dirs, dtype=np.float64)
     dirs = dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
     zero = np.zeros_like(dirs)
     sky = np.full((16, 64, 3), float(sky_value))
     ground = np.array([0, 0, 0, 0, float(curved), float(solid)])
-    K.render_pixels(
-        p.ext, p.typ, p.maj, p.gi, p.gf, p.tp, 5, sky, sun, ground, np.array(camera, float), dirs, zero, zero,
-        np.arange(n, dtype=np.int64), spp, max_bounces, seed, out, tr, di, lab,
-    )  # fmt: skip
-    return out, tr, di, lab
+    rays = integrator.Rays(np.array(camera, float), dirs, zero, zero, np.arange(n, dtype=np.int64))
+    integrator.render_pixels(p.medium, integrator.Light(sky, sun, ground), rays, spp, max_bounces, seed, traced)
+    return traced
 
 
 # -- tracking ---------------------------------------------------------------------------------------------
@@ -83,7 +80,7 @@ def test_ratio_and_delta_tracking_give_beer_lambert(interpolation, majorant_scal
     v = slab(sigma, z0, z1, half=50e3, interpolation=interpolation)
     p = pack([v], curved=False)
     p.maj *= majorant_scale  # a loose majorant must not bias ratio tracking, only slow it
-    state = K.seed_state(1, 2)
+    state = rng.seed_state(1, 2)
     acc = np.zeros(2)
     o = np.array([0.0, 0.0, 0.0])
     for elevation in (90.0, 40.0):
@@ -91,11 +88,16 @@ def test_ratio_and_delta_tracking_give_beer_lambert(interpolation, majorant_scal
         d = np.array([0.0, math.cos(e), math.sin(e)])
         exact = math.exp(-sigma * (z1 - z0) / math.sin(e))
         n = 3000
-        est = np.array([K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) for _ in range(n)])
+        est = np.array(
+            [tracking.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) for _ in range(n)]
+        )
         se = est.std() / math.sqrt(n) + 1e-12
         assert abs(est.mean() - exact) < 4 * se + 1e-9, (est.mean(), exact, se)
         escaped = np.mean(
-            [K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf for _ in range(n)]
+            [
+                tracking.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf
+                for _ in range(n)
+            ]
         )
         assert abs(escaped - exact) < 4 * math.sqrt(exact * (1 - exact) / n)
 
@@ -105,11 +107,11 @@ def test_empty_and_zero_majorant_regions_cost_nothing_and_transmit_everything():
     v.extinction[2:] = 0.0
     p = pack([v], curved=False)
     assert p.maj.max() == 0.0
-    state = K.seed_state(0, 0)
+    state = rng.seed_state(0, 0)
     acc = np.zeros(2)
     o, d = np.zeros(3), np.array([0.0, 0.0, 1.0])
-    assert K.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) == 1.0
-    assert K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf
+    assert tracking.transmittance(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR) == 1.0
+    assert tracking.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, o, d, state, acc, *NR)[0] == math.inf
 
 
 def test_majorant_bounds_every_lookup_over_the_curved_earth():
@@ -124,7 +126,7 @@ def test_majorant_bounds_every_lookup_over_the_curved_earth():
     mnx, mny = p.gi[0, 8], p.gi[0, 9]
     worst = 0.0
     for x, y, z in pts:
-        sigma, _ = K.lookup(p.ext, p.typ, p.gi, p.gf, 0, x, y, z)
+        sigma, _ = tracking.lookup(p.ext, p.typ, p.gi, p.gf, 0, x, y, z)
         c = np.floor((np.array([x, y, z]) - m0) / mc).astype(int)
         mu = p.maj[(c[2] * mny + c[1]) * mnx + c[0]]
         worst = max(worst, sigma - mu)
@@ -148,8 +150,8 @@ def test_a_low_ray_meets_a_layer_at_the_spherical_distance():
     p = pack([v], curved=True)
     e = math.radians(elevation)
     d = np.array([0.0, math.cos(e), math.sin(e)])
-    state = K.seed_state(0, 0)
-    t, _ = K.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, np.zeros(3), d, state, np.zeros(2), *NR)
+    state = rng.seed_state(0, 0)
+    t, _ = tracking.free_flight(p.ext, p.typ, p.maj, p.gi, p.gf, np.zeros(3), d, state, np.zeros(2), *NR)
     sheet = h + 5.0
     spherical = math.sqrt((R + sheet) ** 2 - (R * math.cos(e)) ** 2) - R * math.sin(e)
     flat = sheet / math.sin(e)
@@ -164,7 +166,7 @@ def test_a_low_ray_meets_a_layer_at_the_spherical_distance():
 def test_hg_is_normalised(g):
     from scipy.integrate import quad
 
-    total, _ = quad(lambda mu: 2 * math.pi * K.hg_eval(mu, g), -1, 1, points=[1.0 if g > 0 else -1.0], limit=200)
+    total, _ = quad(lambda mu: 2 * math.pi * phase.hg_eval(mu, g), -1, 1, points=[1.0 if g > 0 else -1.0], limit=200)
     assert total == pytest.approx(1.0, rel=1e-6)
 
 
@@ -172,7 +174,7 @@ def test_hg_draine_blend_is_normalised():
     from scipy.integrate import quad
 
     t = np.array([[1.0, 1.0, *[mie_blend(20.0)[k] for k in ("g_hg", "g_draine", "alpha", "w_draine")], 1.0]])
-    total, _ = quad(lambda mu: 2 * math.pi * K.phase_eval(t, 0, mu), -1, 1, points=[0.99, 0.999], limit=400)
+    total, _ = quad(lambda mu: 2 * math.pi * phase.phase_eval(t, 0, mu), -1, 1, points=[0.99, 0.999], limit=400)
     assert total == pytest.approx(1.0, rel=1e-5)
 
 
@@ -186,14 +188,17 @@ def test_phase_sampling_passes_a_chi_square_test(kind):
         tp = np.array([[1.0, 1.0, b["g_hg"], b["g_draine"], b["alpha"], b["w_draine"], 1.0]])
     else:
         tp = np.array([[0.0, 1.0, float(kind.split()[1]), 0, 0, 0, 1.0]])
-    state = K.seed_state(3, 0)
+    state = rng.seed_state(3, 0)
     n = 100_000
-    mu = np.array([K.phase_sample_cos(tp, 0, state) for _ in range(n)])
+    mu = np.array([phase.phase_sample_cos(tp, 0, state) for _ in range(n)])
     # bins equally spaced in the angle, so the forward peak is resolved
     edges = np.cos(np.linspace(np.pi, 0, 41))
     counts, _ = np.histogram(mu, bins=edges)
     probs = np.array(
-        [quad(lambda m: 2 * math.pi * K.phase_eval(tp, 0, m), a, b, limit=200)[0] for a, b in itertools.pairwise(edges)]
+        [
+            quad(lambda m: 2 * math.pi * phase.phase_eval(tp, 0, m), a, b, limit=200)[0]
+            for a, b in itertools.pairwise(edges)
+        ]
     )
     expected = probs / probs.sum() * n
     keep = expected > 5
@@ -204,13 +209,13 @@ def test_phase_sampling_passes_a_chi_square_test(kind):
 @pytest.mark.parametrize("g", [0.0, 1e-6, -1e-6, 0.999, -0.999, 1.0, -1.0])
 @pytest.mark.parametrize("u", [0.0, 0.5, 1.0])
 def test_hg_sampling_and_evaluation_never_give_nan(g, u):
-    mu = K.hg_sample_cos(g, u)
+    mu = phase.hg_sample_cos(g, u)
     assert math.isfinite(mu) and -1.0 <= mu <= 1.0
     for m in (-1.0, 0.0, mu, 1.0):
-        value = K.hg_eval(m, g)
+        value = phase.hg_eval(m, g)
         assert math.isfinite(value) and value >= 0.0
     out = np.empty(3)
-    K.rotate_about(np.array([0.0, 0.0, -1.0]), mu, 2 * math.pi * u, out)
+    phase.rotate_about(np.array([0.0, 0.0, -1.0]), mu, 2 * math.pi * u, out)
     assert np.all(np.isfinite(out)) and abs(np.linalg.norm(out) - 1) < 1e-12
 
 
@@ -246,7 +251,7 @@ def test_single_scattering_matches_quadrature():
 
         def f(t, d=d, cos_t=cos_t, ta=ta):
             z = t * d[2]
-            return sigma * math.exp(-sigma * (t - ta)) * K.hg_eval(cos_t, g) * math.exp(-sigma * (z1 - z) / s[2])
+            return sigma * math.exp(-sigma * (t - ta)) * phase.hg_eval(cos_t, g) * math.exp(-sigma * (z1 - z) / s[2])
 
         exact, _ = quad(f, ta, tb)
         assert abs(value - exact) < 4 * err + 0.01 * exact, (value, exact, err)
@@ -281,15 +286,15 @@ def test_same_seed_same_image_for_any_thread_count():
 
 def test_sunlight_at_cloud_height_is_brighter_and_bluer_than_at_the_ground():
     from skytool.geometry.sun import sun_from_angles
-    from skytool.render.volume.render import sun_vector
+    from skytool.render.volume.packing import sun_vector
 
     row = sun_vector(sun_from_angles(20.0, 0.0), np.ones(3), 3.0, True)
     out = np.empty(3)
-    K.sun_at(0.0, row, out)
+    integrator.sun_at(0.0, row, out)
     np.testing.assert_allclose(out, 1.0)
-    K.sun_at(2000.0, row, out)
+    integrator.sun_at(2000.0, row, out)
     assert np.all(out > 1.0) and out[2] > out[1] > out[0]
-    K.sun_at(1e6, row, out)  # above the atmosphere: the extraterrestrial value, finite
+    integrator.sun_at(1e6, row, out)  # above the atmosphere: the extraterrestrial value, finite
     assert np.all(np.isfinite(out)) and np.all(out < 10)
 
 
@@ -507,9 +512,9 @@ def test_boxes_that_meet_render_as_one():
 def _disc_irradiance(volumes, width: int, sun, sky) -> float:
     """The solar disc's light in a cloudy render (luminance, sum of L d(omega)): the render with the disc
     less the same render (same seed) without it."""
-    from skytool.classify.image import LUMA
     from skytool.geometry import LatLong
     from skytool.render.cloudy import render_cloudy
+    from skytool.sky.colour import LUMA
 
     proj = LatLong(width)
     args = (sky, proj, sun, volumes, CloudSettings(spp=4, seed=3))
@@ -522,9 +527,9 @@ def _disc_irradiance(volumes, width: int, sun, sky) -> float:
 def test_the_solar_disc_is_dimmed_along_its_own_rays_at_any_resolution():
     """A dense cloud around the sun, with a hole just wider than the disc: at 32 px across, the sun's
     pixel is mostly cloud, yet the whole disc shows. A uniform slab passes exp(-tau / sin e) of it."""
-    from skytool.classify.image import LUMA
     from skytool.geometry.sun import sun_from_angles
     from skytool.sky import make_sky
+    from skytool.sky.colour import LUMA
     from skytool.sky.sun_disc import disc_samples
 
     sun = sun_from_angles(45.0, 180.0)

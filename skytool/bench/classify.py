@@ -31,9 +31,9 @@ def _images(directory: str, split: str) -> list[str]:
 
 def upsampled_image(path: str, size: int, out: str) -> str:
     """A ``size`` x ``size`` fisheye copy of a synthetic fisheye or lat-long image, for timing."""
-    from skytool.classify.image import load_sky_image
     from skytool.geometry import Fisheye
     from skytool.io.exr import write_exr
+    from skytool.photo.image import load_sky_image
 
     image = load_sky_image(path, detect_sun=False)
     fish = Fisheye(size, size)
@@ -64,9 +64,9 @@ def run(
 
     from skytool.classify.apply import classify_image
     from skytool.classify.features import FeatureConfig
-    from skytool.classify.image import load_sky_image
     from skytool.classify.model import fit_kmeans
     from skytool.classify.train import confusion_table, evaluate, gather
+    from skytool.photo.image import load_sky_image
 
     train = _images(train_dir, "train")
     test = _images(test_dir or train_dir, "test")

@@ -94,8 +94,9 @@ def versus_mitsuba(
     pixel centres of every ``stride``-th row and column (Mitsuba needs minutes per sample per pixel
     for all of them)."""
     from skytool.bench import mitsuba_volume as peer
-    from skytool.render.volume import kernels as K
-    from skytool.render.volume.render import pack, pixel_rays
+    from skytool.render.volume import integrator
+    from skytool.render.volume.packing import pack
+    from skytool.render.volume.render import pixel_rays
 
     variant = peer.set_variant()
     _, sun, volume = _scene()
@@ -111,11 +112,11 @@ def versus_mitsuba(
     n = dirs.shape[0]
 
     def ours(spp: int, seed: int) -> np.ndarray:
-        out, tr, di, lab = np.zeros((n, 3)), np.zeros(n), np.zeros(n), np.zeros((n, 5))
-        K.render_pixels(packed.ext, packed.typ, packed.maj, packed.gi, packed.gf, packed.tp, 5,
-                        np.full((8, 32, 3), sky_value), row, np.zeros(6), np.zeros(3), dirs, zero, zero,
-                        np.arange(n, dtype=np.int64), spp, 100000, seed, out, tr, di, lab)  # fmt: skip
-        return out[:, 1] + tr * sky_value
+        traced = integrator.Traced.zeros(n, 5)
+        light = integrator.Light(np.full((8, 32, 3), sky_value), row, np.zeros(6))
+        rays = integrator.Rays(np.zeros(3), dirs, zero, zero, np.arange(n, dtype=np.int64))
+        integrator.render_pixels(packed.medium, light, rays, spp, 100000, seed, traced)
+        return traced.radiance[:, 1] + traced.trans * sky_value
 
     mscene = peer.scene(flat, sun.direction, e_sun, sky_value)
 

@@ -74,10 +74,10 @@ def evaluate_pair(
 ) -> dict[str, Any]:
     """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``
     (whose two renders are kept in ``cache``, keyed by the sun, for the next preset)."""
-    from skytool.classify.image import angle_to_sun
-    from skytool.clouds.reconstruct import LUMA
     from skytool.geometry import LatLong
     from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
+    from skytool.photo.image import angle_to_sun
+    from skytool.sky.colour import LUMA
 
     proj = LatLong(width)
     key = (id(original[0]) if original else None, sun.elevation_deg, sun.azimuth_deg, width, spp)
@@ -123,16 +123,17 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
     """Render, classify, reconstruct (with the path tracer's ``seed``) and compare one synthetic scene at
     one preset (with the renderer's true labels when ``classifier`` is None)."""
     from skytool.classify.apply import classify_image
-    from skytool.classify.image import load_sky_image
-    from skytool.classify.skyfit import FittedSky
     from skytool.clouds.procedural import make_clouds
-    from skytool.clouds.reconstruct import QUALITIES, reconstruct
     from skytool.geometry import LatLong
     from skytool.geometry.sun import sun_from_angles
+    from skytool.photo.image import load_sky_image
+    from skytool.reconstruct.pipeline import reconstruct
+    from skytool.reconstruct.quality import QUALITIES
     from skytool.render.cloudy import render_cloudy
     from skytool.render.envmap import write_envmap
     from skytool.render.volume.render import CloudSettings
     from skytool.sky import make_sky
+    from skytool.sky.skyfit import FittedSky
 
     kind, coverage, scene_seed, elevation, azimuth = SCENES[scene]
     if scene not in _ORIGINALS:
@@ -168,8 +169,9 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
 def capture(path: Path, classifier: Any, preset: str = "default", seed: int = 0) -> dict[str, Any]:
     """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
     from skytool.classify.apply import classify_image
-    from skytool.classify.image import load_sky_image
-    from skytool.clouds.reconstruct import QUALITIES, reconstruct
+    from skytool.photo.image import load_sky_image
+    from skytool.reconstruct.pipeline import reconstruct
+    from skytool.reconstruct.quality import QUALITIES
 
     image = load_sky_image(str(path))
     labels = classify_image(image, classifier).labels

@@ -11,10 +11,10 @@ from typing import Any
 import numpy as np
 
 from skytool.classify.features import ImageFeatures, image_features
-from skytool.classify.image import SkyImage
 from skytool.classify.model import UNNAMED, Classifier, coverage, dominant, filter_labels, overcast_rule
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError
+from skytool.photo.image import SkyImage
 
 VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
 

@@ -27,9 +27,10 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
-from skytool.classify.image import LUMA, SkyImage, WorkImage, angle_to_sun, to_work
-from skytool.classify.skyfit import ClearSkyFit, clear_candidates, fit_clear_sky, model_radiance
 from skytool.geometry.frames import cos_angle_to
+from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, to_work
+from skytool.sky.colour import LUMA
+from skytool.sky.skyfit import ClearSkyFit, clear_candidates, fit_clear_sky, model_radiance
 
 PIXEL_FEATURES = ("q", "cq", "nbr", "sat")
 PATCH_FEATURES = ("q_mean", "cq_mean", "nbr_mean", "sat_mean", "logl_std", "nbr_std", "grad")

@@ -14,11 +14,11 @@ import numpy as np
 
 from skytool.classify.apply import classify_image, image_label_map
 from skytool.classify.features import FeatureConfig, image_features
-from skytool.classify.image import SkyImage, labels_to_work, load_sky_image
 from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id, coverage, dominant
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry.frames import cos_angle_to
+from skytool.photo.image import SkyImage, labels_to_work, load_sky_image
 
 Loader = Callable[[str], SkyImage]
 #: Training augmentation: the spread (log) of the random per-channel gains of a camera's colour balance,

@@ -74,8 +74,8 @@ def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: 
 def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: str, plot: str, seeds: str) -> None:
     """Cloud reconstruction: re-rendering error and irradiance against time per --quality preset."""
     from skytool.bench.reconstruct import SCENES, run
-    from skytool.clouds.reconstruct import QUALITIES
     from skytool.errors import ParameterError
+    from skytool.reconstruct.quality import QUALITIES
 
     names = tuple(s for s in scenes.split(",") if s)
     for s in names:

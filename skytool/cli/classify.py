@@ -59,7 +59,7 @@ def projection_options(f: Any) -> Any:
 
 
 def _loader(opts: dict[str, Any], sun: Any = None) -> Any:
-    from skytool.classify.image import load_sky_image
+    from skytool.photo.image import load_sky_image
 
     keys = (
         "projection",
@@ -495,7 +495,7 @@ def synth(
     The train and test splits differ in seed and in sun elevation (alternating 5-deg bands), so a
     test set is always held out from a training set.
     """
-    from skytool.classify.synth import make_set
+    from skytool.datasets.synth import make_set
 
     projections = ("fisheye", "latlong") if projection == "both" else (projection,)
     step, bar = _progress(not no_progress, count, "render")

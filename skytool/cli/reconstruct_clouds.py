@@ -60,9 +60,10 @@ def reconstruct_clouds(
     from pathlib import Path
 
     from skytool.classify.apply import read_label_map
-    from skytool.clouds.reconstruct import QUALITIES, reconstruct
     from skytool.clouds.volume import save_volumes
     from skytool.errors import ParameterError
+    from skytool.reconstruct.pipeline import reconstruct
+    from skytool.reconstruct.quality import QUALITIES
 
     if Path(output).suffix.lower() != ".npz":
         raise ParameterError("output", f"must be a .npz file, got {Path(output).name}")

@@ -8,7 +8,12 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ParameterError
-from skytool.io.metadata import LATLONG_CONVENTION
+
+#: The lat-long convention, recorded in every lat-long artefact.
+LATLONG_CONVENTION = (
+    "lat-long, W = 2H, row 0 at the zenith, pixel centre theta = (r+0.5)/H*pi, "
+    "phi = (c+0.5)/W*2pi; left edge north, W/4 east, centre south"
+)
 
 
 @dataclass(frozen=True)

@@ -8,6 +8,7 @@ import sys
 from typing import Any
 
 from skytool import __version__
+from skytool.errors import ArtefactError
 
 #: Schema version of each artefact kind that this skytool writes and reads.
 SCHEMA_VERSIONS: dict[str, int] = {
@@ -22,11 +23,6 @@ SCHEMA_VERSIONS: dict[str, int] = {
 CONVENTIONS = (
     "world frame ENU (+x east, +y north, +z up); azimuth clockwise from north; "
     "theta = zenith angle; elevation = 90 deg - theta"
-)
-
-LATLONG_CONVENTION = (
-    "lat-long, W = 2H, row 0 at the zenith, pixel centre theta = (r+0.5)/H*pi, "
-    "phi = (c+0.5)/W*2pi; left edge north, W/4 east, centre south"
 )
 
 _command: str | None = None
@@ -61,8 +57,6 @@ def provenance(kind: str, **extra: Any) -> dict[str, Any]:
 
 def check_header(header: dict[str, Any], path: str, kind: str) -> None:
     """Refuse an artefact whose header is not of ``kind`` at a schema version this skytool reads."""
-    from skytool.errors import ArtefactError
-
     found = header.get("kind")
     if found is None:
         raise ArtefactError(f"{path}: not a skytool artefact (no skytool kind recorded); expected a {kind}")

@@ -14,6 +14,7 @@ from skytool.io.atomic import atomic_path
 from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
 from skytool.neural.fit import build_torch, linear_layers
 from skytool.neural.model import NeuralSkyModel, unpack_pixel_net
+from skytool.neural.session import OnnxEvaluator
 
 OPSET = 18
 OUTPUT_NAME = "radiance"
@@ -290,8 +291,6 @@ def verify(proto_bytes: bytes, model: NeuralSkyModel) -> dict[str, float]:
     relative to max(|L|, eps), eps being the offset of the model's log transform.
     """
     import torch
-
-    from skytool.neural.runtime import OnnxEvaluator
 
     exported, reference = fast_module(model), torch_module(model).double()
     session = OnnxEvaluator(proto_bytes)

@@ -16,6 +16,9 @@ XYZ_TO_SRGB = np.array(
     ]
 )
 
+#: Rec. 709 / sRGB luminance weights of linear RGB (Y of the XYZ_TO_SRGB primaries).
+LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+
 #: Luminous efficacy [lm W-1] that turns the radiometric CIE Y integral into luminance.
 KM = 683.0
 

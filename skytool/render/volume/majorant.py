@@ -7,7 +7,7 @@ import math
 import numpy as np
 from numba import njit
 
-from skytool.render.volume.kernels import R_EARTH
+from skytool.render.volume.tracking import R_EARTH
 
 
 @njit(cache=True)

@@ -15,9 +15,9 @@ from typing import Any
 
 import numpy as np
 
-from skytool.classify.image import LUMA
 from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import SunPosition
+from skytool.sky.colour import LUMA
 
 TURBIDITY_GRID = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0)
 FALLBACK_TURBIDITY = 3.0

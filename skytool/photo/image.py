@@ -23,8 +23,8 @@ from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition, sun_from_angles
+from skytool.sky.colour import LUMA
 
-LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 #: Glare: always within ``GLARE_CORE_DEG`` of the sun; out to ``GLARE_MAX_DEG`` where the luminance
 #: exceeds ``GLARE_FACTOR`` times the median sky.
 GLARE_CORE_DEG = 2.5

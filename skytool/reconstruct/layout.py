@@ -1,0 +1,261 @@
+"""Clixels: the cloud pixels lifted to their layers over the curved Earth, carved into nested boxes,
+and the volume built from per-pixel log-densities."""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skytool.clouds.types import LABEL_NAMES, STRATUS, cloud_type
+from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
+from skytool.geometry.frames import angles_from_direction
+from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SLANT_FLOOR, Quality
+from skytool.reconstruct.target import WorkTarget
+
+
+def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
+    """Distance [m] along a ray of ``elevation_rad`` from ``camera_m`` up to ``height_m`` above the curved
+    Earth: the root of |c + t d| = R + h, t = -r0 sin(e) + sqrt(r0^2 sin^2(e) + (R + h)^2 - r0^2)."""
+    r0 = EARTH_RADIUS_M + camera_m
+    rh = EARTH_RADIUS_M + np.asarray(height_m, dtype=np.float64)
+    s = np.sin(np.asarray(elevation_rad, dtype=np.float64))
+    return -r0 * s + np.sqrt((r0 * s) ** 2 + rh**2 - r0**2)
+
+
+@dataclass
+class Part:
+    """One box of the volume: its grid, its types, and which cloud pixel each occupied voxel takes its
+    density from."""
+
+    origin: tuple[float, float, float]
+    voxel: tuple[float, float, float]
+    shape: tuple[int, int, int]
+    types: list[dict[str, Any]]
+    labels: list[int]  # label id of each entry of types
+    voxel_index: np.ndarray  # (M,) flat indices of the occupied voxels
+    voxel_pixel: np.ndarray  # (M,) index into the volume's cloud pixels
+    voxel_type: np.ndarray  # (M,) index into types
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "layers": [LABEL_NAMES[lab] for lab in self.labels],
+            "shape_zyx": list(self.shape),
+            "voxel_m": list(self.voxel),
+            "origin_m": list(self.origin),
+            "occupied_voxels": int(self.voxel_index.size),
+        }
+
+
+@dataclass
+class Layout:
+    """The volume's parts (one box per group of cloud layers) and what the cloud pixels need."""
+
+    parts: list[Part]
+    labels: list[int]  # the cloud labels present
+    dropped_pixels: int  # cloud pixels whose base lies beyond the grid
+    #: Per cloud pixel, the factor on the typical extinction at log-density 0: sin(elevation), at least
+    #: 0.05, so that a slanting ray meets about the optical depth that a vertical one does.
+    slant: np.ndarray = field(default_factory=lambda: np.ones(0))
+    layers_m: dict[str, tuple[float, float]] = field(default_factory=dict)
+
+    @property
+    def occupied_voxels(self) -> int:
+        return sum(int(p.voxel_index.size) for p in self.parts)
+
+
+def layer_heights(label: int) -> tuple[float, float]:
+    t = cloud_type("overcast" if label == STRATUS else LABEL_NAMES[label])
+    return t.base, t.base + t.thickness
+
+
+def layer_groups(layers: dict[int, tuple[float, float]]) -> list[list[int]]:
+    """The labels grouped into height bands that get a box each: layers that overlap, or whose gap is
+    narrower than the thinner of them, share one; a wider gap (cumulus below cirrus) is left empty."""
+    groups: list[list[int]] = []
+    top = -math.inf
+    for lab in sorted(layers, key=lambda k: layers[k]):
+        lo, hi = layers[lab]
+        if groups:
+            thinner = min(hi - lo, min(layers[g][1] - layers[g][0] for g in groups[-1]))
+            if lo - top < thinner:
+                groups[-1].append(lab)
+                top = max(top, hi)
+                continue
+        groups.append([lab])
+        top = hi
+    return groups
+
+
+def build_layout(work: WorkTarget, quality: Quality) -> Layout:
+    """Lift the cloud pixels to their type's layer and carve the voxels the labels allow (see the module).
+
+    Each group of layers (:func:`layer_groups`) gets its own box, ``quality.layers`` voxels high and as
+    wide as its clouds reach, so that a thin layer is resolved however far above it another one lies."""
+    cloud = work.volume_cloud
+    vol_labels = work.labels if work.filled is None else work.filled
+    pix_labels = vol_labels[cloud]
+    present = [lab for lab in CLOUD_LABELS if np.any(pix_labels == lab)]
+    if not present:
+        return Layout([], [], 0)
+    layers = {lab: layer_heights(lab) for lab in present}
+    elev = np.pi / 2 - work.theta[cloud]
+    tops = np.array([layers[int(lab)][1] for lab in pix_labels])
+    bases = np.array([layers[int(lab)][0] for lab in pix_labels])
+    reach_top = distance_to_height(elev, tops) * np.cos(elev)
+    reach_base = distance_to_height(elev, bases) * np.cos(elev)
+    index_of_pixel = np.full(work.labels.shape, -1, dtype=np.int64)
+    index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
+    parts: list[Part] = []
+    dropped = 0
+    for group in layer_groups(layers):
+        h_lo = min(layers[lab][0] for lab in group)
+        h_hi = max(layers[lab][1] for lab in group)
+        nz = max(2, quality.layers)
+        dz = (h_hi - h_lo) / nz
+        mine = np.isin(pix_labels, group)
+        half = float(min(quality.max_extent_m, max(np.max(reach_top[mine]) * 1.02, 2.0 * dz)))
+        dropped += int(np.count_nonzero(mine & (reach_base > half)))
+        # Voxels as wide as a work pixel seen straight up at the group's base, where the view is finest.
+        finest = h_lo * np.pi / work.projection.height
+        types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in group]
+        for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
+            origin = (x0, y0, h_lo)
+            voxel = (dxy, dxy, dz)
+            index, owner, kind = _carve(work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx))
+            if index.size:
+                parts.append(Part(origin, voxel, (nz, ny, nx), types, list(group), index, owner, kind))
+    return Layout(
+        parts=parts,
+        labels=present,
+        dropped_pixels=dropped,
+        slant=_slant(elev, tops - bases),
+        layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
+    )
+
+
+#: Each level of :func:`nested_boxes` is this many times finer than the one around it.
+NEST_RATIO = 3
+
+
+def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, float, int, int, float]]:
+    """Boxes (x0, y0, nx, ny, voxel) that tile the square [-half, half]^2 in nested levels: the outer
+    level has ``columns`` voxels across; while its voxels are coarser than 1.5 ``finest``, it keeps
+    only a ring (four boxes) and a level NEST_RATIO times finer fills the square inside. Nearby clouds,
+    seen large, get fine voxels and distant ones coarse, each about a work pixel across.
+
+    Every box is a whole number of the renderer's majorant cells (4 voxels) across."""
+    n = 4 * max(2, math.ceil(columns / 4))
+    ring = 4 * max(1, round(n * (NEST_RATIO - 1) / (2 * NEST_RATIO) / 4))
+    boxes = []
+    h = half
+    while True:
+        s = 2 * h / n
+        inner = h - ring * s
+        if s <= 1.5 * finest or inner <= 0:
+            boxes.append((-h, -h, n, n, s))
+            return boxes
+        mid = n - 2 * ring
+        boxes += [
+            (-h, -h, n, ring, s),  # south
+            (-h, inner, n, ring, s),  # north
+            (-h, -inner, ring, mid, s),  # west
+            (inner, -inner, ring, mid, s),  # east
+        ]
+        # The level inside: its n voxels span exactly the ring's hole.
+        h = inner
+
+
+def camera_z(height: Any, r2: np.ndarray) -> np.ndarray:
+    """The vertical coordinate, from the camera, of points ``height`` above the curved Earth at the
+    squared horizontal distance ``r2`` from it."""
+    return np.sqrt(np.maximum((EARTH_RADIUS_M + height) ** 2 - r2, 0.0)) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
+
+
+def _carve(
+    work: WorkTarget,
+    vol_labels: np.ndarray,
+    index_of_pixel: np.ndarray,
+    layers: dict[int, tuple[float, float]],
+    group: list[int],
+    origin: tuple[float, float, float],
+    voxel: tuple[float, float, float],
+    shape: tuple[int, int, int],
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """The voxels of one box whose centres, seen from the camera, fall on a pixel of a label of
+    ``group`` whose layer holds the voxel's height: (flat voxel indices, owning pixel, type in group)."""
+    nz, ny, nx = shape
+    xs = origin[0] + (np.arange(nx) + 0.5) * voxel[0]
+    ys = origin[1] + (np.arange(ny) + 0.5) * voxel[1]
+    gx, gy = np.meshgrid(xs, ys, indexing="xy")  # (ny, nx)
+    r2 = gx**2 + gy**2
+    type_of_label = np.zeros(256, dtype=np.int64)
+    type_of_label[group] = np.arange(len(group))
+    voxel_index, voxel_pixel, voxel_type = [], [], []
+    for k in range(nz):
+        hk = origin[2] + (k + 0.5) * voxel[2]
+        holds = [lab for lab in group if layers[lab][0] <= hk <= layers[lab][1]]
+        if not holds:
+            continue
+        z = camera_z(hk, r2)
+        theta, phi_v = angles_from_direction(np.stack([gx, gy, z], axis=-1))
+        px, py, _ = work.projection.pixel_of(theta, phi_v)
+        pix = (py.astype(np.int64), px.astype(np.int64))
+        lab = vol_labels[pix]
+        ok = np.isin(lab, holds) & (theta < np.pi / 2)
+        flat = np.flatnonzero(ok)
+        owner = index_of_pixel[pix].ravel()[flat]
+        voxel_index.append(k * ny * nx + flat)
+        voxel_pixel.append(owner)
+        voxel_type.append(type_of_label[lab.ravel()[flat]])
+
+    def cat(parts: list[np.ndarray]) -> np.ndarray:
+        return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+
+    return cat(voxel_index), cat(voxel_pixel), cat(voxel_type)
+
+
+def path_length(elevation: Any, thickness: Any) -> np.ndarray:
+    """The length of a ray at ``elevation`` through a layer of ``thickness``."""
+    return thickness / np.maximum(np.sin(elevation), 1e-6)
+
+
+def _slant(elevation: np.ndarray, thickness: np.ndarray) -> np.ndarray:
+    """The factor that gives a ray at ``elevation`` through a layer of ``thickness`` the optical depth of
+    a vertical ray: vertical path / slant path."""
+    return np.clip(thickness / path_length(elevation, thickness), SLANT_FLOOR, 1.0)
+
+
+def empty_volume() -> CloudVolume:
+    """A volume with no cloud, for a sky without cloud pixels."""
+    return CloudVolume(np.zeros((1, 1, 1), np.float32), np.zeros((1, 1, 1), np.uint8), (0.0, 0.0, 0.0),
+                       (1.0, 1.0, 1.0), [cloud_type("cumulus").optics()])  # fmt: skip
+
+
+def make_volume(layout: Layout, log_density: np.ndarray) -> list[CloudVolume]:
+    """The cloud volume of ``layout``, one part per box, with the per-pixel log-densities ``log_density``."""
+    if not layout.parts:
+        return [empty_volume()]
+    per_pixel = layout.slant * np.exp(log_density)
+    volumes = []
+    for part in layout.parts:
+        size = int(np.prod(part.shape))
+        ext = np.zeros(size, dtype=np.float32)
+        typ = np.zeros(size, dtype=np.uint8)
+        if part.voxel_index.size:
+            typical = np.array([cloud_type(str(t["name"])).extinction for t in part.types])
+            ext[part.voxel_index] = typical[part.voxel_type] * per_pixel[part.voxel_pixel]
+            typ[part.voxel_index] = part.voxel_type
+        volumes.append(
+            CloudVolume(
+                extinction=ext.reshape(part.shape),
+                type_index=typ.reshape(part.shape),
+                origin=part.origin,
+                voxel=part.voxel,
+                types=part.types,
+                interpolation="nearest",
+            )
+        )
+    return volumes

@@ -1,0 +1,130 @@
+"""The per-pixel solve: the renderer on the work grid, response curves and the density solve."""
+
+from __future__ import annotations
+
+import numpy as np
+from scipy.ndimage import binary_dilation
+
+from skytool.clouds.volume import CloudVolume
+from skytool.geometry.sun import SunPosition
+from skytool.reconstruct.quality import CAMERA_HEIGHT_M
+from skytool.reconstruct.target import WorkTarget
+from skytool.render.cloudy import sky_table
+from skytool.render.envmap import render_sky
+from skytool.render.volume.render import SKY_TABLE_WIDTH, CloudSettings, render_clouds
+from skytool.sky.skyfit import FittedSky
+
+
+class Renderer:
+    """Path-traces a volume from the camera onto the work grid, lit by the fitted sky and sun."""
+
+    def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition) -> None:
+
+        self.work, self.sky, self.sun = work, sky, sun
+        self.clear = clear_render(work, sky, sun)
+        self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
+        self.dni = sky.sun_irradiance()
+        # Trace the cloud pixels and a ring of clear ones around them (the volume's blur reaches there).
+        self.only = binary_dilation(work.cloud, iterations=2) & work.valid
+
+    def render(self, volumes: list[CloudVolume], spp: int, seed: int, sunlight: bool = True) -> np.ndarray:
+        """The work grid with the clouds; without ``sunlight``, lit by the sky alone."""
+        if all(v.is_empty() for v in volumes):
+            return np.array(self.clear, dtype=np.float64)
+        settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
+        out = render_clouds(
+            self.clear, self.work.projection, volumes, self.table, self.sun, self.dni if sunlight else None,
+            self.sky.turbidity, 0.0, settings, only=self.only,
+        )  # fmt: skip
+        return out.pixels.astype(np.float64)
+
+
+def _bracket(levels: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """For each log-density ``u``, the level below it and its weight towards the next (clipped)."""
+    k = np.clip(np.searchsorted(levels, u) - 1, 0, levels.size - 2)
+    return k, np.clip((u - levels[k]) / (levels[k + 1] - levels[k]), 0.0, 1.0)
+
+
+def curve_at(levels: np.ndarray, curves: np.ndarray, u: np.ndarray) -> np.ndarray:
+    """Each pixel's response curve (levels, N), interpolated in log luminance, at its log-density ``u``."""
+    k, w = _bracket(levels, u)
+    cols = np.arange(u.size)
+    lo, hi = np.log(curves[k, cols]), np.log(curves[k + 1, cols])
+    return np.exp(lo + w * (hi - lo))
+
+
+#: A response is kept at least this share of its brightest level (see :func:`floor_curves`).
+CURVE_FLOOR = 1e-3
+
+
+def floor_curves(curves: np.ndarray) -> np.ndarray:
+    """Each pixel's response (levels, N), kept at least ``CURVE_FLOOR`` of its own maximum, so that
+    it can be interpolated in log luminance.
+
+    A slab many times denser than the type's typical cloud renders black (no path escapes within the
+    renderer's bounces), and its log is -inf. The curves used to be replaced by a least-squares
+    quadratic in log luminance, through ``log(1e-12)`` at those levels: the zeros decided the fit, and
+    the curve came out 5-15 times too bright at the levels that the targets need. The responses are
+    already smoothed over each pixel's cloud neighbours, so they are interpolated as they are."""
+    return np.maximum(curves, CURVE_FLOOR * curves.max(axis=0, keepdims=True) + 1e-12)
+
+
+#: Gaussian sigma [work px] of the smoothing behind the error that picks the best volume so far.
+CHECK_SMOOTH_PX = 3.0
+#: Candidate log-densities of the per-pixel solve, and the pull towards the type's typical density.
+SOLVE_STEPS = 81
+SOLVE_PRIOR = 0.005
+#: Weight of the colour term of the solve, per unit of log(blue / red), against log luminance, and
+#: the colour distance beyond which it no longer grows (a pixel with a channel at 0 has a log ratio of
+#: +-20; the branches of a cloud differ by about 0.8).
+CHROMA_WEIGHT = 1.0
+CHROMA_CAP = 1.0
+
+
+def chroma(rgb: np.ndarray) -> np.ndarray:
+    """log(blue / red) of ``rgb`` (..., 3): the sky's blue against the clouds' white."""
+    return np.log(np.maximum(rgb[..., 2], 1e-9) / np.maximum(rgb[..., 0], 1e-9))
+
+
+def _interp_levels(levels: np.ndarray, values: np.ndarray, grid: np.ndarray) -> np.ndarray:
+    """``values`` (levels, N), linearly interpolated at each log-density of ``grid``: (grid, N)."""
+    k, w = _bracket(levels, grid)
+    return values[k] + w[:, None] * (values[k + 1] - values[k])
+
+
+def solve_densities(
+    levels: np.ndarray,
+    curves: np.ndarray,
+    target: np.ndarray,
+    correction: np.ndarray,
+    colour: tuple[np.ndarray, np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """Per pixel, the log-density whose (corrected) response comes closest to the target luminance in
+    log terms, with a weak pull towards 0 (the typical density) where the response is flat.
+
+    ``colour`` = (chroma curves (levels, N), target chroma (N,), group of each pixel (N,)) adds the
+    colour's distance. A cloud's luminance does not tell thin from thick: a thin one lets the sky
+    through and a thick one shades its base, and both can match the target. Its colour does: a thin
+    cloud is blue with the sky behind it, a thick one white (synthetic cumulus: log(B/R) 0.68 where the
+    original passes more than half the sky, -0.08 where it is opaque; the luminance matched at both
+    ends of the curve). The renderer's cloud colour need not be the camera's, so each group's (type's)
+    median offset between the target and the luminance-only solution's colour is taken out first:
+    the colour picks between densities, it does not recolour the clouds."""
+    grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
+    log_t = np.log(np.maximum(target, 1e-9))
+    scaled = curves * correction
+    cost = np.abs(_interp_levels(levels, np.log(scaled), grid) - log_t)  # log of curve_at at each step
+    cost += (SOLVE_PRIOR * grid * grid)[:, None]
+    if colour is not None and target.size:
+        curve_chroma, target_chroma, groups = colour
+        at = _interp_levels(levels, curve_chroma, grid)
+        offset = target_chroma - at[np.argmin(cost, axis=0), np.arange(target.size)]
+        for g in np.unique(groups):
+            mine = groups == g
+            offset[mine] = np.median(offset[mine])
+        cost += CHROMA_WEIGHT * np.minimum(np.abs(at - (target_chroma - offset)), CHROMA_CAP)
+    return grid[np.argmin(cost, axis=0)]
+
+
+def clear_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+    return np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
