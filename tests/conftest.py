@@ -6,6 +6,8 @@ import pytest
 
 REPO = Path(__file__).resolve().parents[1]
 SHARED = REPO.parent / "shared"
+#: The slice of shared/reference/ that ships with the tests (tests/data/reference/PROVENANCE.md).
+REFERENCE_SLICE = REPO / "tests" / "data" / "reference"
 
 
 @pytest.fixture(scope="session")
@@ -14,6 +16,14 @@ def shared() -> Path:
     if not (SHARED / "README.md").is_file():
         pytest.skip(f"reference data folder {SHARED} is not present")
     return SHARED
+
+
+@pytest.fixture(scope="session")
+def reference_dir() -> Path:
+    """The reference tables: shared/reference/ (full) where it is beside the clone, else the slice that
+    ships in tests/data/reference/. Never a skip: a clone checks the reference values too."""
+    full = SHARED / "reference"
+    return full if (full / "hosek_wilkie" / "reference_rgb.npz").is_file() else REFERENCE_SLICE
 
 
 @pytest.fixture

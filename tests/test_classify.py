@@ -546,13 +546,15 @@ def test_cli_fit_with_png_label_maps(tmp_path, runner):
     out = tmp_path / "clf.npz"
     template = str(tmp_path / "{stem}_labels.png")
     result = invoke(
-        runner, ["classify", "fit", *paths, "-o", str(out), "--labels", template, "--clusters", "8", "--no-progress"]
+        runner,
+        ["classify", "fit", *paths, "-o", str(out), "--label-template", template, "--clusters", "8", "--no-progress"],
     )
     assert result.exit_code == 0, result.output
     summary = json.loads(result.output)
     assert summary["named"] and {"0", "1", "3"} <= set(summary["classes_present"])
     missing = invoke(
-        runner, ["classify", "fit", *paths, "-o", str(out), "--labels", str(tmp_path / "{stem}.png"), "--no-progress"]
+        runner,
+        ["classify", "fit", *paths, "-o", str(out), "--label-template", str(tmp_path / "{stem}.png"), "--no-progress"],
     )
     assert missing.exit_code == 2 and "no such label file" in missing.output
 

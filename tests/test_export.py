@@ -74,7 +74,8 @@ def test_cli_export_clouds(tmp_path, runner, volume):
 
 @pytest.mark.peer
 def test_mitsuba_loads_the_grid_and_the_scene(tmp_path, volume):
-    mi = pytest.importorskip("mitsuba")
+    import mitsuba as mi
+
     from skytool.bench.mitsuba_volume import set_variant
 
     set_variant()
@@ -128,7 +129,8 @@ def test_cli_exports_every_part_of_a_clouds_npz(tmp_path, runner):
 
 @pytest.mark.peer
 def test_mitsuba_loads_a_scene_of_several_parts(tmp_path):
-    mi = pytest.importorskip("mitsuba")
+    import mitsuba as mi
+
     from skytool.bench.mitsuba_volume import set_variant
 
     set_variant()

@@ -6,6 +6,7 @@ import json
 
 import numpy as np
 import pytest
+import torch
 from conftest import invoke
 
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
@@ -17,8 +18,6 @@ from skytool.neural.data import analytic_samples, capture_samples, parse_range
 from skytool.neural.encoding import encode_numpy, encode_torch, sky_row
 from skytool.neural.fit import FitConfig, fit_model, output_transform
 from skytool.neural.model import load_model
-
-torch = pytest.importorskip("torch")
 
 TINY = FitConfig(hidden=(16, 16), epochs=8, batch=1024, progress=False, seed=3)
 

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import drjit as dr
+import mitsuba as mi  # a dev dependency: installed by make test, never skipped
 import numpy as np
 import pytest
 
@@ -10,9 +12,6 @@ from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
 from skytool.render.envmap import render_sky, write_envmap
 from skytool.sky import make_sky
-
-mi = pytest.importorskip("mitsuba", reason="Mitsuba 3 is not installed (pip install mitsuba)")
-dr = pytest.importorskip("drjit")
 
 pytestmark = pytest.mark.peer
 

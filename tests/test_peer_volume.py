@@ -2,11 +2,9 @@
 
 from __future__ import annotations
 
+import mitsuba  # noqa: F401  (a dev dependency: installed by make test, never skipped)
 import numpy as np
 import pytest
-
-pytest.importorskip("mitsuba", reason="Mitsuba 3 is not installed (pip install mitsuba)")
-pytest.importorskip("numba")
 
 from skytool.bench import mitsuba_volume as peer
 from skytool.clouds.volume import CloudVolume

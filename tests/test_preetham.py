@@ -10,8 +10,8 @@ from skytool.sky.preetham1999 import Preetham1999, perez_coefficients, zenith_va
 
 
 @pytest.fixture(scope="module")
-def reference(shared):
-    with np.load(shared / "reference/preetham/reference.npz") as d:
+def reference(reference_dir):
+    with np.load(reference_dir / "preetham/reference.npz") as d:
         return {k: d[k] for k in d.files}
 
 

@@ -207,7 +207,7 @@ def test_sun_at_the_horizon_and_zenith_give_finite_maps(runner, tmp_path, model,
             elevation,
             "--ground",
             ground,
-            "--samples",
+            "--spp",
             "4",
             "-o",
             str(out),
@@ -380,21 +380,3 @@ def test_disc_direction_round_trip():
     assert np.all(np.abs(np.degrees(theta) - 30) < 0.26)
 
 
-def test_output_folders_are_created(runner, tmp_path):
-    out = tmp_path / "new" / "deeper" / "sky.exr"
-    res = invoke(
-        runner,
-        [
-            "render-envmap",
-            "--width",
-            "16",
-            "--sun-elevation",
-            "20",
-            "-o",
-            str(out),
-            "--preview",
-            str(tmp_path / "previews" / "sky.png"),
-        ],
-    )
-    assert res.exit_code == 0, res.output
-    assert out.is_file() and (tmp_path / "previews" / "sky.png").is_file()

@@ -2,16 +2,13 @@
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
 
 import numpy as np
 import pytest
 from conftest import invoke
-
-pytest.importorskip("numba")
-
-import itertools
 
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CIRRUS, CUMULUS, TYPES, mie_blend

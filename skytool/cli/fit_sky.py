@@ -2,20 +2,19 @@
 
 from __future__ import annotations
 
-import json
-
 import click
+
+from skytool.cli.options import check_suffix, comma_list, emit_json, json_option, progress_option
+from skytool.errors import ParameterError
+from skytool.io.jsonout import write_json
 
 QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS, QUICK_SECONDS, QUICK_HIDDEN = 200, 512, 1000, 30.0, "32,32"
 
 
 def _hidden(text: str) -> tuple[int, ...]:
-    try:
-        widths = tuple(int(w) for w in text.split(",") if w.strip())
-    except ValueError:
-        raise click.BadParameter(f"expected comma-separated widths such as 64,64, got {text!r}") from None
+    widths = comma_list(text, "hidden", int, "64,64")
     if not widths or min(widths) < 1:
-        raise click.BadParameter(f"expected one or more positive widths, got {text!r}")
+        raise ParameterError("hidden", f"expected one or more positive widths, got {text!r}")
     return widths
 
 
@@ -96,9 +95,9 @@ def _hidden(text: str) -> tuple[int, ...]:
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")
 @click.option("--cv", type=click.IntRange(min=0), default=0, help="K-fold cross-validation over sky states first.")
-@click.option("--report", type=click.Path(dir_okay=False), help="Also write the metrics (and CV folds) as JSON.")
+@json_option("the metrics (and the CV folds)")
 @click.option("-o", "--output", required=True, help="Output model.npz.")
-@click.option("--no-progress", is_flag=True, help="No progress bar.")
+@progress_option
 def fit_sky(
     source: str,
     files: tuple[str, ...],
@@ -123,9 +122,9 @@ def fit_sky(
     seed: int,
     quick: bool,
     cv: int,
-    report: str | None,
+    json_path: str | None,
     output: str,
-    no_progress: bool,
+    progress: bool,
 ) -> None:
     """Fit the neural sky model (a small network) and write a self-describing model.npz.
 
@@ -135,11 +134,12 @@ def fit_sky(
       skytool fit-sky --architecture mlp --hidden 256 --activation tanh -o thesis.npz
       skytool fit-sky --source envmaps day/*.exr --cv 9 -o day_model.npz
     """
-    from skytool.io.atomic import atomic_path
     from skytool.neural.data import analytic_samples, capture_samples, parse_range
     from skytool.neural.fit import FitConfig
     from skytool.neural.pipeline import fit_sky as run_fit
 
+    check_suffix(output, ".npz", "output")
+    check_suffix(json_path, ".json", "json")
     if quick:
         states, views, epochs = QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS
         max_time, hidden = QUICK_SECONDS, QUICK_HIDDEN
@@ -155,7 +155,7 @@ def fit_sky(
         seed=seed,
         bright_weight=bright_weight,
         max_time_s=max_time,
-        progress=not no_progress,
+        progress=progress,
     )
     if source == "envmaps":
         if not files:
@@ -178,10 +178,9 @@ def fit_sky(
         encoding = "analytic"
     model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True))
     model.save(output)
-    if report:
-        with atomic_path(report) as tmp:
-            tmp.write_text(json.dumps(result, indent=2, default=str))
+    if json_path:
+        write_json(json_path, result)
     summary = {"output": output, "parameters": model.n_parameters, **result["metrics"]}
     if "cv" in result:
         summary["cv"] = {k: v for k, v in result["cv"].items() if k != "folds"}
-    click.echo(json.dumps(summary, indent=2, default=str))
+    emit_json(summary, None)

@@ -17,16 +17,23 @@ from skytool.io.metadata import set_command
 #: Library parameter names whose option is not simply ``--`` + name with dashes.
 OPTION_NAMES = {"half": "--half", "output": "--output", "preview": "--preview"}
 
+#: name -> (module, attribute, one-line help). ``skytool --help`` prints the help from here, so that
+#: listing the commands imports none of them (each loads only when it runs).
 _COMMANDS = {
-    "render-envmap": ("skytool.cli.render_envmap", "render_envmap"),
-    "fit-sky": ("skytool.cli.fit_sky", "fit_sky"),
-    "export-onnx": ("skytool.cli.export_onnx", "export_onnx"),
-    "info": ("skytool.cli.info", "info"),
-    "make-clouds": ("skytool.cli.make_clouds", "make_clouds"),
-    "export-clouds": ("skytool.cli.export_clouds", "export_clouds"),
-    "bench": ("skytool.cli.bench", "bench"),
-    "classify": ("skytool.cli.classify", "classify"),
-    "reconstruct-clouds": ("skytool.cli.reconstruct_clouds", "reconstruct_clouds"),
+    "render-envmap": ("skytool.cli.render_envmap", "render_envmap", "Render an environment map (clear or cloudy)."),
+    "fit-sky": ("skytool.cli.fit_sky", "fit_sky", "Fit the neural sky model to an analytic model or captures."),
+    "export-onnx": ("skytool.cli.export_onnx", "export_onnx", "Export a neural sky model to ONNX, verified."),
+    "info": ("skytool.cli.info", "info", "What a skytool file is, as JSON."),
+    "preview": ("skytool.cli.preview", "preview", "A tone-mapped PNG of an EXR or HDR image."),
+    "make-clouds": ("skytool.cli.make_clouds", "make_clouds", "Write a procedural cloud volume."),
+    "export-clouds": ("skytool.cli.export_clouds", "export_clouds", "Export a cloud volume for Mitsuba."),
+    "bench": ("skytool.cli.bench", "bench", "Benchmarks: error against time, with ratios in one run."),
+    "classify": ("skytool.cli.classify", "classify", "Label the pixels of sky images by cloud type."),
+    "reconstruct-clouds": (
+        "skytool.cli.reconstruct_clouds",
+        "reconstruct_clouds",
+        "A 3D cloud volume from one sky image and its labels.",
+    ),
 }
 
 
@@ -45,9 +52,24 @@ class SkytoolGroup(click.Group):
             return None
         import importlib
 
-        module, attr = _COMMANDS[cmd_name]
+        module, attr, _ = _COMMANDS[cmd_name]
         command: click.Command = getattr(importlib.import_module(module), attr)
         return command
+
+    def format_commands(self, ctx: click.Context, formatter: click.HelpFormatter) -> None:
+        with formatter.section("Commands"):
+            formatter.write_dl([(name, _COMMANDS[name][2]) for name in self.list_commands(ctx)])
+
+    def resolve_command(
+        self, ctx: click.Context, args: list[str]
+    ) -> tuple[str | None, click.Command | None, list[str]]:
+        if args and args[0] not in _COMMANDS and not args[0].startswith("-"):
+            from difflib import get_close_matches
+
+            near = get_close_matches(args[0], list(_COMMANDS), n=1)
+            hint = f"; did you mean {near[0]!r}?" if near else f"; the commands are {', '.join(sorted(_COMMANDS))}"
+            raise click.UsageError(f"no command {args[0]!r}{hint}", ctx=ctx)
+        return super().resolve_command(ctx, args)
 
     def invoke(self, ctx: click.Context) -> Any:
         try:

@@ -2,9 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
+
+from skytool.cli.options import check_suffix, emit_json
 
 
 @click.command("make-clouds")
@@ -46,11 +46,10 @@ def make_clouds(
     Example:
       skytool make-clouds --type cumulus --coverage 0.4 --seed 7 -o cumulus.npz
     """
-    from pathlib import Path
-
     from skytool.clouds.procedural import make_clouds as build
     from skytool.errors import ParameterError
 
+    check_suffix(output, ".npz", "output")
     try:
         volume = build(
             kind,
@@ -67,7 +66,6 @@ def make_clouds(
         raise ParameterError(
             name if name in ("coverage", "thickness", "extent", "voxel") else "type", str(exc)
         ) from None
-    Path(output).parent.mkdir(parents=True, exist_ok=True)
     volume.save(output)
     e = volume.extinction
     column = e.max(axis=0) > 0
@@ -83,4 +81,4 @@ def make_clouds(
     }
     if not column.any():
         click.echo(f"{output}: coverage 0, the volume is empty", err=True)
-    click.echo(json.dumps(summary, indent=2))
+    emit_json(summary, None)

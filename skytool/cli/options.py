@@ -1,40 +1,75 @@
-"""Options shared by several commands, and their checks."""
+"""Options shared by several commands, their types and checks: one name and one meaning per idea.
+
+- the sun: ``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon`` (:func:`sun_options`);
+- an input image's projection: ``--projection``, ``--fisheye-*``, ``--saturation`` (:func:`image_options`);
+- ``--progress/--no-progress`` on every long command (:func:`progress_option`, :func:`progress_bar`);
+- ``--json FILE`` for a machine-readable summary (:func:`json_option`, :func:`emit_json`);
+- output suffixes (:func:`check_suffix`) and comma lists (:func:`comma_list`).
+"""
 
 from __future__ import annotations
 
-from collections.abc import Callable
+import sys
+from collections.abc import Callable, Iterator
+from contextlib import contextmanager
+from pathlib import Path
 from typing import Any
 
 import click
 
 from skytool.errors import ParameterError
+from skytool.geometry.sun import SunPosition, parse_times, sun_from_angles, sun_from_times
+from skytool.io.atomic import check_output_folder
+from skytool.io.jsonout import dumps, write_json
 
 F = Callable[..., Any]
 
 
-def sun_options(f: F) -> F:
-    """``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon``."""
-    decorators = [
-        click.option("--sun-elevation", type=float, help="Sun elevation above the horizon [deg]."),
-        click.option(
-            "--sun-azimuth",
-            type=float,
-            default=None,
-            help="Sun azimuth, clockwise from north [deg]. Default 180 (south).",
-        ),
-        click.option(
-            "--time",
-            "time_",
-            metavar="ISO8601",
-            help="Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP "
-            "(…/PT1H) rendering one frame per step.",
-        ),
-        click.option("--lat", type=float, help="Latitude [deg north], with --time."),
-        click.option("--lon", type=float, help="Longitude [deg east], with --time."),
-    ]
+def _apply(f: F, decorators: list[Callable[[F], F]]) -> F:
     for d in reversed(decorators):
         f = d(f)
     return f
+
+
+def sun_options(f: F) -> F:
+    """The sun of a rendered sky: ``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon``."""
+    return _apply(
+        f,
+        [
+            click.option("--sun-elevation", type=float, help="Sun elevation above the horizon [deg]."),
+            click.option("--sun-azimuth", type=float, help="Sun azimuth, clockwise from north [deg]. Default 180."),
+            click.option(
+                "--time",
+                "time_",
+                metavar="ISO8601",
+                help="Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP "
+                "(…/PT1H) rendering one frame per step.",
+            ),
+            click.option("--lat", type=float, help="Latitude [deg north], with --time."),
+            click.option("--lon", type=float, help="Longitude [deg east], with --time."),
+        ],
+    )
+
+
+def image_sun_options(f: F) -> F:
+    """The sun of an input image, where its metadata lacks one and it is not to be found in the image."""
+    return _apply(
+        f,
+        [
+            click.option(
+                "--sun-elevation", type=float, help="The image's sun elevation [deg]; default: metadata, else found."
+            ),
+            click.option("--sun-azimuth", type=float, help="The image's sun azimuth, clockwise from north [deg]."),
+            click.option(
+                "--time",
+                "time_",
+                metavar="ISO8601",
+                help="When the image was taken, with timezone (one time, not a range); with --lat and --lon.",
+            ),
+            click.option("--lat", type=float, help="Latitude of the camera [deg north], with --time."),
+            click.option("--lon", type=float, help="Longitude of the camera [deg east], with --time."),
+        ],
+    )
 
 
 def resolve_suns(
@@ -43,10 +78,8 @@ def resolve_suns(
     time_: str | None,
     lat: float | None,
     lon: float | None,
-) -> list[Any]:
-    """The sun position(s) the options ask for, as :class:`~skytool.geometry.sun.SunPosition`."""
-    from skytool.geometry.sun import parse_times, sun_from_angles, sun_from_times
-
+) -> list[SunPosition]:
+    """The sun position(s) the options ask for."""
     if time_ is not None:
         if sun_elevation is not None or sun_azimuth is not None:
             raise click.UsageError("give either --sun-elevation/--sun-azimuth or --time/--lat/--lon, not both")
@@ -66,7 +99,7 @@ def optional_sun(
     time_: str | None,
     lat: float | None,
     lon: float | None,
-) -> Any:
+) -> SunPosition | None:
     """The one sun position the options give, or None when they give none (the image's is used)."""
     if sun_elevation is None and time_ is None:
         if sun_azimuth is not None:
@@ -78,16 +111,117 @@ def optional_sun(
     return suns[0]
 
 
-def frame_path(pattern: str, index: int, count: int, option: str) -> str:
-    """Fill the run of ``#`` in ``pattern`` with the zero-padded frame index."""
-    if count == 1 and "#" not in pattern:
-        return pattern
-    start = pattern.find("#")
-    if start < 0:
-        raise ParameterError(option, f"{pattern!r} renders {count} frames: put a run of # in it, e.g. sky_###.exr")
-    end = start
-    while end < len(pattern) and pattern[end] == "#":
-        end += 1
-    if "#" in pattern[end:]:
-        raise ParameterError(option, f"{pattern!r}: use one run of # for the frame number")
-    return f"{pattern[:start]}{index:0{end - start}d}{pattern[end:]}"
+#: The options of :func:`image_options` that describe the image's projection.
+PROJECTION_KEYS = (
+    "projection",
+    "fisheye_mapping",
+    "fisheye_radius",
+    "fisheye_cx",
+    "fisheye_cy",
+    "fisheye_rotation",
+    "fisheye_flip",
+)
+
+
+def image_options(f: F) -> F:
+    """How to read an input sky image: its projection, the fisheye circle, and where the camera clips."""
+    return _apply(
+        f,
+        [
+            click.option(
+                "--projection",
+                type=click.Choice(["latlong", "fisheye"]),
+                help="The image's projection; default: its metadata, else lat-long if W = 2H, else fisheye.",
+            ),
+            click.option(
+                "--fisheye-mapping", type=click.Choice(["equidistant", "equisolid"]), help="Fisheye lens mapping."
+            ),
+            click.option(
+                "--fisheye-radius",
+                type=click.FloatRange(min=1.0),
+                help="Horizon circle radius [px] (default: detected).",
+            ),
+            click.option("--fisheye-cx", type=float, help="Circle centre x [px] (default: detected)."),
+            click.option("--fisheye-cy", type=float, help="Circle centre y [px] (default: detected)."),
+            click.option("--fisheye-rotation", type=float, help="Image angle of north, clockwise from up [deg]."),
+            click.option(
+                "--fisheye-flip/--no-fisheye-flip",
+                default=None,
+                help="East on the right (as on a map) instead of as seen looking up.",
+            ),
+            click.option(
+                "--saturation",
+                type=click.FloatRange(min=0.0, min_open=True),
+                help="Pixel value at which the camera clips (default: 0.985 for 8-bit, else a plateau at the maximum).",
+            ),
+        ],
+    )
+
+
+def image_loader(opts: dict[str, Any], sun: SunPosition | None = None) -> Callable[[str], Any]:
+    """A function that loads a sky image as the :func:`image_options` in ``opts`` say."""
+    from skytool.photo.image import load_sky_image
+
+    projection: dict[str, Any] = {k: opts[k] for k in PROJECTION_KEYS if opts.get(k) is not None}
+    saturation = opts.get("saturation")
+
+    def load(path: str) -> Any:
+        return load_sky_image(path, sun=sun, saturation=saturation, **projection)
+
+    return load
+
+
+def progress_option(f: F) -> F:
+    """``--progress/--no-progress``: a progress bar on stderr for long work."""
+    return click.option("--progress/--no-progress", default=True, show_default=True, help="A progress bar on stderr.")(
+        f
+    )
+
+
+@contextmanager
+def progress_bar(enabled: bool, total: int, label: str, unit: str) -> Iterator[Any]:
+    """A tqdm bar on stderr (None when disabled or there is only one step); closed on the way out."""
+    if not enabled or total < 2:
+        yield None
+        return
+    from tqdm import tqdm
+
+    bar = tqdm(total=total, desc=label, unit=unit, file=sys.stderr, leave=False)
+    try:
+        yield bar
+    finally:
+        bar.close()
+
+
+def json_option(what: str) -> Callable[[F], F]:
+    """``--json FILE``: also write ``what`` there, as strict JSON."""
+    return click.option(
+        "--json", "json_path", type=click.Path(dir_okay=False), help=f"Also write {what} to this file (JSON)."
+    )
+
+
+def emit_json(summary: Any, json_path: str | None, indent: int | None = 2) -> None:
+    """Print ``summary`` as strict JSON on stdout, and write it to ``json_path`` if given."""
+    if json_path:
+        write_json(json_path, summary, indent=indent)
+    click.echo(dumps(summary, indent=indent))
+
+
+def check_suffix(path: str | None, suffixes: str | tuple[str, ...], option: str) -> None:
+    """Refuse ``path`` (an output) unless it ends in one of ``suffixes`` and its folder exists."""
+    if path is None:
+        return
+    allowed = (suffixes,) if isinstance(suffixes, str) else suffixes
+    if Path(path).suffix.lower() not in allowed:
+        raise ParameterError(option, f"must be a {' or '.join(allowed)} file, got {Path(path).name}")
+    if "#" not in path:
+        check_output_folder(path, option)
+
+
+def comma_list(text: str, option: str, convert: Callable[[str], Any] = str, example: str = "a,b") -> tuple[Any, ...]:
+    """The non-empty items of a comma-separated option value, each converted; a usage error otherwise."""
+    try:
+        items = tuple(convert(v.strip()) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise ParameterError(option, f"expected a comma-separated list such as {example}, got {text!r}") from None
+    return items

@@ -2,14 +2,22 @@
 
 from __future__ import annotations
 
-import json
 import sys
 from typing import Any
 
 import click
 
-from skytool.cli.classify import _loader, projection_options
-from skytool.cli.options import optional_sun, sun_options
+from skytool.cli.options import (
+    check_suffix,
+    emit_json,
+    image_loader,
+    image_options,
+    image_sun_options,
+    json_option,
+    optional_sun,
+    progress_option,
+)
+from skytool.reconstruct.quality import QUALITIES
 
 
 @click.command("reconstruct-clouds")
@@ -18,17 +26,17 @@ from skytool.cli.options import optional_sun, sun_options
 @click.option("-o", "--output", required=True, help="Write the volume as clouds.npz (render-envmap --clouds).")
 @click.option(
     "--quality",
-    type=click.Choice(["draft", "default", "high"]),
+    type=click.Choice(list(QUALITIES)),
     default="default",
     show_default=True,
     help="Work grid, volume resolution, iterations and samples (see skytool bench reconstruct).",
 )
 @click.option("--seed", type=int, default=0, show_default=True, help="Seed of the path tracer.")
 @click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
-@click.option("--json", "json_path", help="Also write the JSON summary to this file.")
-@click.option("--progress/--no-progress", default=True, show_default=True, help="Show a progress bar on stderr.")
-@projection_options
-@sun_options
+@json_option("the summary")
+@progress_option
+@image_options
+@image_sun_options
 def reconstruct_clouds(
     image: str,
     labels_path: str,
@@ -57,20 +65,16 @@ def reconstruct_clouds(
       skytool reconstruct-clouds sky.hdr --labels labels.npz -o clouds.npz --preview rec.png
       skytool render-envmap --clouds clouds.npz --sun-elevation 15 --sun-azimuth 250 -o relit.exr
     """
-    from pathlib import Path
-
     from skytool.classify.apply import read_label_map
     from skytool.clouds.volume import save_volumes
-    from skytool.errors import ParameterError
     from skytool.reconstruct.pipeline import reconstruct
-    from skytool.reconstruct.quality import QUALITIES
+    from skytool.reconstruct.preview import write_reconstruction_preview
 
-    if Path(output).suffix.lower() != ".npz":
-        raise ParameterError("output", f"must be a .npz file, got {Path(output).name}")
-    if preview is not None and Path(preview).suffix.lower() != ".png":
-        raise ParameterError("preview", f"must be a .png file, got {Path(preview).name}")
+    check_suffix(output, ".npz", "output")
+    check_suffix(preview, ".png", "preview")
+    check_suffix(json_path, ".json", "json")
     sun = optional_sun(sun_elevation, sun_azimuth, time_, lat, lon)
-    sky = _loader(opts, sun)(image)
+    sky = image_loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]
     bar = None
@@ -95,13 +99,7 @@ def reconstruct_clouds(
     save_volumes(output, result.volumes, reconstruction=summary, source_image=str(image))
     if preview:
         write_reconstruction_preview(preview, result)
-    text = json.dumps(summary, indent=2, sort_keys=True, default=str)
-    if json_path:
-        from skytool.io.atomic import atomic_path
-
-        with atomic_path(Path(json_path)) as tmp:
-            Path(tmp).write_text(text + "\n")
-    click.echo(text)
+    emit_json(summary, json_path)
     fit = result.fit
     if sky.sun_source == "detected":
         s = result.sun
@@ -123,23 +121,3 @@ def reconstruct_clouds(
     if result.interrupted:
         click.echo(f"interrupted: wrote the best volume after {len(result.history)} renders to {output}", err=True)
         raise click.exceptions.Exit(130)
-
-
-def write_reconstruction_preview(path: str, result: Any) -> None:
-    """The work grid's upper hemisphere: the image, the re-rendering, and the labels, stacked."""
-    import numpy as np
-
-    from skytool.cli.classify import PALETTE
-    from skytool.io.preview import auto_exposure, tonemap, write_png
-
-    work = result.work
-    h = work.projection.height // 2
-    render = result.render if result.render is not None else work.rgb
-    ev = auto_exposure(work.rgb[:h], work.valid[:h])
-    palette = np.zeros((256, 3), dtype=np.uint8)
-    for k, rgb in PALETTE.items():
-        palette[k] = rgb
-    rows = [tonemap(work.rgb[:h], ev), tonemap(render[:h], ev), palette[work.labels[:h]]]
-    img = np.concatenate(rows, axis=0)
-    scale = max(1, 768 // work.projection.width)
-    write_png(path, np.repeat(np.repeat(img, scale, axis=0), scale, axis=1))

@@ -18,6 +18,7 @@ import numpy as np
 
 from skytool.errors import ArtefactError
 from skytool.io.atomic import atomic_path
+from skytool.io.jsonout import dumps
 from skytool.io.metadata import check_header, provenance
 
 HEADER_KEY = "__skytool__"
@@ -37,7 +38,7 @@ def write_npz(
     for name, arr in payload.items():
         if arr.dtype == object:
             raise TypeError(f"array {name!r} has dtype object; artefacts store plain arrays only")
-    payload[HEADER_KEY] = np.array(json.dumps(header, sort_keys=True))
+    payload[HEADER_KEY] = np.array(dumps(header, sort_keys=True))
     target = Path(path)
     if target.suffix.lower() != ".npz":
         raise ValueError(f"{target}: an artefact file must end in .npz")

@@ -11,23 +11,46 @@ from pathlib import Path
 from skytool.errors import SkytoolError
 
 
+def _umask() -> int:
+    """The process's umask (read by setting it and putting it back)."""
+    mask = os.umask(0o022)
+    os.umask(mask)
+    return mask
+
+
+def check_output_folder(path: str | os.PathLike[str], option: str = "output") -> Path:
+    """The folder ``path`` is to be written in, which must exist and be writable; it is never created."""
+    target = Path(path)
+    folder = target.parent if str(target.parent) else Path(".")
+    if not folder.is_dir():
+        raise SkytoolError(f"{target}: folder {folder} does not exist (create it first)")
+    if target.is_dir():
+        raise SkytoolError(f"{target}: is a folder; give a file name")
+    if not os.access(folder, os.W_OK | os.X_OK):
+        raise SkytoolError(f"{target}: folder {folder} is not writable")
+    return folder
+
+
 @contextlib.contextmanager
 def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """Yield a temporary path beside ``path`` that keeps its suffix; rename it on success.
 
     The temporary file lives in the same folder, so the final ``os.replace`` is atomic: a reader never
     sees a half-written artefact. On any exception the temporary file is removed and the target is left
-    untouched.
+    untouched. The file gets the mode an ordinary ``open`` would give it (0666 less the umask), not the
+    0600 of a temporary file.
     """
     target = Path(path)
-    folder = target.parent if str(target.parent) else Path(".")
-    if not folder.is_dir():
-        raise SkytoolError(f"{target}: folder {folder} does not exist")
-    fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder)
+    folder = check_output_folder(target)
+    try:
+        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder)
+    except OSError as exc:
+        raise SkytoolError(f"{target}: cannot write in {folder} ({exc.strerror or exc})") from None
     os.close(fd)
     tmp = Path(tmp_name)
     try:
         yield tmp
+        os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
     except BaseException:
         with contextlib.suppress(OSError):

@@ -18,6 +18,7 @@ import OpenImageIO as oiio
 
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.atomic import atomic_path
+from skytool.io.jsonout import dumps
 from skytool.io.metadata import check_header
 
 PREFIX = "skytool:"
@@ -56,7 +57,7 @@ def _encode(value: Any) -> str | int | float:
         return int(value)
     if isinstance(value, (np.floating,)):
         return float(value)
-    return json.dumps(value, sort_keys=True, default=_json_default)
+    return dumps(value, sort_keys=True, default=_json_default)
 
 
 def _json_default(value: Any) -> Any:
@@ -131,7 +132,7 @@ def write_exr(
         spec.attribute(PREFIX + key, _encode(value))
     if metadata:
         # Float attributes are stored as float32 by OpenImageIO; the JSON copy keeps every value exact.
-        spec.attribute(JSON_ATTRIBUTE, json.dumps(metadata, sort_keys=True, default=_json_default))
+        spec.attribute(JSON_ATTRIBUTE, dumps(metadata, sort_keys=True, default=_json_default))
     with atomic_path(target) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:

@@ -31,6 +31,8 @@ class Quality:
 
 
 QUALITIES = {
+    # For round trips in tests and CI smoke runs: seconds, not a reconstruction to judge.
+    "tiny": Quality("tiny", 64, 96, 12, 1, 4, 8),
     "draft": Quality("draft", 128, 240, 24, 2, 8, 24),
     "default": Quality("default", 256, 480, 40, 3, 12, 32),
     "high": Quality("high", 384, 640, 64, 4, 32, 128),

@@ -16,7 +16,7 @@ Example::
     [clouds]
     files = ["cumulus.npz", "cirrus.npz"]   # relative to this file
     curved = true            # heights above the curved Earth
-    spp = 16                 # samples per pixel (the quality knob)
+    spp = 16                 # samples per pixel (the quality knob; also render.spp)
     max_bounces = 32         # 1: single scattering
     seed = 0
     forward_peak = "delta"   # or exact: the water-cloud diffraction peak traced as it is
@@ -27,7 +27,7 @@ Example::
     [render]
     width = 1024
     projection = "latlong"   # or fisheye (then fisheye_mapping, fisheye_rotation, fisheye_flip)
-    samples = 1              # clear-sky directions per pixel
+    spp = 1                  # samples per pixel (also clouds.spp)
     channels = ["label", "transmittance", "distance"]
 
 Every key is optional; an unknown table or key, or a value of the wrong type, is an error that names
@@ -59,7 +59,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
     "clouds": {
         "files": ((list,), "clouds"),
         "curved": ((bool,), "curved"),
-        "spp": ((int,), "spp"),
+        "spp": ((int,), "spp"),  # samples per pixel (render.spp is the same setting)
         "max_bounces": ((int,), "max_bounces"),
         "seed": ((int,), "seed"),
         "forward_peak": ((str,), "forward_peak"),
@@ -71,7 +71,8 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
         "fisheye_mapping": ((str,), "fisheye_mapping"),
         "fisheye_rotation": ((int, float), "fisheye_rotation"),
         "fisheye_flip": ((bool,), "fisheye_flip"),
-        "samples": ((int,), "samples"),
+        "spp": ((int,), "spp"),
+        "samples": ((int,), "spp"),  # the name of earlier releases
         "channels": ((list,), "channels"),
     },
 }
@@ -115,3 +116,31 @@ def load_scene(path: str) -> dict[str, Any]:
     if isinstance(model, str) and model.lower().endswith((".onnx", ".npz")) and not Path(model).is_absolute():
         values["model"] = str(p.parent / model)
     return values
+
+
+#: The values a scene may set, with their allowed choices where they are a choice.
+CHOICES = {
+    "forward_peak": ("delta", "exact"),
+    "projection": ("latlong", "fisheye"),
+    "fisheye_mapping": ("equidistant", "equisolid"),
+    "ground": ("black", "lambert"),
+}
+
+
+def merge_scene(params: dict[str, Any], given: set[str], path: str) -> dict[str, Any]:
+    """``params`` (render-envmap's option values) with the scene file's values under those not ``given``
+    on the command line. A sun given on the command line replaces the scene's, whichever way either
+    gives it (angles, or a time and place)."""
+    values = load_scene(path)
+    if given & {"time_", "lat", "lon"}:
+        for key in ("sun_elevation", "sun_azimuth"):
+            values.pop(key, None)
+    if given & {"sun_elevation", "sun_azimuth"}:
+        for key in ("time_", "lat", "lon"):
+            values.pop(key, None)
+    merged = dict(params)
+    merged.update({k: v for k, v in values.items() if k not in given})
+    for key, choices in CHOICES.items():
+        if merged.get(key) not in choices:
+            raise ParameterError(key, f"must be one of {', '.join(choices)}, got {merged.get(key)!r}")
+    return merged

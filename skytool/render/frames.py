@@ -1,0 +1,153 @@
+"""One environment map per sun position: the frame loop of ``render-envmap``.
+
+A :class:`RenderRequest` holds what is rendered (projection, clouds, samples, outputs); a
+``sky_for(sun)`` function gives the sky model at each sun, so that the loop does not care whether it is
+analytic or neural. Frames whose sun is below the horizon are skipped in a series and refused alone.
+With ``exposure="series"`` every preview gets the automatic exposure of the frame with the highest
+sun, so that a day's previews play as a time-lapse with the light changing, not the exposure.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable, Sequence
+from dataclasses import dataclass, field
+from typing import TYPE_CHECKING, Any
+
+from skytool.clouds.volume import CloudVolume
+from skytool.errors import ParameterError, SkytoolError
+from skytool.geometry.projection import Projection
+from skytool.geometry.sun import SunPosition
+from skytool.io.atomic import check_output_folder
+from skytool.io.preview import auto_exposure
+from skytool.render.cloudy import render_cloudy
+from skytool.render.envmap import EnvmapResult, render_sky, write_envmap
+from skytool.sky import Sky
+
+if TYPE_CHECKING:  # the cloud tracer (numba, 1.7 s to load) is imported only where clouds are rendered
+    from skytool.render.volume.render import CloudSettings
+
+
+@dataclass
+class RenderRequest:
+    """Everything but the sky model that a series of envmaps needs."""
+
+    projection: Projection
+    output: str  # a run of # numbers the frames
+    preview: str | None = None
+    exposure: float | str | None = None  # EV, None (automatic per frame) or "series"
+    spp: int = 1  # clear-sky directions per pixel, and cloud paths per pixel
+    sun_disk: bool = True
+    ground: str = "black"
+    volumes: list[CloudVolume] = field(default_factory=list)
+    volume_names: list[str] = field(default_factory=list)
+    clouds: CloudSettings | None = None
+    channels: tuple[str, ...] = ()
+    half: bool = False
+    clamp_half: bool = False
+    compression: str = "zip"
+    from_time: bool = False  # the suns come from --time (a range is a series)
+
+
+@dataclass
+class Frame:
+    index: int
+    sun: SunPosition
+    output: str
+    preview: str | None
+
+
+def frame_path(pattern: str, index: int, count: int, option: str) -> str:
+    """Fill the run of ``#`` in ``pattern`` with the zero-padded frame index."""
+    if count == 1 and "#" not in pattern:
+        return pattern
+    start = pattern.find("#")
+    if start < 0:
+        raise ParameterError(option, f"{pattern!r} renders {count} frames: put a run of # in it, e.g. sky_###.exr")
+    end = start
+    while end < len(pattern) and pattern[end] == "#":
+        end += 1
+    if "#" in pattern[end:]:
+        raise ParameterError(option, f"{pattern!r}: use one run of # for the frame number")
+    return f"{pattern[:start]}{index:0{end - start}d}{pattern[end:]}"
+
+
+def plan_frames(request: RenderRequest, suns: Sequence[SunPosition]) -> list[Frame]:
+    """The frames to render, their paths checked before any work: a series skips suns below the horizon."""
+    frames = []
+    for index, sun in enumerate(suns):
+        out = frame_path(request.output, index, len(suns), "output")
+        prev = frame_path(request.preview, index, len(suns), "preview") if request.preview else None
+        if sun.elevation_deg < 0.0 and request.from_time and len(suns) > 1:
+            continue
+        for target in (out, prev):
+            if target:
+                check_output_folder(target)
+        frames.append(Frame(index, sun, out, prev))
+    if not frames:
+        raise SkytoolError(f"{request.output}: no frame to render, the sun is below the horizon at every time")
+    return frames
+
+
+def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition) -> EnvmapResult:
+    """One envmap: the clear sky, with the clouds path-traced over it where there are any."""
+    if request.volumes or request.channels:
+        from skytool.render.volume.render import CloudSettings  # here: a clear sky never loads numba
+
+        return render_cloudy(
+            sky,
+            request.projection,
+            sun,
+            request.volumes,
+            request.clouds if request.clouds is not None else CloudSettings(),
+            names=request.volume_names,
+            samples=request.spp,
+            sun_disk=request.sun_disk,
+            ground=request.ground,
+            channels=request.channels,
+        )
+    return render_sky(
+        sky, request.projection, sun, samples=request.spp, sun_disk=request.sun_disk, ground=request.ground
+    )
+
+
+def render_frames(
+    request: RenderRequest,
+    suns: Sequence[SunPosition],
+    sky_for: Callable[[SunPosition], Sky],
+    on_frame: Callable[[Frame, EnvmapResult], None] | None = None,
+    on_skip: Callable[[SunPosition, str], None] | None = None,
+) -> list[Frame]:
+    """Render and write one envmap per sun; return the frames written."""
+    if request.from_time and len(suns) == 1 and suns[0].elevation_deg < 0.0:
+        raise ParameterError(
+            "time",
+            f"the sun is below the horizon ({suns[0].elevation_deg:.2f} deg) at {suns[0].time}; it must be above",
+        )
+    frames = plan_frames(request, suns)
+    if on_skip is not None:
+        kept = {f.index for f in frames}
+        for index, sun in enumerate(suns):
+            if index not in kept:
+                on_skip(sun, frame_path(request.output, index, len(suns), "output"))
+    rendered: dict[int, EnvmapResult] = {}
+    exposure: Any = request.exposure
+    if exposure == "series":
+        if request.preview is None:
+            raise ParameterError("exposure", "series sets the previews' exposure: give --preview too")
+        key = max(frames, key=lambda f: f.sun.elevation_deg)
+        rendered[key.index] = render_frame(request, sky_for(key.sun), key.sun)
+        exposure = auto_exposure(rendered[key.index].pixels)
+    for frame in frames:
+        result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun)
+        write_envmap(
+            result,
+            frame.output,
+            half=request.half,
+            clamp_half=request.clamp_half,
+            compression=request.compression,
+            preview=frame.preview,
+            exposure=exposure,
+        )
+        if on_frame is not None:
+            on_frame(frame, result)
+    return frames
