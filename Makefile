@@ -19,6 +19,9 @@ KLOOF_LAT   := -26.06
 KLOOF_LON   := 27.87
 KLOOF_TIMES := 2026-12-21T07:00+02:00/2026-12-21T17:00+02:00/PT5H
 DEMO_QUALITY ?= default
+# The real captures of the reconstruction bench: the project's reference set where it lies beside the
+# clone, else the one capture that ships in data_samples/ (so that make bench runs from any clone).
+CAPTURES ?= $(if $(wildcard ../shared/datasets/hdr_skies/*.hdr),../shared/datasets/hdr_skies,data_samples)
 
 .PHONY: setup demo test test-fast lint format bench peer-setup classify-data classifier clean
 
@@ -34,7 +37,7 @@ $(STAMP): pyproject.toml
 demo: setup
 	mkdir -p $(OUT)
 	$(BIN)/skytool render-envmap --model hosek --time $(DEMO_TIMES) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
-		--width 1024 --ground lambert -o $(OUT)/cairo_hosek_##.exr --preview $(OUT)/cairo_hosek_##.png -v
+		--width 1024 --ground lambert -o $(OUT)/cairo_hosek_##.exr --preview $(OUT)/cairo_hosek_##.png --exposure series -v
 	$(BIN)/skytool render-envmap --model preetham --time $(DEMO_TIMES) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
 		--width 1024 --ground lambert -o $(OUT)/cairo_preetham_##.exr --preview $(OUT)/cairo_preetham_##.png
 	$(BIN)/skytool render-envmap --model hosek --time $(DEMO_NOON) --lat $(DEMO_LAT) --lon $(DEMO_LON) \
@@ -49,12 +52,11 @@ demo: setup
 	# and a labelled fisheye (the synthetic training data of cloud classification).
 	$(BIN)/skytool make-clouds --type cumulus --coverage 0.35 --seed 1 -o $(OUT)/cumulus.npz
 	$(BIN)/skytool make-clouds --type cirrus --coverage 0.5 --seed 1 -o $(OUT)/cirrus.npz
-	cp data_samples/cloudy_scene.toml $(OUT)/cloudy_scene.toml
-	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml -o $(OUT)/cloudy_scene.exr \
+	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml -o $(OUT)/cloudy_scene.exr \
 		--preview $(OUT)/cloudy_scene.png -v
-	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml --time $(DEMO_CLOUDY_TIMES) --lat $(DEMO_LAT) \
-		--lon $(DEMO_LON) -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png -v
-	$(BIN)/skytool render-envmap --scene $(OUT)/cloudy_scene.toml --projection fisheye --width 512 --spp 2 \
+	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml --time $(DEMO_CLOUDY_TIMES) --lat $(DEMO_LAT) \
+		--lon $(DEMO_LON) -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png --exposure series -v
+	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml --projection fisheye --width 512 --spp 2 \
 		-o $(OUT)/cloudy_fisheye.exr --preview $(OUT)/cloudy_fisheye.png -v
 	# Cloud classification with the shipped classifier: two held-out synthetic skies (scored against
 	# their label channels) and a real capture (Poly Haven, CC0).
@@ -86,6 +88,7 @@ lint: setup
 	$(BIN)/ruff check skytool tests
 	$(BIN)/ruff format --check skytool tests
 	$(BIN)/mypy skytool
+	$(BIN)/lint-imports
 
 format: setup
 	$(BIN)/ruff format skytool tests
@@ -104,7 +107,7 @@ bench: peer-setup classify-data
 	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
 	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png
 	$(BIN)/skytool bench reconstruct --scenes cumulus,stratocumulus,cirrus --presets draft,default,high \
-		--captures ../shared/datasets/hdr_skies --plot $(OUT)/bench_reconstruct.png
+		--captures $(CAPTURES) --plot $(OUT)/bench_reconstruct.png
 
 # The labelled synthetic set (train and test splits, disjoint by seed and sun elevation), and the
 # classifier shipped in data_samples/: its representative vectors are kept (a fit of an earlier

@@ -386,7 +386,7 @@ def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
     # The sunlight's colour from the clouds is recorded, within its bounds, and lights the final renders.
     colour = np.array(s["sky_fit"]["sun_colour"])
     assert np.all(colour >= 1 / SUN_COLOUR_RANGE) and np.all(colour <= SUN_COLOUR_RANGE)
-    assert tuple(colour) == result.fit.sun_colour
+    assert tuple(colour) == result.sun_colour == result.sky.sun_colour
 
 
 def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):
@@ -441,7 +441,7 @@ def test_sun_hidden_behind_cloud_keeps_the_sun_and_hides_it():
     labels[image.theta >= np.pi / 2] = MASKED
     result = reconstruct(image, labels, TINY)
     assert result.summary["sun"]["sun_elevation_deg"] == 60.0
-    sky = FittedSky(result.fit, sun)
+    sky = result.sky
     renderer = Renderer(result.work, sky, sun)
     # The transmittance towards the sun, from the camera.
     proj = LatLong(64)
@@ -649,7 +649,7 @@ def test_a_disc_seen_through_cirrus_keeps_its_measured_transmittance():
     measured = result.summary["sun"]["disc_transmittance"]
     assert measured == pytest.approx(0.45, rel=0.05)
     assert result.summary["sun"]["disc_core"] is not None
-    sky = FittedSky(result.fit, sun)
+    sky = result.sky
     out = render_cloudy(sky, LatLong(64), sun, result.volumes, CloudSettings(spp=16, seed=4))
     assert out.metadata["sun_disk_transmittance"] == pytest.approx(measured, abs=0.05)
 
@@ -673,7 +673,7 @@ def test_a_disc_seen_through_a_gap_narrower_than_a_pixel_stays_in_view():
     assert result.summary["sun"]["visible"] and result.layout.occupied_voxels > 0
     proj = LatLong(64)
     settings = CloudSettings(spp=16, seed=4)
-    out = render_cloudy(FittedSky(result.fit, sun), proj, sun, result.volumes, settings, channels=("transmittance",))
+    out = render_cloudy(result.sky, proj, sun, result.volumes, settings, channels=("transmittance",))
     assert out.metadata["sun_disk_transmittance"] > 0.97
     # The clouds beside the sun are still there.
     theta, phi, _ = proj.angles()

@@ -378,5 +378,3 @@ def test_disc_direction_round_trip():
     disc = disc_samples(sun, 2.0, 1.0)
     theta, _ = angles_from_direction(disc.directions)
     assert np.all(np.abs(np.degrees(theta) - 30) < 0.26)
-
-

@@ -26,6 +26,8 @@ from typing import Any
 
 import numpy as np
 
+from skytool.errors import ParameterError
+
 SCENES = {
     # name: (type, coverage, seed, sun elevation, sun azimuth)
     "cumulus": ("cumulus", 0.35, 3, 40.0, 120.0),
@@ -133,7 +135,6 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
     from skytool.render.envmap import write_envmap
     from skytool.render.volume.render import CloudSettings
     from skytool.sky import make_sky
-    from skytool.sky.skyfit import FittedSky
 
     kind, coverage, scene_seed, elevation, azimuth = SCENES[scene]
     if scene not in _ORIGINALS:
@@ -157,7 +158,7 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
     rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False)
     seconds = time.perf_counter() - t0
     row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seed": seed, "seconds": seconds}
-    fitted = FittedSky(rec.fit, sun)
+    fitted = rec.sky
     row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun, cache=_EVAL_CACHE)
     relit = sun_from_angles(*RELIT_SUN)
     sky_relit = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=relit.elevation_deg)
@@ -269,8 +270,11 @@ def run(
     for r in rows:
         print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
     if captures and classifier is not None:
+        present = [name for name in CAPTURES if (Path(captures) / name).is_file()]
+        if not present:
+            raise ParameterError("captures", f"{captures}: holds none of {', '.join(CAPTURES)}")
         print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
-        for name in CAPTURES:
+        for name in present:
             c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed) for seed in seeds])
             rows.append(c)
             print(

@@ -55,7 +55,7 @@ def _exposure(text: str | None) -> float | str | None:
     "--spp",
     type=click.IntRange(min=1),
     default=None,
-    help="Samples per pixel: directions of the clear sky, paths through the clouds. Default 1, 16 with clouds.",
+    help="Samples per pixel: directions of the clear sky, paths through the clouds. Default 1; 16 with clouds.",
 )
 @click.option("--samples", type=click.IntRange(min=1), default=None, hidden=True)
 @click.option("-o", "--output", required=True, help="Output .exr (a # run numbers the frames of a time range).")
@@ -166,7 +166,8 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
         )
     )
     volumes, names, settings = _clouds(p)
-    spp = p["spp"] if p["spp"] is not None else (DEFAULT_CLOUD_SPP if volumes else DEFAULT_SPP)
+    traced = any(not v.is_empty() for v in volumes)
+    spp = p["spp"] if p["spp"] is not None else (DEFAULT_CLOUD_SPP if traced else DEFAULT_SPP)
     if settings is not None:
         settings.spp = spp
     return RenderRequest(

@@ -5,7 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -33,6 +33,18 @@ from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import ClearSkyFit, FittedSky, fit_clear_sky
 
 
+class Seeds:
+    """Offsets of the path tracer's seed for each stage, so that no two renders of a reconstruction
+    share a random stream: the response levels take seed + k, the refinements seed + REFINE + it, the
+    sunlight's colour seed + SUN_COLOUR (and + 1 for its sky-lit render), the two final renders
+    seed + FINAL and seed + FINAL + 1."""
+
+    RESPONSE = 0
+    REFINE = 100
+    SUN_COLOUR = 300
+    FINAL = 7919
+
+
 @dataclass
 class Reconstruction:
     volumes: list[CloudVolume]  # the parts of the volume
@@ -45,22 +57,53 @@ class Reconstruction:
     summary: dict[str, Any]
     render: np.ndarray | None = None  # the final render on the work grid
     interrupted: bool = False
+    #: Per-channel gains on the sunlight, of unit luminance: its colour as the clouds show it.
+    sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+
+    @property
+    def sky(self) -> FittedSky:
+        """The fitted clear sky, with the sunlight's colour that the clouds showed."""
+        return FittedSky(self.fit, self.sun, self.sun_colour)
 
 
 ProgressFn = Callable[[int, int, float], None]
 
 
-def reconstruct(
-    image: SkyImage,
-    labels: np.ndarray,
-    quality: Quality,
-    *,
-    seed: int = 0,
-    progress: ProgressFn | None = None,
-    final_renders: bool = True,
-) -> Reconstruction:
-    """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size)."""
-    t_start = time.perf_counter()
+@dataclass
+class Setup:
+    """What the optimisation works on: the sky fit, the work grid, the layout and the disc's core."""
+
+    image: SkyImage
+    quality: Quality
+    sun: SunPosition
+    fit: ClearSkyFit
+    sky: FittedSky
+    visible: bool
+    work: WorkTarget
+    layout: Layout
+    spread: np.ndarray  # per volume cloud pixel, the fitted pixel whose density it takes
+    measured: float | None  # the disc's transmittance, measured through cirrus
+    core: tuple[np.ndarray, np.ndarray] | None  # the cirrus pixels around the disc and their densities
+    timings: dict[str, float]
+
+    @property
+    def cloud(self) -> np.ndarray:
+        return self.work.cloud
+
+    @property
+    def n_cloud(self) -> int:
+        return int(np.count_nonzero(self.work.cloud))
+
+    def volume_field(self, u_fitted: np.ndarray) -> np.ndarray:
+        """The log-density of every volume pixel from those of the fitted pixels."""
+        out = np.array(u_fitted[self.spread], dtype=np.float64)
+        if self.core is not None:
+            out[self.core[0]] = self.core[1]
+        return out
+
+
+def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int) -> Setup:
+    """The clear sky behind the clouds, the work grid, the clixels' layout, and the disc's core."""
     if image.sun is None:
         raise ParameterError(
             "sun-elevation", f"{image.path}: no sun position in the metadata and none found in the image; give one"
@@ -82,156 +125,204 @@ def reconstruct(
     if visible:
         layout = clear_sun_ray(layout, sun)
     timings["lift"] = time.perf_counter() - t0
-    cloud = work.cloud
-    n_cloud = int(np.count_nonzero(cloud))
     spread = work.nearest_fitted()  # the volume's cloud pixels take the density of the nearest fitted one
     # A disc seen through cirrus: the masked core takes the density that its brightness measures.
     dni = sky.sun_irradiance()
     measured = disc_transmittance(image, float(dni @ LUMA)) if visible and dni is not None else None
     core = disc_core(work, layout, sun, measured)
+    return Setup(image, quality, sun, fit, sky, visible, work, layout, spread, measured, core, timings)
 
-    def volume_field(u_fitted: np.ndarray) -> np.ndarray:
-        """The log-density of every volume pixel from those of the fitted pixels."""
-        out = np.array(u_fitted[spread], dtype=np.float64)
-        if core is not None:
-            out[core[0]] = core[1]
-        return out
 
-    u = np.zeros(n_cloud)
-    history: list[dict[str, Any]] = []
-    interrupted = False
-    best_u, best_err = u.copy(), math.inf
-    renderer: Renderer | None = None
-    if layout.occupied_voxels and n_cloud:
-        renderer = Renderer(work, sky, sun)
-        target = work.rgb[cloud] @ LUMA
-        levels = np.asarray(quality.levels, dtype=np.float64)
-        curves = np.zeros((levels.size, n_cloud))
-        curve_chroma = np.zeros((levels.size, n_cloud))
-        lum_map = np.zeros(work.labels.shape)
-        total = levels.size + quality.iterations
-        done = 0
+class Optimiser:
+    """The per-pixel density solve (see the package's docstring): responses at uniform densities,
+    then refinements; it keeps the best field so far, and Ctrl-C stops it with that field."""
 
-        def smoothed_values(values: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
-            """Per-cloud-pixel ``values``, smoothed over the cloud neighbours (floored at 1e-9)."""
-            lum_map[cloud] = values
-            return np.maximum(smooth_within(lum_map, cloud, sigma)[cloud], 1e-9)
+    def __init__(self, setup: Setup, renderer: Renderer, seed: int, progress: ProgressFn | None) -> None:
+        self.setup, self.renderer, self.seed, self.progress = setup, renderer, seed, progress
+        q = setup.quality
+        self.levels = np.asarray(q.levels, dtype=np.float64)
+        self.total = self.levels.size + q.iterations
+        self.done = 0
+        self.history: list[dict[str, Any]] = []
+        self._lum_map = np.zeros(setup.work.labels.shape)
 
-        def smoothed(img: np.ndarray, sigma: float = quality.smooth_px) -> np.ndarray:
-            return smoothed_values((img @ LUMA)[cloud], sigma)
+    def smoothed_values(self, values: np.ndarray, sigma: float | None = None) -> np.ndarray:
+        """Per-cloud-pixel ``values``, smoothed over the cloud neighbours (floored at 1e-9)."""
+        cloud = self.setup.cloud
+        self._lum_map[cloud] = values
+        sigma = self.setup.quality.smooth_px if sigma is None else sigma
+        return np.maximum(smooth_within(self._lum_map, cloud, sigma)[cloud], 1e-9)
 
+    def smoothed(self, img: np.ndarray, sigma: float | None = None) -> np.ndarray:
+        return self.smoothed_values((img @ LUMA)[self.setup.cloud], sigma)
+
+    def _render(self, u: np.ndarray, seed: int) -> np.ndarray:
+        s = self.setup
+        return self.renderer.render(make_volume(s.layout, s.volume_field(u)), s.quality.spp, seed=seed)
+
+    def _step(self, record: dict[str, Any], t_it: float) -> None:
+        record["seconds"] = time.perf_counter() - t_it
+        self.history.append(record)
+        self.done += 1
+        if self.progress is not None:
+            self.progress(self.done, self.total, record["error"])
+
+    def responses(self) -> tuple[np.ndarray, np.ndarray]:
+        """Every pixel's response (luminance and log blue/red) to the density of the whole field."""
+        s = self.setup
+        cloud, n = s.cloud, s.n_cloud
+        curves = np.zeros((self.levels.size, n))
+        curve_chroma = np.zeros((self.levels.size, n))
+        for k, level in enumerate(self.levels):
+            t_it = time.perf_counter()
+            img = self._render(np.full(n, level), self.seed + Seeds.RESPONSE + k)
+            curves[k] = self.smoothed(img)
+            curve_chroma[k] = np.log(
+                self.smoothed_values(img[..., 2][cloud]) / self.smoothed_values(img[..., 0][cloud])
+            )
+            err = relative_rmse(img, s.work.rgb, s.work.projection, mask=cloud)
+            self._step({"stage": "response", "log_density": float(level), "error": err}, t_it)
+        return floor_curves(curves), curve_chroma
+
+    def run(self) -> tuple[np.ndarray, bool]:
+        """The best log-densities of the fitted pixels, and whether Ctrl-C stopped the solve."""
+        s = self.setup
+        cloud, n = s.cloud, s.n_cloud
+        best_u, best_err = np.zeros(n), math.inf
         try:
-            # The response of every pixel to the density of the whole field, at a few levels.
-            for k, level in enumerate(levels):
+            curves, curve_chroma = self.responses()
+            target = s.work.rgb[cloud] @ LUMA
+            colour = (curve_chroma, chroma(s.work.rgb[cloud]), s.work.labels[cloud])
+            u = solve_densities(self.levels, curves, target, np.ones(n), colour)
+            t_check = self.smoothed(s.work.rgb, CHECK_SMOOTH_PX)
+            log_ratio = np.zeros(n)
+            for it in range(s.quality.iterations):
                 t_it = time.perf_counter()
-                volume = make_volume(layout, volume_field(np.full(n_cloud, level)))
-                img = renderer.render(volume, quality.spp, seed=seed + k)
-                curves[k] = smoothed(img)
-                curve_chroma[k] = np.log(smoothed_values(img[..., 2][cloud]) / smoothed_values(img[..., 0][cloud]))
-                err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
-                history.append({"stage": "response", "log_density": float(level), "error": err,
-                                "seconds": time.perf_counter() - t_it})  # fmt: skip
-                done += 1
-                if progress is not None:
-                    progress(done, total, err)
-            curves = floor_curves(curves)
-            colour = (curve_chroma, chroma(work.rgb[cloud]), work.labels[cloud])
-            u = solve_densities(levels, curves, target, np.ones(n_cloud), colour)
-            t_check = smoothed(work.rgb, CHECK_SMOOTH_PX)
-            log_ratio = np.zeros(n_cloud)
-            for it in range(quality.iterations):
-                t_it = time.perf_counter()
-                img = renderer.render(make_volume(layout, volume_field(u)), quality.spp, seed=seed + 100 + it)
-                actual = smoothed(img)
-                err = relative_rmse(img, work.rgb, work.projection, mask=cloud)
-                check = smoothed(img, CHECK_SMOOTH_PX)
-                log_err = float(np.mean(np.abs(np.log(check / t_check))))
+                img = self._render(u, self.seed + Seeds.REFINE + it)
+                actual = self.smoothed(img)
+                err = relative_rmse(img, s.work.rgb, s.work.projection, mask=cloud)
+                log_err = float(np.mean(np.abs(np.log(self.smoothed(img, CHECK_SMOOTH_PX) / t_check))))
                 if log_err < best_err:
                     best_u, best_err = u.copy(), log_err
-                history.append({"stage": "refine", "iteration": it, "error": err, "log_error": log_err,
-                                "seconds": time.perf_counter() - t_it})  # fmt: skip
+                self._step({"stage": "refine", "iteration": it, "error": err, "log_error": log_err}, t_it)
                 # The neighbours' densities now differ from the uniform fields of the response: each
                 # pixel's curve is scaled by the mean (over the renders so far) log ratio of what it
                 # showed at its chosen density to what the curves predicted, both smoothed alike, so
                 # that the ratio is the neighbours' effect and not the target's own fine structure;
                 # the mean averages the noise.
-                predicted = smoothed_values(curve_at(levels, curves, u))
+                predicted = self.smoothed_values(curve_at(self.levels, curves, u))
                 log_ratio += np.log(np.clip(actual / predicted, 0.2, 5.0))
-                u = solve_densities(levels, curves, target, np.exp(log_ratio / (it + 1)), colour)
-                done += 1
-                if progress is not None:
-                    progress(done, total, err)
-            if not quality.iterations:
+                u = solve_densities(self.levels, curves, target, np.exp(log_ratio / (it + 1)), colour)
+            if not s.quality.iterations:
                 best_u = u
         except KeyboardInterrupt:
-            interrupted = True
-    volumes = make_volume(layout, volume_field(best_u) if n_cloud else np.zeros(spread.size))
+            return best_u, True
+        return best_u, False
+
+
+def sunlight_colour(setup: Setup, renderer: Renderer, volumes: list[CloudVolume], seed: int) -> np.ndarray:
+    """The sunlight's colour gains, from the clouds (the clear-sky fit's colour gains fit the sky)."""
+    cloud, work, spp = setup.cloud, setup.work, setup.quality.spp
+    full = renderer.render(volumes, spp, seed=seed + Seeds.SUN_COLOUR)[cloud]
+    sky_lit = renderer.render(volumes, spp, seed=seed + Seeds.SUN_COLOUR + 1, sunlight=False)[cloud]
+    solid = np.broadcast_to(work.projection.solid_angles(), cloud.shape)[cloud]
+    return fit_sun_colour(full, sky_lit, work.rgb[cloud], solid)
+
+
+def reconstruct(
+    image: SkyImage,
+    labels: np.ndarray,
+    quality: Quality,
+    *,
+    seed: int = 0,
+    progress: ProgressFn | None = None,
+    final_renders: bool = True,
+) -> Reconstruction:
+    """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size)."""
+    t_start = time.perf_counter()
+    setup = prepare(image, labels, quality, seed)
+    n_cloud, layout = setup.n_cloud, setup.layout
+    best_u, interrupted, history = np.zeros(n_cloud), False, []
+    renderer: Renderer | None = None
+    colour = (1.0, 1.0, 1.0)
+    if layout.occupied_voxels and n_cloud:
+        renderer = Renderer(setup.work, setup.sky, setup.sun)
+        optimiser = Optimiser(setup, renderer, seed, progress)
+        best_u, interrupted = optimiser.run()
+        history = optimiser.history
+    volumes = make_volume(layout, setup.volume_field(best_u) if n_cloud else np.zeros(setup.spread.size))
     if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
-        # The sunlight's colour, from the clouds (the clear-sky fit's colour gains fit the sky).
-        full = renderer.render(volumes, quality.spp, seed=seed + 300)[cloud]
-        sky_lit = renderer.render(volumes, quality.spp, seed=seed + 301, sunlight=False)[cloud]
-        solid = np.broadcast_to(work.projection.solid_angles(), cloud.shape)[cloud]
-        gain = fit_sun_colour(full, sky_lit, work.rgb[cloud], solid)
-        fit = replace(fit, sun_colour=(float(gain[0]), float(gain[1]), float(gain[2])))
-        sky = FittedSky(fit, sun)
-        renderer.dni = sky.sun_irradiance()
-    timings["optimise"] = time.perf_counter() - t_start - sum(timings.values())
-    summary: dict[str, Any] = {
+        gain = sunlight_colour(setup, renderer, volumes, seed)
+        colour = (float(gain[0]), float(gain[1]), float(gain[2]))
+        renderer.dni = FittedSky(setup.fit, setup.sun, colour).sun_irradiance()
+    setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
+    summary = _summary(setup, history, interrupted, colour)
+    result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
+                            interrupted=interrupted, sun_colour=colour)  # fmt: skip
+    if renderer is not None and final_renders and not interrupted:
+        t0 = time.perf_counter()
+        a = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL)
+        b = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL + 1)
+        setup.timings["final_render"] = time.perf_counter() - t0
+        result.render = 0.5 * (a + b)
+        summary["error"] = _final_error(setup, a, b, result.render)
+    elif renderer is None:
+        clear = clear_render(setup.work, setup.sky, setup.sun)
+        summary["error"] = {"rel_rmse_cloud": 0.0, "irradiance_rel": float(_irradiance_error(clear, setup.work))}
+    summary["seconds"] = time.perf_counter() - t_start
+    return result
+
+
+def _summary(
+    setup: Setup, history: list[dict[str, Any]], interrupted: bool, colour: tuple[float, float, float]
+) -> dict[str, Any]:
+    image, work, layout, sun, cloud = setup.image, setup.work, setup.layout, setup.sun, setup.cloud
+    n_cloud = setup.n_cloud
+    return {
         "image": image.path,
         "image_size": [image.shape[1], image.shape[0]],
         "projection": image.projection.describe()["projection"],
         "sun": {
             **sun.describe(),
             "source": image.sun_source,
-            "visible": visible,
-            "disc_transmittance": measured,
-            "disc_core": "cirrus of the measured transmittance" if core is not None else None,
+            "visible": setup.visible,
+            "disc_transmittance": setup.measured,
+            "disc_core": "cirrus of the measured transmittance" if setup.core is not None else None,
         },
-        "sky_fit": fit.describe(),
-        "quality": quality.name,
+        "sky_fit": {**setup.fit.describe(), "sun_colour": list(colour)},
+        "quality": setup.quality.name,
         "work_grid": {"projection": "latlong", "width": work.projection.width, "cloud_pixels": n_cloud},
         "cloud_pixels_by_type": {
             LABEL_NAMES[lab]: int(np.count_nonzero(work.labels[cloud] == lab)) for lab in layout.labels if n_cloud
         },
         "layers_m": {k: list(v) for k, v in layout.layers_m.items()},
         "dropped_pixels": layout.dropped_pixels,
-        "filled_pixels": int(spread.size - n_cloud),
+        "filled_pixels": int(setup.spread.size - n_cloud),
         "parts": [part.describe() for part in layout.parts],
         "occupied_voxels": layout.occupied_voxels,
         "iterations": len(history),
         "interrupted": interrupted,
         "history": history,
-        "timings": timings,
+        "timings": setup.timings,
     }
-    result = Reconstruction(volumes, work, fit, sun, layout, best_u, history, summary, interrupted=interrupted)
-    if renderer is not None and final_renders and not interrupted:
-        t0 = time.perf_counter()
-        a = renderer.render(volumes, quality.final_spp, seed=seed + 7919)
-        b = renderer.render(volumes, quality.final_spp, seed=seed + 7920)
-        timings["final_render"] = time.perf_counter() - t0
-        result.render = 0.5 * (a + b)
-        coarse_px = sigma_px_of(COARSE_SIGMA_DEG, work.projection.width)
-        summary["error"] = {
-            "rel_rmse_cloud": relative_rmse(a, work.rgb, work.projection, mask=cloud, pred_b=b),
-            "rel_rmse_cloud_one_render": relative_rmse(a, work.rgb, work.projection, mask=cloud),
-            "rel_rmse_cloud_coarse": relative_rmse(
-                a, work.rgb, work.projection, mask=cloud, pred_b=b, sigma_px=coarse_px
-            ),
-            "coarse_sigma_deg": COARSE_SIGMA_DEG,
-            "final_spp": quality.final_spp,
-            "irradiance_rel": float(_irradiance_error(result.render, work)),
-            "definition": "relative RMSE (skytool.metrics, solid-angle weighted) over the cloud pixels of "
-            "the work grid, noise-free estimate from two independent renders (coarse: of both smoothed by a "
-            "Gaussian of coarse_sigma_deg within those pixels); irradiance: horizontal, over "
-            "the valid work pixels (sun glare and saturated pixels excluded), luminance",
-        }
-    elif renderer is None:
-        summary["error"] = {
-            "rel_rmse_cloud": 0.0,
-            "irradiance_rel": float(_irradiance_error(clear_render(work, sky, sun), work)),
-        }
-    summary["seconds"] = time.perf_counter() - t_start
-    return result
+
+
+def _final_error(setup: Setup, a: np.ndarray, b: np.ndarray, mean: np.ndarray) -> dict[str, Any]:
+    """The re-rendering error of two independent final renders ``a`` and ``b`` (noise-free estimate)."""
+    work, cloud, proj = setup.work, setup.cloud, setup.work.projection
+    coarse_px = sigma_px_of(COARSE_SIGMA_DEG, proj.width)
+    return {
+        "rel_rmse_cloud": relative_rmse(a, work.rgb, proj, mask=cloud, pred_b=b),
+        "rel_rmse_cloud_one_render": relative_rmse(a, work.rgb, proj, mask=cloud),
+        "rel_rmse_cloud_coarse": relative_rmse(a, work.rgb, proj, mask=cloud, pred_b=b, sigma_px=coarse_px),
+        "coarse_sigma_deg": COARSE_SIGMA_DEG,
+        "final_spp": setup.quality.final_spp,
+        "irradiance_rel": float(_irradiance_error(mean, work)),
+        "definition": "relative RMSE (skytool.metrics, solid-angle weighted) over the cloud pixels of "
+        "the work grid, noise-free estimate from two independent renders (coarse: of both smoothed by a "
+        "Gaussian of coarse_sigma_deg within those pixels); irradiance: horizontal, over "
+        "the valid work pixels (sun glare and saturated pixels excluded), luminance",
+    }
 
 
 def _irradiance_error(render: np.ndarray, work: WorkTarget) -> float:

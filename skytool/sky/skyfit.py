@@ -15,9 +15,11 @@ from typing import Any
 
 import numpy as np
 
-from skytool.geometry.frames import cos_angle_to
-from skytool.geometry.sun import SunPosition
+from skytool.geometry.frames import angles_from_direction, cos_angle_to
+from skytool.geometry.sun import SunPosition, sun_from_angles
+from skytool.sky import make_sky
 from skytool.sky.colour import LUMA
+from skytool.sky.sun_disc import disc_samples
 
 TURBIDITY_GRID = (1.5, 2.0, 2.5, 3.0, 4.0, 5.0, 6.5, 8.0, 10.0)
 FALLBACK_TURBIDITY = 3.0
@@ -45,9 +47,6 @@ class ClearSkyFit:
     white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-channel gains on top of the scale
     #: Log coefficients of a smooth correction over the sky (see :func:`shape_basis`).
     shape: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
-    #: Per-channel gains on the sunlight alone, of unit luminance: its colour as the clouds show it
-    #: (set by reconstruct-clouds; the clear pixels cannot tell it).
-    sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -60,14 +59,11 @@ class ClearSkyFit:
             "sun_elevation_deg": self.sun_elevation_deg,
             "white_balance": list(self.white_balance),
             "shape_correction": list(self.shape),
-            "sun_colour": list(self.sun_colour),
             "note": self.note,
         }
 
 
 def _model_rgb(turbidity: float, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
-    from skytool.sky import make_sky
-
     elevation = min(max(sun.elevation_deg, 0.0), 90.0)
     sky = make_sky("hosek", turbidity=turbidity, albedo=ALBEDO, sun_elevation_deg=elevation)
     cos_gamma = cos_angle_to(theta, phi, sun.direction)
@@ -189,31 +185,41 @@ class FittedSky:
     name = "fitted-hosek"
     units = "the image's units (Hosek-Wilkie linear sRGB times the fitted scale and colour gains)"
 
-    def __init__(self, fit: ClearSkyFit, sun: SunPosition) -> None:
+    def __init__(
+        self, fit: ClearSkyFit, sun: SunPosition, sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    ) -> None:
+        """``sun_colour``: per-channel gains on the sunlight alone, of unit luminance (its colour as the
+        clouds show it; the clear pixels cannot tell it, so ``reconstruct-clouds`` measures it)."""
         self.fit = fit
         self.sun = sun
+        self.sun_colour = sun_colour
         self.turbidity = float(fit.turbidity)
         self.albedo = ALBEDO
         self.solar_scale = float(fit.scale)
 
     def params(self) -> dict[str, Any]:
-        return {"model": self.name, **self.fit.describe()}
+        return {"model": self.name, **self.fit.describe(), "sun_colour": list(self.sun_colour)}
 
     def radiance_directions(self, view: np.ndarray, sun_dir: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
-        from skytool.geometry.frames import angles_from_direction
-
+        """The fitted sky towards ``view`` (N, 3) with the sun towards ``sun_dir``: the fit's own sun, or
+        another one (the fitted turbidity, scale and colour gains under a moved sun)."""
         theta, phi = angles_from_direction(np.asarray(view, dtype=np.float64))
-        rgb = model_radiance(self.fit, self.sun, np.minimum(theta, np.pi / 2), phi)
+        rgb = model_radiance(self.fit, self._sun_towards(sun_dir), np.minimum(theta, np.pi / 2), phi)
         if out is not None:
             out[...] = rgb
             return out
         return rgb.astype(np.float32)
 
+    def _sun_towards(self, sun_dir: np.ndarray) -> SunPosition:
+        d = np.asarray(sun_dir, dtype=np.float64).reshape(3)
+        if np.allclose(d, self.sun.direction, atol=1e-9):
+            return self.sun
+        theta, phi = angles_from_direction(d)
+        return sun_from_angles(90.0 - float(np.degrees(theta)), float(np.degrees(phi)))
+
     def sun_irradiance(self) -> np.ndarray | None:
         """The direct normal irradiance (3,) of the sun in the image's units, None below the horizon."""
-        from skytool.sky.sun_disc import disc_samples
-
         if self.sun.elevation_deg <= 0.0:
             return None
         e = disc_samples(self.sun.direction, self.turbidity, self.solar_scale, n_rings=16).irradiance
-        return np.asarray(e, dtype=np.float64) * np.asarray(self.fit.white_balance) * np.asarray(self.fit.sun_colour)
+        return np.asarray(e, dtype=np.float64) * np.asarray(self.fit.white_balance) * np.asarray(self.sun_colour)
