@@ -12,7 +12,8 @@ from conftest import REPO, invoke
 
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.features import FeatureConfig, compute_features, image_features
-from skytool.classify.model import CLASS_IDS, Classifier, filter_labels, fit_kmeans, load_classifier, save_classifier
+from skytool.classify.filtering import filter_labels
+from skytool.classify.model import CLASS_IDS, Classifier, fit_kmeans, load_classifier, save_classifier
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATUS
 from skytool.datasets.synth import SynthScene, plan, render_scene
 from skytool.errors import ArtefactError
@@ -99,6 +100,7 @@ def test_constant_patches_have_zero_spread_and_finite_features(tmp_path):
         assert np.abs(rows[:, feats.names.index(name)]).max() < 1e-3
 
 
+@pytest.mark.slow
 def test_features_do_not_depend_on_exposure(tmp_path):
     path = cloudy(tmp_path / "cu.exr", (("cumulus", 0.4, 1.0, 5),), width=64, spp=2)
     image = load_sky_image(str(path))

@@ -61,9 +61,10 @@ def sky_image(pixels: np.ndarray, sun, path: str = "synthetic.exr") -> SkyImage:
     )
 
 
-def reconstruct_cli(runner, image, labels, output, *extra: str):
-    """``skytool reconstruct-clouds`` at the draft preset, without a progress bar."""
-    args = ["reconstruct-clouds", str(image), "--labels", str(labels), "-o", str(output), "--quality", "draft"]
+def reconstruct_cli(runner, image, labels, output, *extra: str, quality: str = "tiny"):
+    """``skytool reconstruct-clouds`` at the tiny preset (a round trip, not a reconstruction to judge),
+    without a progress bar."""
+    args = ["reconstruct-clouds", str(image), "--labels", str(labels), "-o", str(output), "--quality", quality]
     return invoke(runner, [*args, "--no-progress", *extra])
 
 
@@ -554,7 +555,7 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     rec = volume.header["reconstruction"]
     assert len(volumes) == len(rec["parts"]) >= 1
     assert rec["image"].endswith("sky.exr") and rec["sun"]["source"] == "options"
-    assert {"rel_rmse_cloud", "irradiance_rel"} <= set(rec["error"]) and rec["quality"] == "draft"
+    assert {"rel_rmse_cloud", "irradiance_rel"} <= set(rec["error"]) and rec["quality"] == "tiny"
     assert volume.header["kind"] == "clouds" and "reconstruct-clouds" in volume.header["command"]
     assert (tmp_path / "p.png").is_file() and (tmp_path / "s.json").is_file()
     relit = invoke(

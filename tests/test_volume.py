@@ -21,12 +21,9 @@ R = 6371.0e3
 NR = (np.empty((0, 3)), np.zeros(1, dtype=np.int64))  # no record of tentative collisions
 
 
-def _type(g: float | None = None, ssa: float = 1.0, mie: bool = False) -> dict:
-    t = dict(TYPES["cumulus"].optics() if mie else TYPES["cirrus"].optics())
-    if g is not None:
-        t["g"] = g
-    t["single_scattering_albedo"] = ssa
-    return t
+def _type(g: float | None = None, ssa: float = 1.0, mie: bool = False):
+    t = TYPES["cumulus"].optics() if mie else TYPES["cirrus"].optics()
+    return t.with_(single_scattering_albedo=ssa, **({} if g is None else {"g": g}))
 
 
 def slab(sigma: float, z0: float, z1: float, half: float = 5000.0, n: int = 8, **kw) -> CloudVolume:
@@ -556,3 +553,49 @@ def test_the_solar_disc_is_dimmed_along_its_own_rays_at_any_resolution():
     want = dni * math.exp(-0.5 / math.sin(math.radians(45.0)))
     for width in (32, 256):
         assert _disc_irradiance([thin], width, sun, sky) == pytest.approx(want, rel=0.03), width
+
+
+@pytest.mark.parametrize(
+    ("changes", "field"),
+    [
+        ({"g": 1.5}, "g"),
+        ({"g": float("nan")}, "g"),
+        ({"single_scattering_albedo": -0.1}, "single_scattering_albedo"),
+        ({"single_scattering_albedo": float("inf")}, "single_scattering_albedo"),
+        ({"label": 9}, "label"),
+        ({"phase": "rayleigh"}, "phase"),
+    ],
+)
+def test_optics_out_of_range_are_refused_by_name(changes, field):
+    with pytest.raises(ValueError, match=field):
+        TYPES["cirrus"].optics().with_(**changes)
+
+
+def test_optics_round_trip_and_refuse_unknown_or_missing_fields():
+    from skytool.clouds.types import Optics
+
+    for name in TYPES:
+        optics = TYPES[name].optics()
+        assert Optics.from_dict(optics.to_dict()) == optics
+    with pytest.raises(ValueError, match="unknown field"):
+        Optics.from_dict({**TYPES["cirrus"].optics().to_dict(), "colour": "blue"})
+    with pytest.raises(ValueError, match="missing g_hg"):
+        Optics.from_dict({k: v for k, v in TYPES["cumulus"].optics().to_dict().items() if k != "g_hg"})
+
+
+def test_a_clouds_file_with_bad_optics_is_refused_in_one_line(tmp_path, runner):
+    import json
+
+    from skytool.clouds.procedural import make_clouds
+
+    make_clouds("cirrus", coverage=0.5, extent=2000.0).save(tmp_path / "c.npz")
+    with np.load(tmp_path / "c.npz") as d:
+        arrays = {k: d[k] for k in d.files}
+    header = json.loads(str(arrays["__skytool__"]))
+    header["parts"][0]["types"][0]["g"] = 3.0
+    arrays["__skytool__"] = np.array(json.dumps(header))
+    np.savez(tmp_path / "bad.npz", **arrays)
+    res = invoke(runner, ["render-envmap", "--clouds", str(tmp_path / "bad.npz"), "--sun-elevation", "30",
+                          "--width", "16", "-o", str(tmp_path / "x.exr")])  # fmt: skip
+    assert res.exit_code == 1 and "bad.npz" in res.output and "g must be in" in res.output
+    assert not (tmp_path / "x.exr").exists()

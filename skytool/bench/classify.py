@@ -8,11 +8,22 @@
 
 from __future__ import annotations
 
+import tempfile
 import time
+import warnings
 from pathlib import Path
 from typing import Any
 
 import numpy as np
+
+from skytool.classify.apply import classify_image
+from skytool.classify.features import FeatureConfig
+from skytool.classify.model import fit_kmeans
+from skytool.classify.train import confusion_table, evaluate, gather
+from skytool.errors import ParameterError
+from skytool.geometry import Fisheye
+from skytool.io.exr import write_exr
+from skytool.photo.image import load_sky_image
 
 PATCH_SETS: tuple[tuple[int, ...], ...] = ((3,), (3, 9), (3, 9, 27), (3, 9, 27, 81))
 CLUSTERS = (32, 96)
@@ -21,8 +32,6 @@ CLUSTERS = (32, 96)
 def _images(directory: str, split: str) -> list[str]:
     paths = sorted(str(p) for p in Path(directory).glob(f"{split}_*.exr"))
     if not paths:
-        from skytool.errors import ParameterError
-
         raise ParameterError(
             split, f"{directory}: holds no {split}_*.exr images (make them with skytool classify synth)"
         )
@@ -31,9 +40,6 @@ def _images(directory: str, split: str) -> list[str]:
 
 def upsampled_image(path: str, size: int, out: str) -> str:
     """A ``size`` x ``size`` fisheye copy of a synthetic fisheye or lat-long image, for timing."""
-    from skytool.geometry import Fisheye
-    from skytool.io.exr import write_exr
-    from skytool.photo.image import load_sky_image
 
     image = load_sky_image(path, detect_sun=False)
     fish = Fisheye(size, size)
@@ -59,49 +65,13 @@ def run(
     patch_sets: tuple[tuple[int, ...], ...] = PATCH_SETS,
     clusters: tuple[int, ...] = CLUSTERS,
 ) -> dict[str, Any]:
-    import tempfile
-    import warnings
-
-    from skytool.classify.apply import classify_image
-    from skytool.classify.features import FeatureConfig
-    from skytool.classify.model import fit_kmeans
-    from skytool.classify.train import confusion_table, evaluate, gather
-    from skytool.photo.image import load_sky_image
-
+    """The fit time on ``fit_images`` images, the time of one 1024x1024 image, the held-out accuracy
+    of the default fit, and the sweep of patch sizes and clusters (accuracy against time)."""
     train = _images(train_dir, "train")
     test = _images(test_dir or train_dir, "test")
     result: dict[str, Any] = {}
-
-    # 1. Fitting on 50 images, default settings, from the files.
-    config = FeatureConfig()
-    use = train[:fit_images]
-    t0 = time.perf_counter()
-    data = gather(use, config, augment=True)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        default = fit_kmeans(data.rows, data.labels, config)
-    fit_s = time.perf_counter() - t0
-    result["fit"] = {"images": len(use), "seconds": fit_s, "feature_seconds": data.seconds}
-    print(
-        f"fit on {len(use)} images (default settings, with augmented copies): {fit_s:.1f} s "
-        f"({data.seconds:.1f} s of it features)"
-    )
-
-    # 2. One 1024x1024 image.
-    with tempfile.TemporaryDirectory() as tmp:
-        big = upsampled_image(test[0], 1024, str(Path(tmp) / "big.exr"))
-        times = []
-        for _ in range(4):
-            t0 = time.perf_counter()
-            classify_image(load_sky_image(big), default)
-            times.append(time.perf_counter() - t0)
-        t_big = float(np.median(times[1:]))
-        t0 = time.perf_counter()
-        load_sky_image(big)
-        t_read = time.perf_counter() - t0
-    result["classify_1024"] = {"seconds": t_big, "read_and_mask_seconds": t_read}
-    print(f"classify one 1024x1024 fisheye: {t_big:.3f} s (median of 3, reading and masking {t_read:.3f} s of it)")
-
+    default = _fit_default(train[:fit_images], result)
+    _time_one_big_image(test[0], default, result)
     ev = evaluate(test, default)
     result["default"] = ev.describe()
     print(
@@ -110,8 +80,55 @@ def run(
     )
     print("F1: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.f1().items()))
     print(confusion_table(ev))
+    result["sweep"] = _sweep(train, test, patch_sets, clusters)
+    if plot:
+        _plot(result["sweep"], plot)
+        print(f"plot: {plot}")
+    return result
 
-    # 3. The sweep (all training images).
+
+def _fit_quietly(data: Any, config: FeatureConfig, **kwargs: Any) -> Any:
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")
+        return fit_kmeans(data.rows, data.labels, config, **kwargs)
+
+
+def _fit_default(use: list[str], result: dict[str, Any]) -> Any:
+    """Fitting on ``use``, default settings, from the files."""
+    config = FeatureConfig()
+    t0 = time.perf_counter()
+    data = gather(use, config, augment=True)
+    default = _fit_quietly(data, config)
+    fit_s = time.perf_counter() - t0
+    result["fit"] = {"images": len(use), "seconds": fit_s, "feature_seconds": data.seconds}
+    print(
+        f"fit on {len(use)} images (default settings, with augmented copies): {fit_s:.1f} s "
+        f"({data.seconds:.1f} s of it features)"
+    )
+    return default
+
+
+def _time_one_big_image(path: str, clf: Any, result: dict[str, Any]) -> None:
+    """Classifying one test image resampled up to 1024x1024, reading and masking included."""
+    with tempfile.TemporaryDirectory() as tmp:
+        big = upsampled_image(path, 1024, str(Path(tmp) / "big.exr"))
+        times = []
+        for _ in range(4):
+            t0 = time.perf_counter()
+            classify_image(load_sky_image(big), clf)
+            times.append(time.perf_counter() - t0)
+        t_big = float(np.median(times[1:]))
+        t0 = time.perf_counter()
+        load_sky_image(big)
+        t_read = time.perf_counter() - t0
+    result["classify_1024"] = {"seconds": t_big, "read_and_mask_seconds": t_read}
+    print(f"classify one 1024x1024 fisheye: {t_big:.3f} s (median of 3, reading and masking {t_read:.3f} s of it)")
+
+
+def _sweep(
+    train: list[str], test: list[str], patch_sets: tuple[tuple[int, ...], ...], clusters: tuple[int, ...]
+) -> list[dict[str, Any]]:
+    """Held-out accuracy against the time per image, each classifier fitted on all training images."""
     rows = []
     print(f"\n{'patch sizes':<14}{'clusters':>9}{'pixel acc.':>11}{'whole-sky':>10}{'s / image':>10}{'fit [s]':>9}")
     for sizes in patch_sets:
@@ -119,30 +136,25 @@ def run(
         d = gather(train, cfg, augment=True)
         for k in clusters:
             t0 = time.perf_counter()
-            with warnings.catch_warnings():
-                warnings.simplefilter("ignore")
-                clf = fit_kmeans(d.rows, d.labels, cfg, clusters=k)
+            clf = _fit_quietly(d, cfg, clusters=k)
             fit_k = time.perf_counter() - t0 + d.seconds
             e = evaluate(test, clf)
-            row = {
-                "patch_sizes": list(sizes),
-                "clusters": clf.k,
-                "pixel_accuracy": e.pixel_accuracy,
-                "whole_sky_accuracy": e.whole_sky_accuracy,
-                "seconds_per_image": e.seconds_per_image,
-                "fit_seconds": fit_k,
-            }
-            rows.append(row)
+            rows.append(
+                {
+                    "patch_sizes": list(sizes),
+                    "clusters": clf.k,
+                    "pixel_accuracy": e.pixel_accuracy,
+                    "whole_sky_accuracy": e.whole_sky_accuracy,
+                    "seconds_per_image": e.seconds_per_image,
+                    "fit_seconds": fit_k,
+                }
+            )
             label = ",".join(str(s) for s in sizes)
             print(
                 f"{label:<14}{clf.k:>9}{100 * e.pixel_accuracy:>10.1f}%{100 * e.whole_sky_accuracy:>9.1f}%"
                 f"{e.seconds_per_image:>10.3f}{fit_k:>9.1f}"
             )
-    result["sweep"] = rows
-    if plot:
-        _plot(rows, plot)
-        print(f"plot: {plot}")
-    return result
+    return rows
 
 
 def _plot(rows: list[dict[str, Any]], path: str) -> None:

@@ -21,7 +21,7 @@ from typing import Any
 import numpy as np
 
 from skytool.clouds.procedural import make_clouds
-from skytool.clouds.types import TYPES
+from skytool.clouds.types import CUMULUS, TYPES, Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
@@ -78,10 +78,8 @@ def quality(width: int = 512, spps: tuple[int, ...] = (1, 2, 4, 8), reference_sp
 
 def _flat_hg_copy(volume: CloudVolume) -> CloudVolume:
     """The volume over a flat Earth with one HG lobe of the cumulus' mean cosine (what Mitsuba has)."""
-    from skytool.clouds.types import mean_cosine
-
     g = mean_cosine(TYPES["cumulus"].optics())
-    t = {"name": "cumulus (HG)", "label": 1, "phase": "hg", "g": g, "single_scattering_albedo": 0.9999996}
+    t = Optics("cumulus (HG)", CUMULUS, "hg", 0.9999996, g=g)
     return CloudVolume(
         volume.extinction, volume.type_index, volume.origin, volume.voxel, [t], curved=False, interpolation="nearest"
     )

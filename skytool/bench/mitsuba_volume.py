@@ -68,7 +68,7 @@ def scene(volume: CloudVolume, sun_dir: np.ndarray, irradiance: float, sky: floa
     import mitsuba as mi
 
     t = volume.types[0]
-    if t["phase"] != "hg":
+    if t.phase != "hg":
         raise ValueError("Mitsuba's peer scene supports Henyey-Greenstein media only")
     lo, hi = volume.bounds()
     size = hi - lo
@@ -78,9 +78,9 @@ def scene(volume: CloudVolume, sun_dir: np.ndarray, irradiance: float, sky: floa
     medium = {
         "type": "heterogeneous",
         "sigma_t": {"type": "gridvolume", "data": data, "to_world": to_world, "filter_type": interp},
-        "albedo": float(t["single_scattering_albedo"]),
+        "albedo": float(t.single_scattering_albedo),
         "scale": 1.0,
-        "phase": {"type": "hg", "g": float(t["g"])},
+        "phase": {"type": "hg", "g": float(t.g)},
     }
     unit_cube = mi.ScalarTransform4f().translate([float(v) for v in lo + size / 2]).scale([float(v) for v in size / 2])
     return mi.load_dict(

@@ -11,7 +11,8 @@ from typing import Any
 import numpy as np
 
 from skytool.classify.features import ImageFeatures, image_features
-from skytool.classify.model import UNNAMED, Classifier, coverage, dominant, filter_labels, overcast_rule
+from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
+from skytool.classify.model import UNNAMED, Classifier
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError
 from skytool.photo.image import SkyImage

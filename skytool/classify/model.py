@@ -19,7 +19,6 @@ from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
 from skytool.classify.features import FeatureConfig
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
@@ -29,14 +28,6 @@ CLASS_IDS = tuple(sorted(LABEL_NAMES))  # 0..4
 CLASS_NAMES = tuple(LABEL_NAMES[i] for i in CLASS_IDS)
 WATER_TYPES = (CUMULUS, STRATOCUMULUS, STRATUS)
 UNNAMED = -1
-#: Filtering on the working grid: majority window [px] and the area [px] below which a region is small.
-MAJORITY_WINDOW = 7
-MIN_REGION = 12
-#: Overcast needs the sky within this zenith angle covered but for this fraction of clear pixels.
-OVERCAST_ZENITH_DEG = 70.0
-OVERCAST_MAX_CLEAR = 0.01
-#: The whole sky is called clear below this cloud fraction, else by its most common cloud type.
-CLEAR_SKY_BELOW = 0.05
 #: The sun stage decides ice or water for cloud pixels within this angle of the sun; it is fitted when the
 #: training labels hold at least this many such pixels of each.
 SUN_ZONE_DEG = 30.0
@@ -181,66 +172,18 @@ def fit_kmeans(
     than distinct rows are reduced to the number of distinct rows, with a warning. With ``sun_stage``
     and enough labelled cloud pixels of ice and of water near the sun, :class:`SunStage` is fitted too.
     """
-    from sklearn.cluster import KMeans, MiniBatchKMeans
-
     if rows.ndim != 2 or rows.shape[0] == 0:
         raise ValueError("no feature rows to cluster (no valid sky pixels in the training images)")
     mean, scale = standardise(rows)
     z = ((rows - mean) / scale).astype(np.float32)
-    transform = np.eye(z.shape[1])
-    offset = np.zeros(z.shape[1])
-    if labels is not None and discriminant:
-        known = labels != MASKED
-        classes_present = np.unique(labels[known])
-        if classes_present.size >= 2:
-            from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
-
-            lda = LinearDiscriminantAnalysis(solver="svd")
-            lda.fit(z[known], labels[known])
-            dims = min(classes_present.size - 1, z.shape[1])
-            transform = np.asarray(lda.scalings_[:, :dims], dtype=np.float64)
-            offset = -np.asarray(lda.xbar_, dtype=np.float64) @ transform
+    transform, offset = _discriminants(z, labels if discriminant else None)
     x = (z @ transform + offset).astype(np.float32)
-    distinct = np.unique(x, axis=0).shape[0] if x.shape[0] <= 200_000 else _distinct_at_least(x, clusters)
-    k = int(clusters)
-    notes = []
-    if distinct < k:
-        notes.append(f"{k} clusters asked but only {distinct} distinct feature vectors; using {distinct}")
-        warnings.warn(notes[-1], stacklevel=2)
-        k = int(distinct)
-    t0 = time.perf_counter()
-    if x.shape[0] > 20_000:
-        km: Any = MiniBatchKMeans(
-            n_clusters=k, batch_size=8192, n_init=3, max_iter=60, random_state=seed, reassignment_ratio=0.005
-        )
-    else:
-        km = KMeans(n_clusters=k, n_init=3, random_state=seed)
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")  # sklearn's convergence chatter on duplicate points
-        assign = km.fit_predict(x)
-    seconds = time.perf_counter() - t0
+    notes: list[str] = []
+    km, assign, seconds = _cluster(x, clusters, seed, notes)
+    k = int(km.n_clusters)
     centres = km.cluster_centers_.astype(np.float32)
     counts = np.bincount(assign, minlength=k)
-    classes = np.full(k, UNNAMED, dtype=np.int64)
-    purity = np.full(k, np.nan)
-    if labels is not None:
-        known = labels != MASKED
-        table = np.zeros((k, max(CLASS_IDS) + 1))
-        np.add.at(table, (assign[known], labels[known].astype(np.int64)), 1.0)
-        has = table.sum(axis=1) > 0
-        classes[has] = np.argmax(table[has], axis=1)
-        purity[has] = table[has].max(axis=1) / table[has].sum(axis=1)
-        present = sorted({int(v) for v in np.unique(labels[known])})
-        if len(present) == 1:
-            notes.append(
-                f"the training labels hold one class only ({LABEL_NAMES[present[0]]}); every pixel will be called that"
-            )
-            warnings.warn(notes[-1], stacklevel=2)
-        if not has.all() and has.any():
-            # Clusters that no labelled pixel fell into take the class of the nearest named centre.
-            named = np.flatnonzero(has)
-            d = ((centres[~has, None, :] - centres[None, named, :]) ** 2).sum(axis=2)
-            classes[~has] = classes[named[np.argmin(d, axis=1)]]
+    classes, purity = _name_clusters(assign, labels, centres, notes)
     header = {
         "clusters": k,
         "clusters_asked": int(clusters),
@@ -257,6 +200,79 @@ def fit_kmeans(
         stage, why = fit_sun_stage(rows, labels, config, mean, scale, seed=seed)
         header["sun_stage"] = why
     return Classifier(config, mean, scale, transform, offset, centres, classes, purity, counts, header, stage)
+
+
+def _discriminants(z: np.ndarray, labels: np.ndarray | None) -> tuple[np.ndarray, np.ndarray]:
+    """The projection (F, D) and offset (D,) onto the linear discriminants of the labelled rows of the
+    standardised ``z``; the identity without labels, or with fewer than two classes."""
+    transform = np.eye(z.shape[1])
+    offset = np.zeros(z.shape[1])
+    if labels is None:
+        return transform, offset
+    from sklearn.discriminant_analysis import LinearDiscriminantAnalysis
+
+    known = labels != MASKED
+    classes_present = np.unique(labels[known])
+    if classes_present.size < 2:
+        return transform, offset
+    lda = LinearDiscriminantAnalysis(solver="svd")
+    lda.fit(z[known], labels[known])
+    dims = min(classes_present.size - 1, z.shape[1])
+    transform = np.asarray(lda.scalings_[:, :dims], dtype=np.float64)
+    return transform, -np.asarray(lda.xbar_, dtype=np.float64) @ transform
+
+
+def _cluster(x: np.ndarray, clusters: int, seed: int, notes: list[str]) -> tuple[Any, np.ndarray, float]:
+    """k-means over ``x`` (MiniBatchKMeans above 20,000 rows): the fitted model, each row's cluster and
+    the seconds taken. More clusters than distinct rows are reduced to those, with a note and a warning."""
+    from sklearn.cluster import KMeans, MiniBatchKMeans
+
+    distinct = np.unique(x, axis=0).shape[0] if x.shape[0] <= 200_000 else _distinct_at_least(x, clusters)
+    k = int(clusters)
+    if distinct < k:
+        notes.append(f"{k} clusters asked but only {distinct} distinct feature vectors; using {distinct}")
+        warnings.warn(notes[-1], stacklevel=3)
+        k = int(distinct)
+    t0 = time.perf_counter()
+    if x.shape[0] > 20_000:
+        km: Any = MiniBatchKMeans(
+            n_clusters=k, batch_size=8192, n_init=3, max_iter=60, random_state=seed, reassignment_ratio=0.005
+        )
+    else:
+        km = KMeans(n_clusters=k, n_init=3, random_state=seed)
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore")  # sklearn's convergence chatter on duplicate points
+        assign = km.fit_predict(x)
+    return km, assign, time.perf_counter() - t0
+
+
+def _name_clusters(
+    assign: np.ndarray, labels: np.ndarray | None, centres: np.ndarray, notes: list[str]
+) -> tuple[np.ndarray, np.ndarray]:
+    """Each cluster's class (the majority of its labelled rows) and purity; UNNAMED without labels.
+    Clusters that no labelled row fell into take the class of the nearest named centre."""
+    k = centres.shape[0]
+    classes = np.full(k, UNNAMED, dtype=np.int64)
+    purity = np.full(k, np.nan)
+    if labels is None:
+        return classes, purity
+    known = labels != MASKED
+    table = np.zeros((k, max(CLASS_IDS) + 1))
+    np.add.at(table, (assign[known], labels[known].astype(np.int64)), 1.0)
+    has = table.sum(axis=1) > 0
+    classes[has] = np.argmax(table[has], axis=1)
+    purity[has] = table[has].max(axis=1) / table[has].sum(axis=1)
+    present = sorted({int(v) for v in np.unique(labels[known])})
+    if len(present) == 1:
+        notes.append(
+            f"the training labels hold one class only ({LABEL_NAMES[present[0]]}); every pixel will be called that"
+        )
+        warnings.warn(notes[-1], stacklevel=3)
+    if not has.all() and has.any():
+        named = np.flatnonzero(has)
+        d = ((centres[~has, None, :] - centres[None, named, :]) ** 2).sum(axis=2)
+        classes[~has] = classes[named[np.argmin(d, axis=1)]]
+    return classes, purity
 
 
 def fit_sun_stage(
@@ -303,102 +319,14 @@ def fit_sun_stage(
 
 
 def _distinct_at_least(x: np.ndarray, k: int) -> int:
-    """Distinct rows of a big array, counted on a sample (enough to tell whether there are >= k)."""
+    """The distinct rows of a big array, as far as telling whether there are at least ``k``: counted on
+    a sample of 200,000 rows when that already holds k or more, else (the sample may miss some) on all."""
     rng = np.random.default_rng(0)
     sample = x[rng.choice(x.shape[0], 200_000, replace=False)]
-    return int(np.unique(sample, axis=0).shape[0])
+    found = int(np.unique(sample, axis=0).shape[0])
+    return found if found >= k else int(np.unique(x, axis=0).shape[0])
 
 
-# -- applying ---------------------------------------------------------------------------------------
-def filter_labels(
-    raw: np.ndarray, valid: np.ndarray, window: int | None = None, min_region: int = MIN_REGION, layers: bool = True
-) -> np.ndarray:
-    """Remove small isolated regions and take the majority cloud type within cloud regions: over a
-    ``window`` for every type, and over each whole connected water cloud with ``layers``."""
-    window = MAJORITY_WINDOW if window is None else window
-    out = raw.copy()
-    n = max(CLASS_IDS) + 1
-    onehot = np.zeros((*raw.shape, n), dtype=np.float32)
-    for c in CLASS_IDS:
-        onehot[..., c] = valid & (raw == c)
-    counts = ndimage.uniform_filter(onehot, size=(window, window, 1), mode="constant")
-    # Small regions (of any class) take the most common other class around them.
-    for c in CLASS_IDS:
-        regions, nreg = ndimage.label(valid & (out == c))
-        if nreg == 0:
-            continue
-        sizes = np.bincount(regions.ravel(), minlength=nreg + 1)
-        small = (sizes < min_region) & (np.arange(nreg + 1) > 0)
-        pix = small[regions]
-        if pix.any():
-            others = counts[pix].copy()
-            others[:, c] = -1.0
-            out[pix] = np.argmax(others, axis=1)
-    # Majority of cloud types within cloud regions: the cloud/clear boundary stays where it is.
-    cloud = valid & (out != CLEAR)
-    onehot = np.zeros((*raw.shape, n), dtype=np.float32)
-    for c in CLASS_IDS:
-        if c != CLEAR:
-            onehot[..., c] = cloud & (out == c)
-    counts = ndimage.uniform_filter(onehot, size=(window, window, 1), mode="constant")
-    counts[..., CLEAR] = -1.0
-    majority = np.argmax(counts, axis=2)
-    out = np.where(cloud, majority, out)
-    if layers:
-        out = _layer_majority(out, valid)
-    return np.where(valid, out, MASKED).astype(np.uint8)
-
-
-def overcast_rule(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Overcast means the whole sky covered (8 oktas). Within ``OVERCAST_ZENITH_DEG`` of the zenith,
-    where foreshortening does not hide the gaps: if clear sky shows there, overcast pixels are a broken
-    layer (stratocumulus); if none does, a stratocumulus layer is an unbroken one (overcast)."""
-    upper = valid & (theta < np.radians(OVERCAST_ZENITH_DEG))
-    if not upper.any():
-        return labels
-    clear = np.count_nonzero(upper & (labels == CLEAR)) / np.count_nonzero(upper)
-    if clear >= OVERCAST_MAX_CLEAR:
-        return np.where(labels == STRATUS, STRATOCUMULUS, labels).astype(labels.dtype)
-    return np.where(labels == STRATOCUMULUS, STRATUS, labels).astype(labels.dtype)
-
-
-def _layer_majority(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """Every connected region of water cloud (cumulus, stratocumulus, overcast) takes its majority type.
-
-    Whether a water cloud is heaped, a broken layer or an unbroken one is a property of the cloud, not
-    of a pixel: inside one, pixel features cannot tell its parts apart (the thesis' overcast and
-    stratocumulus confusion). Cirrus, a separate ice layer, keeps its own regions.
-    """
-    water = valid & np.isin(labels, WATER_TYPES)
-    regions, n = ndimage.label(water)
-    if n == 0:
-        return labels
-    table = np.zeros((n + 1, max(CLASS_IDS) + 1), dtype=np.int64)
-    np.add.at(table, (regions[water], labels[water].astype(np.int64)), 1)
-    winner = np.argmax(table, axis=1)
-    out = labels.copy()
-    out[water] = winner[regions[water]]
-    return out
-
-
-def coverage(labels: np.ndarray, weights: np.ndarray) -> dict[str, float]:
-    """Solid-angle fraction of the unmasked sky of every class."""
-    w = np.broadcast_to(weights, labels.shape)
-    sky = labels != MASKED
-    total = float(w[sky].sum())
-    return {LABEL_NAMES[c]: float(w[labels == c].sum()) / total if total > 0 else 0.0 for c in CLASS_IDS}
-
-
-def dominant(fractions: dict[str, float]) -> str:
-    """The whole-sky type: clear below ``CLEAR_SKY_BELOW`` cloud, else the most common cloud type."""
-    cloud = {k: v for k, v in fractions.items() if k != LABEL_NAMES[CLEAR]}
-    total = sum(cloud.values())
-    if total < CLEAR_SKY_BELOW:
-        return LABEL_NAMES[CLEAR]
-    return max(cloud, key=lambda k: cloud[k])
-
-
-# -- the artefact -----------------------------------------------------------------------------------
 def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
     from skytool.io.artefacts import write_npz
 

@@ -14,7 +14,8 @@ import numpy as np
 
 from skytool.classify.apply import classify_image, image_label_map
 from skytool.classify.features import FeatureConfig, image_features
-from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id, coverage, dominant
+from skytool.classify.filtering import coverage, dominant
+from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry.frames import cos_angle_to

@@ -14,11 +14,11 @@ from skytool.cli.options import (
     image_options,
     image_sun_options,
     json_option,
-    optional_sun,
     progress_bar,
     progress_option,
 )
 from skytool.errors import ParameterError
+from skytool.geometry.sun import SunPosition
 
 SUBCOMMANDS = ("apply", "fit", "evaluate", "synth")
 
@@ -69,11 +69,7 @@ def apply(
     preview: str | None,
     json_path: str | None,
     no_filter: bool,
-    sun_elevation: float | None,
-    sun_azimuth: float | None,
-    time_: str | None,
-    lat: float | None,
-    lon: float | None,
+    sun: SunPosition | None,
     **opts: Any,
 ) -> None:
     """Classify the pixels of IMAGE (fisheye or lat-long EXR/HDR, or 8-bit JPEG/PNG).
@@ -88,7 +84,6 @@ def apply(
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
-    sun = optional_sun(sun_elevation, sun_azimuth, time_, lat, lon)
     clf = load_classifier(classifier_path)
     clf.header.setdefault("source", classifier_path)
     sky = image_loader(opts, sun)(image)

@@ -47,7 +47,7 @@ def export_clouds(clouds: str, output: str, scene: str | None) -> None:
             "resolution_xyz": [nx, ny, nz],
             "bounds_m": [list(map(float, b)) for b in volume.bounds()],
             "phase_hg_g": mean_cosine(t),
-            "albedo": float(t["single_scattering_albedo"]),
+            "albedo": float(t.single_scattering_albedo),
         }
 
     parts = [part(v) for v in volumes]

@@ -134,9 +134,9 @@ def fit_sky(
       skytool fit-sky --architecture mlp --hidden 256 --activation tanh -o thesis.npz
       skytool fit-sky --source envmaps day/*.exr --cv 9 -o day_model.npz
     """
-    from skytool.neural.data import analytic_samples, capture_samples, parse_range
     from skytool.neural.fit import FitConfig
     from skytool.neural.pipeline import fit_sky as run_fit
+    from skytool.neural.pipeline import training_samples
 
     check_suffix(output, ".npz", "output")
     check_suffix(json_path, ".json", "json")
@@ -157,25 +157,13 @@ def fit_sky(
         max_time_s=max_time,
         progress=progress,
     )
-    if source == "envmaps":
-        if not files:
-            raise click.UsageError("--source envmaps needs the capture FILES")
-        samples = capture_samples(list(files), manifest, lat, lon, n_views=max(views, 4096), seed=seed)
-        encoding = "capture"
-    else:
-        if files:
-            raise click.UsageError(f"FILES are for --source envmaps, not --source {source}")
-        t_low = 1.0 if source == "hosek" else 2.0
-        samples = analytic_samples(
-            source,
-            parse_range(turbidity, "turbidity", t_low, 10.0),
-            parse_range(albedo, "albedo", 0.0, 1.0),
-            parse_range(sun_elevation, "sun_elevation", 0.0, 90.0),
-            states,
-            views,
-            seed,
+    if (source == "envmaps") != bool(files):
+        raise click.UsageError(
+            "--source envmaps needs the capture FILES" if not files else f"FILES are for --source envmaps, not {source}"
         )
-        encoding = "analytic"
+    samples, encoding = training_samples(
+        source, list(files), turbidity, albedo, sun_elevation, manifest, lat, lon, states, views, seed
+    )
     model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True))
     model.save(output)
     if json_path:

@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import functools
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -31,6 +32,15 @@ def _apply(f: F, decorators: list[Callable[[F], F]]) -> F:
     return f
 
 
+def _time_and_place(time_help: str, place: str) -> list[Callable[[F], F]]:
+    """``--time`` (with its help) and ``--lat/--lon`` (of ``place``)."""
+    return [
+        click.option("--time", "time_", metavar="ISO8601", help=time_help),
+        click.option("--lat", type=float, help=f"Latitude{place} [deg north], with --time."),
+        click.option("--lon", type=float, help=f"Longitude{place} [deg east], with --time."),
+    ]
+
+
 def sun_options(f: F) -> F:
     """The sun of a rendered sky: ``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon``."""
     return _apply(
@@ -38,36 +48,38 @@ def sun_options(f: F) -> F:
         [
             click.option("--sun-elevation", type=float, help="Sun elevation above the horizon [deg]."),
             click.option("--sun-azimuth", type=float, help="Sun azimuth, clockwise from north [deg]. Default 180."),
-            click.option(
-                "--time",
-                "time_",
-                metavar="ISO8601",
-                help="Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP "
-                "(…/PT1H) rendering one frame per step.",
+            *_time_and_place(
+                "Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP (…/PT1H) rendering one "
+                "frame per step.",
+                "",
             ),
-            click.option("--lat", type=float, help="Latitude [deg north], with --time."),
-            click.option("--lon", type=float, help="Longitude [deg east], with --time."),
         ],
     )
 
 
+SUN_KEYS = ("sun_elevation", "sun_azimuth", "time_", "lat", "lon")
+
+
 def image_sun_options(f: F) -> F:
-    """The sun of an input image, where its metadata lacks one and it is not to be found in the image."""
+    """The sun of an input image, where its metadata lacks one and it is not to be found in the image.
+    The command receives it as one parameter, ``sun`` (a SunPosition, or None: the image's own)."""
+
+    @functools.wraps(f)
+    def wrapper(*args: Any, **kwargs: Any) -> Any:
+        kwargs["sun"] = optional_sun(*(kwargs.pop(k) for k in SUN_KEYS))
+        return f(*args, **kwargs)
+
     return _apply(
-        f,
+        wrapper,
         [
             click.option(
                 "--sun-elevation", type=float, help="The image's sun elevation [deg]; default: metadata, else found."
             ),
             click.option("--sun-azimuth", type=float, help="The image's sun azimuth, clockwise from north [deg]."),
-            click.option(
-                "--time",
-                "time_",
-                metavar="ISO8601",
-                help="When the image was taken, with timezone (one time, not a range); with --lat and --lon.",
+            *_time_and_place(
+                "When the image was taken, with timezone (one time, not a range); with --lat and --lon.",
+                " of the camera",
             ),
-            click.option("--lat", type=float, help="Latitude of the camera [deg north], with --time."),
-            click.option("--lon", type=float, help="Longitude of the camera [deg east], with --time."),
         ],
     )
 

@@ -2,7 +2,6 @@
 
 from __future__ import annotations
 
-import sys
 from typing import Any
 
 import click
@@ -14,9 +13,10 @@ from skytool.cli.options import (
     image_options,
     image_sun_options,
     json_option,
-    optional_sun,
+    progress_bar,
     progress_option,
 )
+from skytool.geometry.sun import SunPosition
 from skytool.reconstruct.quality import QUALITIES
 
 
@@ -46,11 +46,7 @@ def reconstruct_clouds(
     preview: str | None,
     json_path: str | None,
     progress: bool,
-    sun_elevation: float | None,
-    sun_azimuth: float | None,
-    time_: str | None,
-    lat: float | None,
-    lon: float | None,
+    sun: SunPosition | None,
     **opts: Any,
 ) -> None:
     """Reconstruct the clouds of IMAGE as a volume whose rendering matches it, to relight elsewhere.
@@ -67,57 +63,30 @@ def reconstruct_clouds(
     """
     from skytool.classify.apply import read_label_map
     from skytool.clouds.volume import save_volumes
-    from skytool.reconstruct.pipeline import reconstruct
+    from skytool.reconstruct.pipeline import notes, reconstruct
     from skytool.reconstruct.preview import write_reconstruction_preview
 
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
-    sun = optional_sun(sun_elevation, sun_azimuth, time_, lat, lon)
     sky = image_loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]
-    bar = None
-    step = None
-    if progress:
-        from tqdm import tqdm
-
-        bar = tqdm(total=len(preset.levels) + preset.iterations, desc="reconstruct", unit="render", file=sys.stderr)
+    with progress_bar(progress, len(preset.levels) + preset.iterations, "reconstruct", "render") as bar:
 
         def step(i: int, n: int, err: float) -> None:
-            assert bar is not None
             bar.set_postfix_str(f"rel. error {err:.3f}")
             bar.update(i - bar.n)
 
-    try:
-        result = reconstruct(sky, labels, preset, seed=seed, progress=step)
-    finally:
-        if bar is not None:
-            bar.close()
+        result = reconstruct(sky, labels, preset, seed=seed, progress=step if bar is not None else None)
     summary = result.summary
     summary["labels"] = str(labels_path)
     save_volumes(output, result.volumes, reconstruction=summary, source_image=str(image))
     if preview:
         write_reconstruction_preview(preview, result)
     emit_json(summary, json_path)
-    fit = result.fit
-    if sky.sun_source == "detected":
-        s = result.sun
-        click.echo(
-            f"sun detected in {image}: elevation {s.elevation_deg:.2f} deg, azimuth {s.azimuth_deg:.2f} deg"
-            f" ({'disc visible' if summary['sun']['visible'] else 'behind cloud'})",
-            err=True,
-        )
-    if fit.fallback:
-        click.echo(f"sky fit: {fit.note}", err=True)
-    if result.layout.occupied_voxels == 0:
-        click.echo(f"{image}: no cloud pixels in {labels_path}; wrote an empty volume to {output}", err=True)
-    if result.layout.dropped_pixels:
-        click.echo(
-            f"{result.layout.dropped_pixels} cloud pixels near the horizon lie beyond the volume's "
-            f"{preset.max_extent_m / 1000:g} km reach and were left out",
-            err=True,
-        )
+    for note in notes(result, image, labels_path, output):
+        click.echo(note, err=True)
     if result.interrupted:
         click.echo(f"interrupted: wrote the best volume after {len(result.history)} renders to {output}", err=True)
         raise click.exceptions.Exit(130)

@@ -13,11 +13,10 @@ from __future__ import annotations
 import os
 import struct
 from pathlib import Path
-from typing import Any
 
 import numpy as np
 
-from skytool.clouds.types import mean_cosine
+from skytool.clouds.types import Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
 from skytool.errors import ArtefactError
 from skytool.io.atomic import atomic_path
@@ -58,7 +57,7 @@ def read_mitsuba_vol(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarr
     return values, bbox
 
 
-def dominant_type(volume: CloudVolume) -> dict[str, Any]:
+def dominant_type(volume: CloudVolume) -> Optics:
     """The optics of the type that holds most of the volume's extinction."""
     if len(volume.types) == 1:
         return volume.types[0]
@@ -76,7 +75,7 @@ def _medium_xml(volume: CloudVolume, vol_file: str, ident: str) -> str:
     def v3(a: np.ndarray) -> str:
         return ", ".join(f"{float(x):.6g}" for x in a)
 
-    return f"""    <!-- {t.get("name", "cloud")}: extinction [m-1] in {Path(vol_file).name};
+    return f"""    <!-- {t.name}: extinction [m-1] in {Path(vol_file).name};
          phase: Henyey-Greenstein with g = {g:.6f} (the mean cosine of skytool's phase function). -->
     <medium type="heterogeneous" id="{ident}">
         <volume name="sigma_t" type="gridvolume">
@@ -88,7 +87,7 @@ def _medium_xml(volume: CloudVolume, vol_file: str, ident: str) -> str:
             </transform>
         </volume>
         <float name="scale" value="1"/>
-        <rgb name="albedo" value="{float(t["single_scattering_albedo"]):.7f}"/>
+        <rgb name="albedo" value="{float(t.single_scattering_albedo):.7f}"/>
         <phase type="hg">
             <float name="g" value="{g:.6f}"/>
         </phase>

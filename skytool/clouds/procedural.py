@@ -102,13 +102,13 @@ def make_clouds(
     ext = np.zeros((nz, n, n))
     if cov > 0:
         if name == "cumulus":
-            ext = _cumulus(rng, n, nz, dxy, dz, h_abs, h0, thick, cov)
+            ext = _cumulus(rng, n, dxy, dz, h_abs, h0, thick, cov)
         elif name == "stratocumulus":
-            ext = _stratocumulus(rng, n, nz, dxy, h_abs, h0, thick, cov)
+            ext = _stratocumulus(rng, n, dxy, h_abs, h0, thick, cov)
         elif name == "cirrus":
-            ext = _cirrus(rng, n, nz, dxy, h_abs, h0, thick, cov)
+            ext = _cirrus(rng, n, dxy, h_abs, h0, thick, cov)
         else:
-            ext = _stratus(rng, n, nz, dxy, h_abs, h0, thick, cov)
+            ext = _stratus(rng, n, dxy, h_abs, h0, thick, cov)
     volume = CloudVolume(
         extinction=(sigma_t * ext).astype(np.float32),
         type_index=np.zeros(ext.shape, dtype=np.uint8),
@@ -134,13 +134,13 @@ def _ramp(x: np.ndarray) -> np.ndarray:
 
 
 def _cumulus(
-    rng: Any, n: int, nz: int, dxy: float, dz: float, h: np.ndarray, base: float, thick: float, cov: float
+    rng: Any, n: int, dxy: float, dz: float, h: np.ndarray, base: float, thick: float, cov: float
 ) -> np.ndarray:
     heaps = _cover(_noise(rng, (n, n), 1200.0 / dxy, octaves=3), cov)
     scale = np.quantile(heaps[heaps > 0], 0.9) if np.any(heaps > 0) else 1.0
     a = np.clip(heaps / max(scale, 1e-9), 0.0, 1.0)
     top = base + thick * np.sqrt(a)  # domes: tall in the middle of a heap, thin at its rim
-    detail = _noise(rng, (nz, n, n), (150.0 / dz, 250.0 / dxy, 250.0 / dxy), octaves=3)
+    detail = _noise(rng, (h.size, n, n), (150.0 / dz, 250.0 / dxy, 250.0 / dxy), octaves=3)
     hh = h[:, None, None]
     depth = (top[None] - hh) / np.maximum(top[None] - base, 1e-6)  # 1 at the base, 0 at the top
     inside = (hh >= base) & (hh <= top[None]) & (a[None] > 0)
@@ -149,9 +149,7 @@ def _cumulus(
     return np.where(inside, body * erosion * (0.8 + 0.2 * np.tanh(detail)), 0.0)
 
 
-def _stratocumulus(
-    rng: Any, n: int, nz: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float
-) -> np.ndarray:
+def _stratocumulus(rng: Any, n: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float) -> np.ndarray:
     cells = _cover(_noise(rng, (n, n), 500.0 / dxy, octaves=3), cov)
     a = _ramp(cells / 0.6)
     top = base + thick * (0.55 + 0.45 * a)
@@ -163,7 +161,7 @@ def _stratocumulus(
     return np.where(inside, profile * (0.3 + 0.7 * a[None]), 0.0)
 
 
-def _cirrus(rng: Any, n: int, nz: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float) -> np.ndarray:
+def _cirrus(rng: Any, n: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float) -> np.ndarray:
     from scipy.ndimage import rotate
 
     big = int(n * 1.45) + 2
@@ -179,7 +177,7 @@ def _cirrus(rng: Any, n: int, nz: int, dxy: float, h: np.ndarray, base: float, t
     return np.where((rel < 1.0) & (a[None] > 0), a[None] * _ramp((1.0 - rel) * 2.0), 0.0)
 
 
-def _stratus(rng: Any, n: int, nz: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float) -> np.ndarray:
+def _stratus(rng: Any, n: int, dxy: float, h: np.ndarray, base: float, thick: float, cov: float) -> np.ndarray:
     sheet = _cover(_noise(rng, (n, n), 1500.0 / dxy, octaves=3), cov)
     present = sheet > 0
     undulation = 0.1 * thick * _noise(rng, (n, n), 800.0 / dxy, octaves=2)

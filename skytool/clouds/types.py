@@ -3,18 +3,19 @@
 Label ids are shared by everything that labels pixels (the renderer's label channel, ``classify``):
 0 clear, 1 cumulus, 2 stratocumulus, 3 cirrus, 4 overcast (stratus), 255 masked.
 
-Optics (``../shared/docs/DOMAIN.md``): water droplets scatter with a Henyey-Greenstein + Draine blend
-whose parameters follow from the droplet diameter d (Jendersie & d'Eon 2023, "An approximate Mie
-scattering function for fog and cloud rendering", fit for 5 um <= d <= 50 um); their single-scattering
-albedo at 550 nm is 0.9999996, and the extinction per liquid water content is 0.157 m-1 per g m-3 at
-r_eff = 10 um. Ice (cirrus) scatters with one Henyey-Greenstein lobe of g = 0.78 (crystals, not
-spheres; the literature's 0.75-0.8) and has an optical depth of 0.03-3.
+Optics (the project's domain notes, with the sources below): water droplets scatter with a
+Henyey-Greenstein + Draine blend whose parameters follow from the droplet diameter d (Jendersie &
+d'Eon 2023, "An approximate Mie scattering function for fog and cloud rendering", fit for
+5 um <= d <= 50 um); their single-scattering albedo at 550 nm is 0.9999996, and the extinction per
+liquid water content is 0.157 m-1 per g m-3 at r_eff = 10 um. Ice (cirrus) scatters with one
+Henyey-Greenstein lobe of g = 0.78 (crystals, not spheres; the literature's 0.75-0.8) and has an
+optical depth of 0.03-3. Optics travel as :class:`Optics`, checked when made.
 """
 
 from __future__ import annotations
 
 import math
-from dataclasses import asdict, dataclass
+from dataclasses import asdict, dataclass, fields, replace
 from typing import Any
 
 CLEAR, CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS, MASKED = 0, 1, 2, 3, 4, 255
@@ -43,17 +44,82 @@ def mie_blend(diameter_um: float) -> dict[str, float]:
     }
 
 
-def mean_cosine(optics: dict[str, Any]) -> float:
+#: The optics fields each phase function needs, beyond name, label, phase and albedo.
+PHASE_FIELDS = {"hg": ("g",), "mie": ("droplet_diameter_um", "g_hg", "g_draine", "alpha", "w_draine")}
+
+
+@dataclass(frozen=True)
+class Optics:
+    """What the renderer needs of a cloud type: its label id, its phase function (``hg``: one
+    Henyey-Greenstein lobe of mean cosine ``g``; ``mie``: the HG + Draine blend of :func:`mie_blend`)
+    and its single-scattering albedo. Checked when made: a value out of its range is a ValueError that
+    names it."""
+
+    name: str
+    label: int
+    phase: str
+    single_scattering_albedo: float
+    g: float = 0.0
+    droplet_diameter_um: float = 0.0
+    g_hg: float = 0.0
+    g_draine: float = 0.0
+    alpha: float = 0.0
+    w_draine: float = 0.0
+
+    def __post_init__(self) -> None:
+        if self.phase not in PHASES:
+            raise ValueError(f"optics of {self.name!r}: phase must be one of {', '.join(PHASES)}, got {self.phase!r}")
+        if self.label not in LABEL_NAMES or self.label == CLEAR:
+            raise ValueError(f"optics of {self.name!r}: label must be a cloud label 1-4, got {self.label!r}")
+        checks = [("single_scattering_albedo", 0.0, 1.0)]
+        checks += [("g", -1.0, 1.0)] if self.phase == "hg" else [
+            ("g_hg", -1.0, 1.0), ("g_draine", -1.0, 1.0), ("alpha", 0.0, 1e6), ("w_draine", 0.0, 1.0)
+        ]  # fmt: skip
+        for key, lo, hi in checks:
+            value = getattr(self, key)
+            if not (isinstance(value, int | float) and math.isfinite(value) and lo <= value <= hi):
+                raise ValueError(f"optics of {self.name!r}: {key} must be in [{lo:g}, {hi:g}], got {value!r}")
+
+    def to_dict(self) -> dict[str, Any]:
+        """The fields the phase function uses, as a clouds.npz header records them."""
+        keys = ("name", "label", "phase", "single_scattering_albedo", *PHASE_FIELDS[self.phase])
+        return {k: getattr(self, k) for k in keys}
+
+    @classmethod
+    def from_dict(cls, values: dict[str, Any]) -> Optics:
+        """Optics from a header's record; an unknown or missing field is a ValueError that names it."""
+        if not isinstance(values, dict):
+            raise ValueError(f"optics must be a table of fields, got {type(values).__name__}")
+        known = {f.name for f in fields(cls)}
+        unknown = sorted(set(values) - known)
+        if unknown:
+            raise ValueError(f"optics: unknown field(s) {', '.join(unknown)}")
+        needed = ("name", "label", "phase", "single_scattering_albedo", *PHASE_FIELDS.get(values.get("phase", ""), ()))
+        missing = [k for k in needed if k not in values]
+        if missing:
+            raise ValueError(f"optics of {values.get('name')!r}: missing {', '.join(missing)}")
+        return cls(**values)
+
+    def with_(self, **changes: Any) -> Optics:
+        """A copy with ``changes``, checked again."""
+        return replace(self, **changes)
+
+
+def as_optics(value: Optics | dict[str, Any]) -> Optics:
+    return value if isinstance(value, Optics) else Optics.from_dict(value)
+
+
+def mean_cosine(optics: Optics | dict[str, Any]) -> float:
     """The mean scattering cosine of a type's phase function (HG: g; HG + Draine: the blend's).
 
     Draine's phase function has the mean cosine g (1 + alpha (3 + 2 g^2) / 5) / (1 + alpha (1 + 2 g^2) / 3).
     """
-    if optics["phase"] != "mie":
-        return float(optics["g"])
-    g, alpha = float(optics["g_draine"]), float(optics["alpha"])
+    o = as_optics(optics)
+    if o.phase != "mie":
+        return float(o.g)
+    g, alpha = o.g_draine, o.alpha
     draine = g * (1 + alpha * (3 + 2 * g * g) / 5) / (1 + alpha * (1 + 2 * g * g) / 3)
-    w = float(optics["w_draine"])
-    return (1 - w) * float(optics["g_hg"]) + w * draine
+    return (1 - o.w_draine) * o.g_hg + o.w_draine * draine
 
 
 @dataclass(frozen=True)
@@ -74,20 +140,12 @@ class CloudType:
     base: float
     thickness: float
 
-    def optics(self) -> dict[str, Any]:
+    def optics(self) -> Optics:
         """What the renderer needs: phase kind and parameters, single-scattering albedo."""
-        out: dict[str, Any] = {
-            "name": self.name,
-            "label": self.label,
-            "phase": self.phase,
-            "single_scattering_albedo": self.single_scattering_albedo,
-        }
+        base = Optics(self.name, self.label, self.phase, self.single_scattering_albedo)
         if self.phase == "mie":
-            out["droplet_diameter_um"] = self.droplet_diameter_um
-            out.update(mie_blend(self.droplet_diameter_um))
-        else:
-            out["g"] = self.g
-        return out
+            return base.with_(droplet_diameter_um=self.droplet_diameter_um, **mie_blend(self.droplet_diameter_um))
+        return base.with_(g=self.g)
 
     def describe(self) -> dict[str, Any]:
         return asdict(self)

@@ -25,6 +25,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.clouds.types import Optics, as_optics
 from skytool.errors import ArtefactError
 from skytool.io.artefacts import read_npz, write_npz
 
@@ -40,7 +41,7 @@ class CloudVolume:
     type_index: np.ndarray  # (nz, ny, nx) uint8, into types
     origin: tuple[float, float, float]  # x0, y0, h0 [m]
     voxel: tuple[float, float, float]  # dx, dy, dz [m]
-    types: list[dict[str, Any]]
+    types: list[Optics]  # dicts of Optics fields are taken too, and checked
     curved: bool = True
     interpolation: str = "trilinear"
     header: dict[str, Any] = field(default_factory=dict)
@@ -58,6 +59,7 @@ class CloudVolume:
             raise ValueError(f"voxel sizes must be positive, got {self.voxel}")
         if not self.types:
             raise ValueError("a cloud volume needs at least one cloud type")
+        self.types = [as_optics(t) for t in self.types]
         if self.type_index.size and int(self.type_index.max()) >= len(self.types):
             raise ValueError(f"type_index refers to type {int(self.type_index.max())} of {len(self.types)}")
         if self.interpolation not in INTERPOLATIONS:
@@ -92,7 +94,7 @@ class CloudVolume:
             "origin_m": list(self.origin),
             "voxel_m": list(self.voxel),
             "shape_zyx": list(self.shape),
-            "types": self.types,
+            "types": [t.to_dict() for t in self.types],
             "curved": self.curved,
             "interpolation": self.interpolation,
         }

@@ -15,6 +15,7 @@ from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import SunPosition, parse_time, sun_from_angles, sun_from_times
+from skytool.io.exr import read_image
 from skytool.neural.encoding import sky_row
 from skytool.sky import make_sky
 
@@ -213,6 +214,36 @@ def _capture_sun(
     )
 
 
+def _read_capture(path: Path, shape: tuple[int, ...] | None) -> Any:
+    """A lat-long RGB capture of the same size as the others (``shape``, None for the first)."""
+    img = read_image(path, allow_nonfinite=True)
+    if img.metadata.get("projection", "latlong") != "latlong" or img.width != 2 * img.height:
+        raise ArtefactError(f"{path}: captures must be lat-long images with width = 2 x height")
+    if img.pixels.shape[2] < 3:
+        raise ArtefactError(f"{path}: expected RGB, got {img.pixels.shape[2]} channel(s)")
+    if shape is not None and shape != img.pixels.shape[:2]:
+        raise ArtefactError(f"{path}: size {img.width}x{img.height} differs from the other captures")
+    return img
+
+
+def _sample_capture(
+    path: Path, img: Any, sun: Any, n_views: int, rng: np.random.Generator, max_masked_fraction: float
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """``n_views`` sky pixels of a capture, drawn by :func:`capture_pixel_weights` among the good ones:
+    their directions (float32), their radiance (float32), and the number of NaN, Inf or negative ones."""
+    proj = LatLong(img.width)
+    px = img.pixels[: img.height // 2, :, :3].reshape(-1, 3)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_arrays(theta[: img.height // 2], phi)
+    bad = ~np.all(np.isfinite(px) & (px >= 0), axis=1)
+    if bad.mean() > max_masked_fraction:
+        raise ArtefactError(f"{path}: {bad.mean():.0%} of the sky pixels are NaN, Inf or negative")
+    all_views = direction_from_angles(theta, phi).reshape(-1, 3)
+    weight = capture_pixel_weights(all_views, sun.direction) * ~bad
+    pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
+    return all_views[pick].astype(np.float32), px[pick].astype(np.float32), int(bad.sum())
+
+
 def capture_samples(
     files: list[str],
     manifest: str | None,
@@ -227,8 +258,6 @@ def capture_samples(
     NaN, Inf and negative pixels are masked (left out) and counted; a capture with more than half of
     its sky masked is refused. Captures with the same sun position are one sky state.
     """
-    from skytool.io.exr import read_image
-
     if len(files) < 2:
         raise ParameterError(
             "source",
@@ -244,17 +273,11 @@ def capture_samples(
     states: list[dict[str, Any]] = []
     masked: dict[str, int] = {}
     positions: list[tuple[float, float]] = []
-    shape = None
+    shape: tuple[int, ...] | None = None
     units = None
     for path_text in files:
         path = Path(path_text)
-        img = read_image(path, allow_nonfinite=True)
-        if img.metadata.get("projection", "latlong") != "latlong" or img.width != 2 * img.height:
-            raise ArtefactError(f"{path}: captures must be lat-long images with width = 2 x height")
-        if img.pixels.shape[2] < 3:
-            raise ArtefactError(f"{path}: expected RGB, got {img.pixels.shape[2]} channel(s)")
-        if shape is not None and shape != img.pixels.shape[:2]:
-            raise ArtefactError(f"{path}: size {img.width}x{img.height} differs from the other captures")
+        img = _read_capture(path, shape)
         shape = img.pixels.shape[:2]
         units = units or img.metadata.get("units")
         sun = _capture_sun(path, img.metadata, rows, lat, lon)
@@ -262,32 +285,16 @@ def capture_samples(
         state = positions.index(key) if key in positions else len(positions)
         if state == len(positions):
             positions.append(key)
-            states.append(
-                {
-                    "sun_elevation_deg": sun.elevation_deg,
-                    "sun_azimuth_deg": sun.azimuth_deg,
-                    "files": [str(path)],
-                    "time": sun.time.isoformat() if sun.time else None,
-                }
-            )
+            time_text = sun.time.isoformat() if sun.time else None
+            states.append({"sun_elevation_deg": sun.elevation_deg, "sun_azimuth_deg": sun.azimuth_deg,
+                           "files": [str(path)], "time": time_text})  # fmt: skip
         else:
             states[state]["files"].append(str(path))
-        proj = LatLong(img.width)
-        px = img.pixels[: img.height // 2, :, :3].reshape(-1, 3)
-        theta, phi, _ = proj.angles()
-        theta, phi = np.broadcast_arrays(theta[: img.height // 2], phi)
-        bad = ~np.all(np.isfinite(px) & (px >= 0), axis=1)
-        masked[str(path)] = int(bad.sum())
-        if bad.mean() > max_masked_fraction:
-            raise ArtefactError(f"{path}: {bad.mean():.0%} of the sky pixels are NaN, Inf or negative")
-        all_views = direction_from_angles(theta, phi).reshape(-1, 3)
-        weight = capture_pixel_weights(all_views, sun.direction) * ~bad
-        pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
-        view = all_views[pick]
-        views.append(view.astype(np.float32))
+        view, target, masked[str(path)] = _sample_capture(path, img, sun, n_views, rng, max_masked_fraction)
+        views.append(view)
         skies.append(np.repeat(sky_row(sun.direction), view.shape[0], axis=0))
-        targets.append(px[pick].astype(np.float32))
-        ids.append(np.full(pick.size, state, dtype=np.int32))
+        targets.append(target)
+        ids.append(np.full(view.shape[0], state, dtype=np.int32))
     if len(states) < 2:
         raise ParameterError(
             "source", "all captures have the same sun position; interpolation needs two or more distinct ones"

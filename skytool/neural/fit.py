@@ -160,17 +160,7 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     bar = _progress(config)
     try:
         for epoch in range(config.epochs):
-            net.train()
-            perm = torch.randperm(x_tr.shape[0], generator=gen)
-            total = 0.0
-            for start in range(0, perm.numel(), batch):
-                idx = perm[start : start + batch]
-                opt.zero_grad(set_to_none=True)
-                loss = _loss(net(x_tr[idx]), y_tr[idx], w_tr[idx])
-                loss.backward()
-                opt.step()
-                total += loss.item() * idx.numel()
-            train_loss = total / max(1, perm.numel())
+            train_loss = _epoch(net, opt, (x_tr, y_tr, w_tr), batch, gen)
             net.eval()
             with torch.no_grad():
                 val_loss = float(_loss(net(x_va), y_va, w_va)) if x_va.shape[0] else train_loss
@@ -200,23 +190,7 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     if best_state is None:
         raise SkytoolError(f"training {stop_reason}; no usable model (try a lower --lr)")
     net.load_state_dict(best_state)
-    weights = [
-        (layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy())
-        for layer in linear_layers(net)
-    ]
-    pixel_hidden = config.pixel_hidden if config.architecture == "hyper" else 0
-    model = NeuralSkyModel(
-        encoding,
-        config.activation,
-        weights,
-        mean,
-        std,
-        eps,
-        architecture=config.architecture,
-        pixel_hidden=pixel_hidden,
-    )
-    if not all(np.all(np.isfinite(w)) for w, _ in weights):
-        raise SkytoolError("training produced non-finite weights; try a lower --lr")
+    model = _to_model(net, encoding, config, mean, std, eps)
     log = {
         "stop_reason": stop_reason,
         "interrupted": stop_reason.startswith("interrupted"),
@@ -229,6 +203,46 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
         "loss": f"weighted MSE of standardised log radiance (bright weight {config.bright_weight:g})",
     }
     return model, log
+
+
+def _epoch(net: Any, opt: Any, data: tuple[Any, Any, Any], batch: int, gen: Any) -> float:
+    """One pass over the training rows in a random order, in batches; the mean training loss."""
+    import torch
+
+    x, y, w = data
+    net.train()
+    perm = torch.randperm(x.shape[0], generator=gen)
+    total = 0.0
+    for start in range(0, perm.numel(), batch):
+        idx = perm[start : start + batch]
+        opt.zero_grad(set_to_none=True)
+        loss = _loss(net(x[idx]), y[idx], w[idx])
+        loss.backward()
+        opt.step()
+        total += loss.item() * idx.numel()
+    return total / max(1, perm.numel())
+
+
+def _to_model(net: Any, encoding: str, config: FitConfig, mean: Any, std: Any, eps: Any) -> NeuralSkyModel:
+    """The trained torch network as a :class:`NeuralSkyModel` (float64 weights); non-finite weights
+    are an error."""
+    weights = [
+        (layer.weight.detach().double().numpy().copy(), layer.bias.detach().double().numpy().copy())
+        for layer in linear_layers(net)
+    ]
+    if not all(np.all(np.isfinite(w)) for w, _ in weights):
+        raise SkytoolError("training produced non-finite weights; try a lower --lr")
+    pixel_hidden = config.pixel_hidden if config.architecture == "hyper" else 0
+    return NeuralSkyModel(
+        encoding,
+        config.activation,
+        weights,
+        mean,
+        std,
+        eps,
+        architecture=config.architecture,
+        pixel_hidden=pixel_hidden,
+    )
 
 
 def _progress(config: FitConfig) -> Any:

@@ -9,7 +9,7 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ParameterError
-from skytool.neural.data import SkySamples, analytic_samples
+from skytool.neural.data import SkySamples, analytic_samples, capture_samples, parse_range
 from skytool.neural.evaluate import evaluate_states, summarise
 from skytool.neural.fit import FitConfig, fit_model
 from skytool.neural.model import NeuralSkyModel
@@ -104,3 +104,29 @@ def fit_sky(
         model.header["cv"] = {k: v for k, v in report["cv"].items() if k != "folds"}
         model.header["cv_folds"] = report["cv"]["folds"]
     return model, report
+
+
+def training_samples(
+    source: str,
+    files: list[str],
+    turbidity: str,
+    albedo: str,
+    sun_elevation: str,
+    manifest: str | None,
+    lat: float | None,
+    lon: float | None,
+    states: int,
+    views: int,
+    seed: int,
+) -> tuple[Any, str]:
+    """The training samples of ``fit-sky`` and their encoding: captured envmaps (``files``, their suns
+    from metadata or ``manifest``), or an analytic model over the ranges ``LO:HI`` of its sky state."""
+    if source == "envmaps":
+        return capture_samples(files, manifest, lat, lon, n_views=max(views, 4096), seed=seed), "capture"
+    t_low = 1.0 if source == "hosek" else 2.0
+    ranges = (
+        parse_range(turbidity, "turbidity", t_low, 10.0),
+        parse_range(albedo, "albedo", 0.0, 1.0),
+        parse_range(sun_elevation, "sun_elevation", 0.0, 90.0),
+    )
+    return analytic_samples(source, *ranges, states, views, seed), "analytic"

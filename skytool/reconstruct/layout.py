@@ -9,7 +9,7 @@ from typing import Any
 
 import numpy as np
 
-from skytool.clouds.types import LABEL_NAMES, STRATUS, cloud_type
+from skytool.clouds.types import LABEL_NAMES, STRATUS, Optics, cloud_type
 from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
 from skytool.geometry.frames import angles_from_direction
 from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SLANT_FLOOR, Quality
@@ -33,7 +33,7 @@ class Part:
     origin: tuple[float, float, float]
     voxel: tuple[float, float, float]
     shape: tuple[int, int, int]
-    types: list[dict[str, Any]]
+    types: list[Optics]
     labels: list[int]  # label id of each entry of types
     voxel_index: np.ndarray  # (M,) flat indices of the occupied voxels
     voxel_pixel: np.ndarray  # (M,) index into the volume's cloud pixels
@@ -245,7 +245,7 @@ def make_volume(layout: Layout, log_density: np.ndarray) -> list[CloudVolume]:
         ext = np.zeros(size, dtype=np.float32)
         typ = np.zeros(size, dtype=np.uint8)
         if part.voxel_index.size:
-            typical = np.array([cloud_type(str(t["name"])).extinction for t in part.types])
+            typical = np.array([cloud_type(t.name).extinction for t in part.types])
             ext[part.voxel_index] = typical[part.voxel_type] * per_pixel[part.voxel_pixel]
             typ[part.voxel_index] = part.voxel_type
         volumes.append(

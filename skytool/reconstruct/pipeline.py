@@ -17,7 +17,7 @@ from skytool.geometry.sun import SunPosition
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of, smooth_within
 from skytool.photo.image import SkyImage
 from skytool.reconstruct.layout import Layout, build_layout, make_volume
-from skytool.reconstruct.quality import Quality
+from skytool.reconstruct.quality import QUALITIES, Quality
 from skytool.reconstruct.solve import (
     CHECK_SMOOTH_PX,
     Renderer,
@@ -329,3 +329,24 @@ def _irradiance_error(render: np.ndarray, work: WorkTarget) -> float:
     e_r = horizontal_irradiance(render, work.projection, work.valid) @ LUMA
     e_t = horizontal_irradiance(work.rgb, work.projection, work.valid) @ LUMA
     return float(e_r / e_t - 1.0) if e_t > 0 else float("nan")
+
+
+def notes(result: Reconstruction, image: str, labels_path: str, output: str) -> list[str]:
+    """What a user should know of a reconstruction beside its summary, one line each."""
+    out = []
+    summary, layout = result.summary, result.layout
+    if summary["sun"].get("source") == "detected":
+        s = result.sun
+        seen = "disc visible" if summary["sun"]["visible"] else "behind cloud"
+        out.append(
+            f"sun detected in {image}: elevation {s.elevation_deg:.2f} deg, azimuth {s.azimuth_deg:.2f} deg ({seen})"
+        )
+    if result.fit.fallback:
+        out.append(f"sky fit: {result.fit.note}")
+    if layout.occupied_voxels == 0:
+        out.append(f"{image}: no cloud pixels in {labels_path}; wrote an empty volume to {output}")
+    if layout.dropped_pixels:
+        reach = QUALITIES[summary["quality"]].max_extent_m / 1000 if summary["quality"] in QUALITIES else None
+        where = f"the volume's {reach:g} km reach" if reach else "the volume's reach"
+        out.append(f"{layout.dropped_pixels} cloud pixels near the horizon lie beyond {where} and were left out")
+    return out

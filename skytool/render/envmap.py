@@ -189,6 +189,22 @@ def splat_disc(image: np.ndarray, projection: Projection, disc: DiscSamples) -> 
     return radiance.T @ solid
 
 
+def _supersampled(sky: Sky, projection: Projection, sun_dir: Any, ground_rgb: np.ndarray, samples: int) -> np.ndarray:
+    """The sky and ground at each pixel's centre (``samples`` 1), or the solid-angle weighted mean of
+    ``samples`` stratified directions within each pixel."""
+    offsets = strata(samples)
+    if len(offsets) == 1:
+        return _sky_and_ground(sky, projection, sun_dir, ground_rgb, *offsets[0], dtype=np.float32)
+    image = np.zeros((projection.height, projection.width, 3))
+    total = np.zeros((projection.height, projection.width, 1))
+    for dx, dy in offsets:
+        w = np.broadcast_to(projection.solid_angle_density(dx, dy), total.shape[:2])[..., None]
+        image += w * _sky_and_ground(sky, projection, sun_dir, ground_rgb, dx, dy)
+        total += w
+    with np.errstate(invalid="ignore", divide="ignore"):
+        return np.where(total > 0, image / total, 0.0)
+
+
 def render_sky(
     sky: Sky,
     projection: Projection,
@@ -232,18 +248,7 @@ def render_sky(
     timings["setup"] = time.perf_counter() - t0
 
     t0 = time.perf_counter()
-    offsets = strata(samples)
-    if len(offsets) == 1:
-        image = _sky_and_ground(sky, projection, sun_dir, ground_rgb, *offsets[0], dtype=np.float32)
-    else:
-        image = np.zeros((projection.height, projection.width, 3))
-        total = np.zeros((projection.height, projection.width, 1))
-        for dx, dy in offsets:
-            w = np.broadcast_to(projection.solid_angle_density(dx, dy), total.shape[:2])[..., None]
-            image += w * _sky_and_ground(sky, projection, sun_dir, ground_rgb, dx, dy)
-            total += w
-        with np.errstate(invalid="ignore", divide="ignore"):
-            image = np.where(total > 0, image / total, 0.0)
+    image = _supersampled(sky, projection, sun_dir, ground_rgb, samples)
     timings["sky"] = time.perf_counter() - t0
 
     disc_kept = np.zeros(3)

@@ -78,17 +78,17 @@ def _type_rows(v: CloudVolume, forward_peak: str) -> tuple[list[list[float]], np
     """
     rows, scale = [], np.ones(len(v.types))
     for k, t in enumerate(v.types):
-        phase = PHASES[t["phase"]]
-        ssa = float(t["single_scattering_albedo"])
+        phase = PHASES[t.phase]
+        ssa = float(t.single_scattering_albedo)
         if phase == PHASES["hg"]:
-            rows.append([phase, ssa, t["g"], 0.0, 0.0, 0.0, t["label"]])
+            rows.append([phase, ssa, t.g, 0.0, 0.0, 0.0, t.label])
             continue
-        w = float(t["w_draine"])
+        w = float(t.w_draine)
         if forward_peak == "delta":
             f = 1.0 - w
             scale[k] = 1.0 - f * ssa
             ssa, w = ssa * (1.0 - f) / (1.0 - f * ssa), 1.0
-        rows.append([phase, ssa, t["g_hg"], t["g_draine"], t["alpha"], w, t["label"]])
+        rows.append([phase, ssa, t.g_hg, t.g_draine, t.alpha, w, t.label])
     return rows, scale
 
 
@@ -147,7 +147,7 @@ def pack(
         offset += v.extinction.size
         maj_offset += maj.size
         tp_rows.extend(rows)
-        type_names.extend(str(t["name"]) for t in v.types)
+        type_names.extend(t.name for t in v.types)
         type_offset += len(v.types)
     for a in range(len(boxes)):
         for b in range(a + 1, len(boxes)):

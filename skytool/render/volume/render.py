@@ -24,6 +24,7 @@ from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
 from skytool.render.envmap import disc_pixels
+from skytool.render.volume.columns import SUN_ON
 from skytool.render.volume.integrator import Light, Rays, Traced, ray_transmittances, render_pixels
 from skytool.render.volume.packing import ground_row, pack, sun_vector
 from skytool.sky.colour import LUMA
@@ -170,22 +171,14 @@ def render_clouds(
             opacity = 1.0 - tr
             label[todo] = np.where(opacity >= LABEL_OPACITY, np.argmax(lab, axis=1), 0).astype(np.uint8)
         effects = ["clouds", "single_scattering" if settings.max_bounces == 1 else "multiple_scattering"]
-        if sun_row[3]:
+        if sun_row[SUN_ON]:
             effects.append("cloud_sun_light")
         if bounce:
             effects.append("cloud_ground_bounce")
     disc_t = None
     if disc is not None:
         t2 = time.perf_counter()
-        through = np.ones(disc.directions.shape[0])
-        if live:
-            ray_transmittances(packed.medium, camera, np.ascontiguousarray(disc.directions, dtype=np.float64),
-                               max(4, settings.spp), settings.seed + DISC_SEED, through)  # fmt: skip
-        dimmed = DiscSamples(disc.directions, disc.solid_angles, disc.radiance * through[:, None])
-        rows, cols, radiance = disc_pixels(projection, dimmed)
-        np.add.at(out, rows * w + cols, radiance.astype(np.float32))
-        power = disc.radiance @ LUMA * disc.solid_angles
-        disc_t = float(np.sum(power * through) / np.sum(power)) if np.sum(power) > 0 else 1.0
+        disc_t = _dimmed_disc(out, projection, disc, packed.medium if live else None, camera, settings)
         timings["sun_disk"] = time.perf_counter() - t2
     return CloudRender(
         pixels=out.reshape(h, w, 3),
@@ -201,3 +194,19 @@ def render_clouds(
 
 #: Offset of the random streams of the disc's transmittance from the pixels' (which use the seed).
 DISC_SEED = 0x5D15C
+
+
+def _dimmed_disc(
+    out: np.ndarray, projection: Projection, disc: Any, medium: Any, camera: np.ndarray, settings: CloudSettings
+) -> float:
+    """Splat the solar disc into ``out`` (H*W, 3), each sample dimmed by the clouds along its own ray
+    (none where ``medium`` is None); return the share of the disc's luminous power that passes."""
+    through = np.ones(disc.directions.shape[0])
+    if medium is not None:
+        ray_transmittances(medium, camera, np.ascontiguousarray(disc.directions, dtype=np.float64),
+                           max(4, settings.spp), settings.seed + DISC_SEED, through)  # fmt: skip
+    dimmed = DiscSamples(disc.directions, disc.solid_angles, disc.radiance * through[:, None])
+    rows, cols, radiance = disc_pixels(projection, dimmed)
+    np.add.at(out, rows * projection.width + cols, radiance.astype(np.float32))
+    power = disc.radiance @ LUMA * disc.solid_angles
+    return float(np.sum(power * through) / np.sum(power)) if np.sum(power) > 0 else 1.0

@@ -177,6 +177,10 @@ def track(
     also adds to ``acc``: acc[0] += p t and acc[1 + type] += p, where p = T sigma / majorant is the
     probability that the first collision is this tentative one, and records (t, p, type) in ``rec``
     while there is room (``nrec[0]`` counts them; -1 once it overflowed).
+
+    Kept whole (over 80 lines): the hot loop of every path, whose traversal state (the cell, step and
+    next boundary per axis) lives in scalars, which numba keeps in registers; split into kernels, it
+    would pass a dozen of them on at every cell.
     """
     lo = gf[g, GF_BOX_LO : GF_BOX_LO + 3]
     hi = gf[g, GF_BOX_HI : GF_BOX_HI + 3]
