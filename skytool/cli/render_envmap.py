@@ -10,6 +10,7 @@ import click
 
 from skytool.cli.options import check_suffix, comma_list, resolve_suns, sun_options
 from skytool.errors import ParameterError
+from skytool.sky import analytic_sky_source, model_kind
 
 COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 CHANNELS = ("label", "transmittance", "distance")
@@ -100,13 +101,18 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
       skytool render-envmap --clouds cumulus.npz --sun-elevation 30 --spp 64 -o cloudy.exr
       skytool render-envmap --scene scene.toml -o cloudy.exr
     """
-    from skytool.neural.runtime import sky_source
     from skytool.render.frames import render_frames
 
     p = _merged(ctx, params)
     suns = resolve_suns(p["sun_elevation"], p["sun_azimuth"], p["time_"], p["lat"], p["lon"])
     request = _request(p, from_time=p["time_"] is not None)
-    sky_for = sky_source(p["model"], p["turbidity"], p["albedo"], p["allow_extrapolation"])
+    if model_kind(p["model"]) == "neural":
+        # The neural stack (onnxruntime, the ONNX export) loads only for a neural model.
+        from skytool.neural.runtime import neural_sky_source
+
+        sky_for = neural_sky_source(p["model"], p["turbidity"], p["albedo"], p["allow_extrapolation"])
+    else:
+        sky_for = analytic_sky_source(p["model"], p["turbidity"], p["albedo"])
 
     def written(frame: Any, result: Any) -> None:
         click.echo(frame.output)

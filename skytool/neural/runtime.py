@@ -159,24 +159,11 @@ def onnx_bytes(model: NeuralSkyModel) -> bytes:
     return export_bytes(model)
 
 
-#: The suffixes of neural sky model files that ``--model`` takes.
-MODEL_SUFFIXES = (".onnx", ".npz")
-
-
-def sky_source(model: str, turbidity: float, albedo: float, allow_extrapolation: bool = False) -> Callable[[Any], Any]:
-    """``sun -> sky``: the analytic model ``model`` (hosek, preetham) or the neural model file ``model``
-    at each sun position, with the given turbidity and albedo. A name that is neither is refused with
-    what ``--model`` takes (a file with another suffix, such as a photo, is not a model)."""
-    from skytool.sky import SKY_MODELS, make_sky
-
-    if model in SKY_MODELS:
-        return lambda sun: make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
-    suffix = Path(model).suffix.lower()
-    if suffix not in MODEL_SUFFIXES:
-        what = f"a {suffix} file is not a sky model" if suffix else "not a model name"
-        raise ParameterError(
-            "model", f"{model}: {what}; give {', '.join(SKY_MODELS)}, or a neural model file (.onnx or .npz)"
-        )
+def neural_sky_source(
+    model: str, turbidity: float, albedo: float, allow_extrapolation: bool = False
+) -> Callable[[Any], Any]:
+    """``sun -> sky``: the neural model file ``model`` (.onnx or .npz) at each sun position, with the
+    given turbidity and albedo (refused outside its trained ranges unless ``allow_extrapolation``)."""
     if not Path(model).is_file():
         raise ParameterError("model", f"{model}: no such file")
     neural = NeuralSource(model)

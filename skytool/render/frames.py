@@ -13,17 +13,16 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
-from skytool.clouds.volume import CloudVolume
 from skytool.errors import ParameterError, SkytoolError
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
 from skytool.io.atomic import check_output_folder
 from skytool.io.preview import auto_exposure
-from skytool.render.cloudy import render_cloudy
 from skytool.render.envmap import EnvmapResult, render_sky, write_envmap
 from skytool.sky import Sky
 
-if TYPE_CHECKING:  # the cloud tracer (numba, 1.7 s to load) is imported only where clouds are rendered
+if TYPE_CHECKING:  # the cloud code (numba: 1.7 s to load) is imported only where clouds are rendered
+    from skytool.clouds.volume import CloudVolume
     from skytool.render.volume.render import CloudSettings
 
 
@@ -91,7 +90,9 @@ def plan_frames(request: RenderRequest, suns: Sequence[SunPosition]) -> list[Fra
 def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition) -> EnvmapResult:
     """One envmap: the clear sky, with the clouds path-traced over it where there are any."""
     if request.volumes or request.channels:
-        from skytool.render.volume.render import CloudSettings  # here: a clear sky never loads numba
+        # Here, not above: a clear sky loads none of the cloud code.
+        from skytool.render.cloudy import render_cloudy
+        from skytool.render.volume.render import CloudSettings
 
         return render_cloudy(
             sky,

@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import PurePath
 from typing import Any, Protocol
 
 import numpy as np
@@ -75,3 +76,26 @@ def make_sky(model: str, *, turbidity: float, albedo: float, sun_elevation_deg: 
     except KeyError:
         raise ParameterError("model", f"must be one of {', '.join(SKY_MODELS)}, got {model!r}") from None
     return factory(turbidity, albedo, sun_elevation_deg)
+
+
+#: The suffixes of neural sky model files that ``--model`` takes beside the analytic model names.
+MODEL_SUFFIXES = (".onnx", ".npz")
+
+
+def model_kind(model: str) -> str:
+    """``analytic`` for a name of :data:`SKY_MODELS`, ``neural`` for a .onnx or .npz file name; anything
+    else (a photo, a misspelt name or suffix) is refused with what ``--model`` takes."""
+    if model in SKY_MODELS:
+        return "analytic"
+    suffix = PurePath(model).suffix.lower()
+    if suffix in MODEL_SUFFIXES:
+        return "neural"
+    what = f"a {suffix} file is not a sky model" if suffix else "not a model name"
+    raise ParameterError(
+        "model", f"{model}: {what}; give {', '.join(SKY_MODELS)}, or a neural model file (.onnx or .npz)"
+    )
+
+
+def analytic_sky_source(model: str, turbidity: float, albedo: float) -> Any:
+    """``sun -> sky``: the analytic ``model`` with the given turbidity and albedo at each sun position."""
+    return lambda sun: make_sky(model, turbidity=turbidity, albedo=albedo, sun_elevation_deg=sun.elevation_deg)
