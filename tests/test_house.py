@@ -114,3 +114,21 @@ def test_exposure_series_gives_every_preview_one_exposure(tmp_path, runner):
     evs = {read_image(str(tmp_path / f"s_{k}.exr")).metadata["preview_exposure_ev"] for k in range(3)}
     assert len(evs) == 3  # auto: each frame its own
     assert invoke(runner, [*args, "-o", out, "--exposure", "series"]).exit_code == 2  # series needs --preview
+
+
+def test_label_previews_carry_the_legend():
+    from skytool.classify.output import LEGEND, PALETTE, legend_strip
+
+    strip = legend_strip(720)
+    assert strip.shape == (18, 720, 3) and strip.dtype == np.uint8
+    colours = {tuple(c) for c in strip.reshape(-1, 3)}
+    assert all(tuple(rgb) in colours for rgb in PALETTE.values())
+    assert [name for name, _ in LEGEND] == ["clear", "cumulus", "stratocumulus", "cirrus", "overcast", "masked"]
+    # the names are drawn: pixels that are neither the background nor a swatch's colour
+    known = np.array([(40, 40, 40), *PALETTE.values()])
+
+    def text_pixels(img):
+        return int((~(img.reshape(-1, 1, 3) == known[None]).all(axis=2).any(axis=1)).sum())
+
+    assert text_pixels(strip) > 200
+    assert text_pixels(legend_strip(60)) == 0  # too narrow for the names: the swatches alone

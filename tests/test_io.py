@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import os
+from pathlib import Path
 
 import numpy as np
 import pytest
@@ -107,8 +108,8 @@ def test_nonfinite_input_pixels_are_refused_and_counted(tmp_path, bad):
     assert np.count_nonzero(~np.isfinite(img.pixels)) == 2
 
 
-def test_reads_a_real_radiance_hdr_capture(shared):
-    path = shared / "datasets/hdr_skies/rustig_koppie_puresky_1k.hdr"
+def test_reads_a_real_radiance_hdr_capture():
+    path = Path(__file__).resolve().parents[1] / "data_samples" / "kloofendal_48d_partly_cloudy_puresky_1k.hdr"
     img = read_image(path)
     assert (img.height, img.width, img.pixels.shape[2]) == (512, 1024, 3)
     assert img.metadata == {} and not img.low_dynamic_range

@@ -378,12 +378,16 @@ def test_nan_negative_and_inf_pixels_are_masked_and_counted(tmp_path):
         capture_samples(_captures(tmp_path / "b", [20, 40], extra=ruin), None, None, None, 512, 0)
 
 
-def test_foreign_capture_needs_a_manifest(tmp_path, shared):
-    hdr = str(shared / "datasets/hdr_skies/rustig_koppie_puresky_1k.hdr")
+def test_foreign_capture_needs_a_manifest(tmp_path):
+    from conftest import REPO
+
+    hdr = str(REPO / "data_samples" / "kloofendal_48d_partly_cloudy_puresky_1k.hdr")
     with pytest.raises(ParameterError, match="manifest"):
         capture_samples([hdr, hdr], None, None, None, 512, 0)
     manifest = tmp_path / "m.csv"
-    manifest.write_text("file,time,lat,lon\nrustig_koppie_puresky_1k.hdr,2024-06-21T12:00+02:00,-26.0,28.0\n")
+    manifest.write_text(
+        "file,time,lat,lon\nkloofendal_48d_partly_cloudy_puresky_1k.hdr,2024-06-21T12:00+02:00,-26.0,28.0\n"
+    )
     with pytest.raises(ParameterError, match="same sun position"):
         capture_samples([hdr, hdr], str(manifest), None, None, 512, 0)
 

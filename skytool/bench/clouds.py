@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.bench import mitsuba_volume as peer
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CUMULUS, TYPES, Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
@@ -27,7 +28,9 @@ from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import relative_rmse
 from skytool.render.cloudy import render_cloudy
-from skytool.render.volume.render import CloudSettings
+from skytool.render.volume import integrator
+from skytool.render.volume.packing import pack
+from skytool.render.volume.render import CloudSettings, pixel_rays
 from skytool.sky import make_sky
 
 SUN = (30.0, 120.0)
@@ -91,11 +94,6 @@ def versus_mitsuba(
     """Time at equal error of skytool and Mitsuba 3 llvm volpath on the benchmark scene's rays: the
     pixel centres of every ``stride``-th row and column (Mitsuba needs minutes per sample per pixel
     for all of them)."""
-    from skytool.bench import mitsuba_volume as peer
-    from skytool.render.volume import integrator
-    from skytool.render.volume.packing import pack
-    from skytool.render.volume.render import pixel_rays
-
     variant = peer.set_variant()
     _, sun, volume = _scene()
     flat = _flat_hg_copy(volume)

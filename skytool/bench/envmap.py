@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from skytool.bench.mitsuba_volume import llvm_variant_works
 from skytool.bench.timing import median_time
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
@@ -43,8 +44,6 @@ def _naive(width: int) -> np.ndarray:
 
 
 def _mitsuba_eval(width: int) -> Callable[[], Any] | None:
-    from skytool.bench.mitsuba_volume import llvm_variant_works
-
     try:
         import drjit as dr
         import mitsuba as mi
@@ -148,7 +147,8 @@ def _print(f: dict[str, Any], width: int) -> None:
         print(f"{'Mitsuba 3 sunsky eval (llvm_ad_rgb)':<44}{m:>12.4f}{m / base:>10.2f}")
         print(f"skytool evaluation / Mitsuba evaluation = {f['evaluate_s'] / m:.2f}")
     else:
-        print("Mitsuba 3 not installed: pip install mitsuba (and apt-get install libllvm19) to compare")
+        print("Mitsuba 3's vectorised (llvm) variant is not usable here: no timing beside it "
+              "(make peer-setup installs libllvm19; pip install mitsuba if it is missing)")  # fmt: skip
     print()
     print("What accuracy costs (256x128, error against a 256-sample pixel average, upper hemisphere):")
     print(f"{'samples':>8}{'time [s]':>12}{'rel. RMSE':>12}")

@@ -26,7 +26,21 @@ from typing import Any
 
 import numpy as np
 
+from skytool.classify.apply import classify_image
+from skytool.classify.model import load_classifier
+from skytool.clouds.procedural import make_clouds
 from skytool.errors import ParameterError
+from skytool.geometry import LatLong
+from skytool.geometry.sun import sun_from_angles
+from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
+from skytool.photo.image import angle_to_sun, load_sky_image
+from skytool.reconstruct.pipeline import reconstruct
+from skytool.reconstruct.quality import QUALITIES
+from skytool.render.cloudy import render_cloudy
+from skytool.render.envmap import write_envmap
+from skytool.render.volume.render import CloudSettings
+from skytool.sky import make_sky
+from skytool.sky.colour import LUMA
 
 SCENES = {
     # name: (type, coverage, seed, sun elevation, sun azimuth)
@@ -46,17 +60,11 @@ CAPTURES = ("kloofendal_48d_partly_cloudy_puresky_1k.hdr", "wasteland_clouds_pur
 
 
 def _classifier() -> Any:
-    from skytool.classify.model import load_classifier
-
     path = Path(__file__).resolve().parents[2] / "data_samples" / "classifier.npz"
     return load_classifier(str(path)) if path.is_file() else None
 
 
 def _renders(sky: Any, volumes: list[Any], sun: Any, seed: int, width: int, spp: int) -> list[Any]:
-    from skytool.geometry import LatLong
-    from skytool.render.cloudy import render_cloudy
-    from skytool.render.volume.render import CloudSettings
-
     proj = LatLong(width)
     return [
         render_cloudy(sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k), channels=("transmittance",))
@@ -76,11 +84,6 @@ def evaluate_pair(
 ) -> dict[str, Any]:
     """Noise-free relative RMSE on cloud pixels and irradiance error of ``rec`` against ``original``
     (whose two renders are kept in ``cache``, keyed by the sun, for the next preset)."""
-    from skytool.geometry import LatLong
-    from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
-    from skytool.photo.image import angle_to_sun
-    from skytool.sky.colour import LUMA
-
     proj = LatLong(width)
     key = (id(original[0]) if original else None, sun.elevation_deg, sun.azimuth_deg, width, spp)
     if cache is not None and key in cache:
@@ -124,18 +127,6 @@ _EVAL_CACHE: dict[Any, list[Any]] = {}
 def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, seed: int = 0) -> dict[str, Any]:
     """Render, classify, reconstruct (with the path tracer's ``seed``) and compare one synthetic scene at
     one preset (with the renderer's true labels when ``classifier`` is None)."""
-    from skytool.classify.apply import classify_image
-    from skytool.clouds.procedural import make_clouds
-    from skytool.geometry import LatLong
-    from skytool.geometry.sun import sun_from_angles
-    from skytool.photo.image import load_sky_image
-    from skytool.reconstruct.pipeline import reconstruct
-    from skytool.reconstruct.quality import QUALITIES
-    from skytool.render.cloudy import render_cloudy
-    from skytool.render.envmap import write_envmap
-    from skytool.render.volume.render import CloudSettings
-    from skytool.sky import make_sky
-
     kind, coverage, scene_seed, elevation, azimuth = SCENES[scene]
     if scene not in _ORIGINALS:
         _ORIGINALS[scene] = make_clouds(kind, coverage=coverage, seed=scene_seed)
@@ -169,11 +160,6 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
 
 def capture(path: Path, classifier: Any, preset: str = "default", seed: int = 0) -> dict[str, Any]:
     """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
-    from skytool.classify.apply import classify_image
-    from skytool.photo.image import load_sky_image
-    from skytool.reconstruct.pipeline import reconstruct
-    from skytool.reconstruct.quality import QUALITIES
-
     image = load_sky_image(str(path))
     labels = classify_image(image, classifier).labels
     t0 = time.perf_counter()
@@ -234,8 +220,6 @@ def run(
     """The table (and plot) of every scene at every preset; with several ``seeds``, each row is the
     mean of the reconstructions with those seeds of the path tracer (the input and the original's
     renders stay the same), and a line under it gives each error's range."""
-    from skytool.metrics import COARSE_SIGMA_DEG
-
     work = Path(workdir)
     work.mkdir(parents=True, exist_ok=True)
     classifier = _classifier()
@@ -295,8 +279,6 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
-
-    from skytool.metrics import COARSE_SIGMA_DEG
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):

@@ -14,7 +14,8 @@ from skytool.classify.features import ImageFeatures, image_features
 from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
 from skytool.classify.model import UNNAMED, Classifier
 from skytool.clouds.types import LABEL_NAMES, MASKED
-from skytool.errors import ArtefactError
+from skytool.errors import ArtefactError, ParameterError
+from skytool.io.artefacts import HEADER_KEY
 from skytool.photo.image import SkyImage
 
 VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
@@ -88,16 +89,12 @@ def label_template(template: str, image_path: str) -> str:
 def read_label_map(path: str | os.PathLike[str], image: SkyImage, option: str = "labels") -> np.ndarray:
     """A per-pixel label map for ``image``: the ``label`` channel of an EXR (a synthetic render), a
     one-channel EXR/PNG of ids, or an NPZ (a ``labels`` artefact, or a plain array ``label``)."""
-    from skytool.errors import ParameterError
-
     p = Path(path)
     if not p.is_file():
         raise ParameterError(option, f"{p}: no such label file")
     ext = p.suffix.lower()
     if ext == ".npz":
         import json
-
-        from skytool.io.artefacts import HEADER_KEY
 
         # A labels artefact, or a plain NPZ of someone else's making: one read either way.
         try:

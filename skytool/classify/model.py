@@ -23,6 +23,7 @@ import numpy as np
 from skytool.classify.features import FeatureConfig
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
 from skytool.errors import ArtefactError
+from skytool.io.artefacts import read_npz, write_npz
 
 CLASS_IDS = tuple(sorted(LABEL_NAMES))  # 0..4
 CLASS_NAMES = tuple(LABEL_NAMES[i] for i in CLASS_IDS)
@@ -328,8 +329,6 @@ def _distinct_at_least(x: np.ndarray, k: int) -> int:
 
 
 def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
-    from skytool.io.artefacts import write_npz
-
     own = {"kind", "schema_version", "skytool_version", "command", "created_utc", "conventions"}
     kept = {k: v for k, v in clf.header.items() if k not in own}
     units = "raw features in their own units; centres in the space (standardised features) @ transform + offset"
@@ -363,8 +362,6 @@ def save_classifier(path: str, clf: Classifier, **extra: Any) -> dict[str, Any]:
 
 
 def load_classifier(path: str) -> Classifier:
-    from skytool.io.artefacts import read_npz
-
     header, arrays = read_npz(path, "classifier")
     try:
         config = FeatureConfig.from_header(header["features"])

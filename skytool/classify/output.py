@@ -8,7 +8,7 @@ import numpy as np
 
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.io.artefacts import write_npz
-from skytool.io.preview import auto_exposure, tonemap, write_png
+from skytool.io.preview import auto_exposure, legend, tonemap, write_png
 
 #: The colour of each label on every preview (and in the README's legend).
 PALETTE = {
@@ -29,14 +29,14 @@ def palette_lut() -> np.ndarray:
     return lut
 
 
-def legend_strip(width: int, height: int = 12) -> np.ndarray:
-    """A (height, width, 3) strip of the label colours in id order (clear, cumulus, stratocumulus,
-    cirrus, overcast, masked), equal widths: drawn under every label preview."""
-    ids = [*sorted(k for k in PALETTE if k != MASKED), MASKED]
-    lut = palette_lut()
-    cols = np.minimum(np.arange(width) * len(ids) // max(width, 1), len(ids) - 1)
-    strip = lut[np.array(ids)[cols]]
-    return np.ascontiguousarray(np.broadcast_to(strip[None], (height, width, 3)))
+#: The legend's entries, in id order, as every label preview shows them.
+LEGEND = [(name, PALETTE[k]) for k, name in {**LABEL_NAMES, MASKED: "masked"}.items()]
+
+
+def legend_strip(width: int, height: int = 18) -> np.ndarray:
+    """A (height, width, 3) strip with each label's colour and name (clear, cumulus, stratocumulus,
+    cirrus, overcast, masked): drawn under every label preview."""
+    return legend(width, LEGEND, height)
 
 
 def write_labels(path: str, sky: Any, result: Any, summary: dict[str, Any]) -> None:

@@ -15,10 +15,12 @@ import numpy as np
 from skytool.classify.apply import classify_image, image_label_map
 from skytool.classify.features import FeatureConfig, image_features
 from skytool.classify.filtering import coverage, dominant
-from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id
+from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id, load_classifier
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry.frames import cos_angle_to
+from skytool.io.atomic import atomic_path
+from skytool.io.preview import auto_exposure, tonemap, write_png
 from skytool.photo.image import SkyImage, labels_to_work, load_sky_image
 
 Loader = Callable[[str], SkyImage]
@@ -131,8 +133,6 @@ def write_contact_sheets(
     directory: str | Path, clf: Classifier, data: Gathered, *, per_sheet: int = 36, tile: int = 32, seed: int = 0
 ) -> list[Path]:
     """One PNG per cluster: ``per_sheet`` patches of training images centred on that cluster's pixels."""
-    from skytool.io.preview import auto_exposure, tonemap, write_png
-
     out = Path(directory)
     out.mkdir(parents=True, exist_ok=True)
     rng = np.random.default_rng(seed)
@@ -164,8 +164,6 @@ def write_contact_sheets(
 
 def write_template(path: str | Path, classifier_path: str, clf: Classifier, sheets: list[Path]) -> None:
     """A TOML file with one empty entry per cluster, for a person to fill with cloud types."""
-    from skytool.io.atomic import atomic_path
-
     total = max(int(clf.counts.sum()), 1)
     lines = [
         "# skytool classify: name the cloud type of every cluster, then run",
@@ -185,8 +183,6 @@ def write_template(path: str | Path, classifier_path: str, clf: Classifier, shee
 
 def apply_cluster_labels(toml_path: str, clf: Classifier | None = None) -> tuple[Classifier, str]:
     """Name the clusters of the classifier the template refers to (or ``clf``) from ``toml_path``."""
-    from skytool.classify.model import load_classifier
-
     p = Path(toml_path)
     if not p.is_file():
         raise ParameterError("cluster_labels", f"{p}: no such file")

@@ -1,8 +1,15 @@
-"""``skytool bench``: benchmarks that print ratios against baselines measured in the same run."""
+"""``skytool bench``: benchmarks that print ratios against baselines measured in the same run.
+
+Each subcommand imports its benchmark when it runs: they load different stacks (torch, numba,
+scikit-learn, Mitsuba), and one benchmark should not pay for the others'.
+"""
 
 from __future__ import annotations
 
 import click
+
+from skytool.errors import ParameterError
+from skytool.reconstruct.quality import QUALITIES
 
 
 @click.group("bench")
@@ -74,8 +81,6 @@ def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: 
 def bench_reconstruct(scenes: str, presets: str, captures: str | None, workdir: str, plot: str, seeds: str) -> None:
     """Cloud reconstruction: re-rendering error and irradiance against time per --quality preset."""
     from skytool.bench.reconstruct import SCENES, run
-    from skytool.errors import ParameterError
-    from skytool.reconstruct.quality import QUALITIES
 
     names = tuple(s for s in scenes.split(",") if s)
     for s in names:

@@ -6,19 +6,24 @@ from typing import Any
 
 import click
 
+from skytool.classify.apply import classify_image
+from skytool.classify.features import FeatureConfig
+from skytool.classify.fitting import collector, fit_new, fit_sun_stage_only, name_clusters
+from skytool.classify.model import load_classifier
+from skytool.classify.output import write_label_preview, write_labels
+from skytool.classify.train import confusion_table, evaluate
+from skytool.cli.image_input import image_loader, image_options, image_sun_options
 from skytool.cli.options import (
     check_suffix,
     comma_list,
     emit_json,
-    image_loader,
-    image_options,
-    image_sun_options,
     json_option,
     progress_bar,
     progress_option,
 )
 from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
+from skytool.io.jsonout import write_json
 
 SUBCOMMANDS = ("apply", "fit", "evaluate", "synth")
 
@@ -77,10 +82,6 @@ def apply(
     Prints a JSON summary: coverage per type, the dominant type, masked pixels by reason, the sun and
     the fitted clear sky. The sun comes from the options, the metadata, or the brightest spot.
     """
-    from skytool.classify.apply import classify_image
-    from skytool.classify.model import load_classifier
-    from skytool.classify.output import write_label_preview, write_labels
-
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
@@ -160,9 +161,6 @@ def fit(
     Without labels, writes a contact sheet per cluster and a TOML template next to the output; name
     each cluster's type there and finish with ``classify fit --cluster-labels TEMPLATE -o OUT``.
     """
-    from skytool.classify.features import FeatureConfig
-    from skytool.classify.fitting import collector, fit_new, fit_sun_stage_only, name_clusters
-
     check_suffix(output, ".npz", "output")
     if cluster_labels:
         if images:
@@ -218,10 +216,6 @@ def evaluate_cmd(
     **opts: Any,
 ) -> None:
     """Per-pixel accuracy, confusion matrix, per-class F1 and whole-sky accuracy on labelled IMAGES."""
-    from skytool.classify.model import load_classifier
-    from skytool.classify.train import confusion_table, evaluate
-    from skytool.io.jsonout import write_json
-
     check_suffix(json_path, ".json", "json")
     clf = load_classifier(classifier_path)
     with progress_bar(progress, len(images), "classify", "image") as bar:
@@ -276,6 +270,7 @@ def synth(
     The train and test splits differ in seed and in sun elevation (alternating 5-deg bands), so a
     test set is always held out from a training set.
     """
+    # Here, not above: rendering the set loads the cloud tracer (numba), which classifying does not need.
     from skytool.datasets.synth import make_set
 
     projections = ("fisheye", "latlong") if projection == "both" else (projection,)

@@ -7,6 +7,11 @@ from typing import TYPE_CHECKING
 
 import click
 
+from skytool.clouds.export import dominant_type, export_mitsuba
+from skytool.clouds.types import mean_cosine
+from skytool.clouds.volume import load_volumes
+from skytool.errors import ParameterError
+
 if TYPE_CHECKING:
     from skytool.clouds.volume import CloudVolume
 
@@ -25,11 +30,6 @@ def export_clouds(clouds: str, output: str, scene: str | None) -> None:
     Example:
       skytool export-clouds cumulus.npz -o cumulus.vol --scene cumulus.xml
     """
-    from skytool.clouds.export import dominant_type, export_mitsuba
-    from skytool.clouds.types import mean_cosine
-    from skytool.clouds.volume import load_volumes
-    from skytool.errors import ParameterError
-
     if not output.lower().endswith(".vol"):
         raise ParameterError("output", f"must be a .vol file, got {output}")
     if scene is not None and not scene.lower().endswith(".xml"):

@@ -6,6 +6,10 @@ import json
 
 import click
 
+from skytool.errors import ParameterError
+from skytool.neural.export import export_onnx as run_export
+from skytool.neural.model import load_model
+
 
 @click.command("export-onnx")
 @click.argument("model", type=click.Path(dir_okay=False))
@@ -23,10 +27,6 @@ def export_onnx(model: str, output: str, tolerance: float) -> None:
     The skytool header goes into the ONNX metadata_props. The export is verified with onnxruntime
     against the torch model on random and edge inputs before it is written.
     """
-    from skytool.errors import ParameterError
-    from skytool.neural.export import export_onnx as run_export
-    from skytool.neural.model import load_model
-
     if not output.lower().endswith(".onnx"):
         raise ParameterError("output", f"must be an .onnx file, got {output}")
     report = run_export(load_model(model), output, tolerance)

@@ -7,6 +7,9 @@ import click
 from skytool.cli.options import check_suffix, comma_list, emit_json, json_option, progress_option
 from skytool.errors import ParameterError
 from skytool.io.jsonout import write_json
+from skytool.neural.fit import FitConfig
+from skytool.neural.pipeline import fit_sky as run_fit
+from skytool.neural.pipeline import training_samples
 
 QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS, QUICK_SECONDS, QUICK_HIDDEN = 200, 512, 1000, 30.0, "32,32"
 
@@ -134,10 +137,6 @@ def fit_sky(
       skytool fit-sky --architecture mlp --hidden 256 --activation tanh -o thesis.npz
       skytool fit-sky --source envmaps day/*.exr --cv 9 -o day_model.npz
     """
-    from skytool.neural.fit import FitConfig
-    from skytool.neural.pipeline import fit_sky as run_fit
-    from skytool.neural.pipeline import training_samples
-
     check_suffix(output, ".npz", "output")
     check_suffix(json_path, ".json", "json")
     if quick:

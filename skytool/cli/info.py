@@ -2,35 +2,33 @@
 
 from __future__ import annotations
 
-import json
 from pathlib import Path
 from typing import Any
 
 import click
+import numpy as np
+
+from skytool.errors import ArtefactError
+from skytool.io.artefacts import read_any
+from skytool.io.exr import read_image
+from skytool.io.jsonout import dumps
 
 
 def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
     """Metadata of an EXR/HDR image or an NPZ artefact as a JSON-ready dict."""
-    import numpy as np
-
-    from skytool.errors import ArtefactError
-
     p = Path(path)
     ext = p.suffix.lower()
     if ext == ".npz":
-        from skytool.io.artefacts import read_any
-
         header, arrays = read_any(p)
         out: dict[str, Any] = {"path": str(p), "format": "npz", "skytool": header}
         out["arrays"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
         return out
     if ext == ".onnx":
+        # Here, not above: the neural stack loads only for an ONNX file.
         from skytool.neural.runtime import read_onnx_header
 
         return {"path": str(p), "format": "onnx", "bytes": p.stat().st_size, "skytool": read_onnx_header(str(p))}
     if ext in (".exr", ".hdr", ".png", ".jpg", ".jpeg", ".tif", ".tiff"):
-        from skytool.io.exr import read_image
-
         img = read_image(p, allow_nonfinite=True)
         out = {
             "path": str(p),
@@ -61,4 +59,4 @@ def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
 @click.option("--stats", is_flag=True, help="Also report pixel statistics (min, max, mean, NaN/Inf count).")
 def info(file: str, stats: bool) -> None:
     """Print FILE's metadata (an EXR, HDR, NPZ or ONNX artefact) as JSON."""
-    click.echo(json.dumps(describe_file(file, stats), indent=2, sort_keys=True, default=str))
+    click.echo(dumps(describe_file(file, stats), indent=2, sort_keys=True))

@@ -5,6 +5,8 @@ from __future__ import annotations
 import click
 
 from skytool.cli.options import check_suffix, emit_json
+from skytool.clouds.procedural import make_clouds as build
+from skytool.errors import ParameterError
 
 
 @click.command("make-clouds")
@@ -46,9 +48,6 @@ def make_clouds(
     Example:
       skytool make-clouds --type cumulus --coverage 0.4 --seed 7 -o cumulus.npz
     """
-    from skytool.clouds.procedural import make_clouds as build
-    from skytool.errors import ParameterError
-
     check_suffix(output, ".npz", "output")
     try:
         volume = build(

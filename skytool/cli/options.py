@@ -1,7 +1,7 @@
 """Options shared by several commands, their types and checks: one name and one meaning per idea.
 
 - the sun: ``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon`` (:func:`sun_options`);
-- an input image's projection: ``--projection``, ``--fisheye-*``, ``--saturation`` (:func:`image_options`);
+- an input image's projection and sun: :mod:`skytool.cli.image_input` (it loads the photo layer);
 - ``--progress/--no-progress`` on every long command (:func:`progress_option`, :func:`progress_bar`);
 - ``--json FILE`` for a machine-readable summary (:func:`json_option`, :func:`emit_json`);
 - output suffixes (:func:`check_suffix`) and comma lists (:func:`comma_list`).
@@ -9,7 +9,6 @@
 
 from __future__ import annotations
 
-import functools
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -26,13 +25,13 @@ from skytool.io.jsonout import dumps, write_json
 F = Callable[..., Any]
 
 
-def _apply(f: F, decorators: list[Callable[[F], F]]) -> F:
+def apply_decorators(f: F, decorators: list[Callable[[F], F]]) -> F:
     for d in reversed(decorators):
         f = d(f)
     return f
 
 
-def _time_and_place(time_help: str, place: str) -> list[Callable[[F], F]]:
+def time_and_place(time_help: str, place: str) -> list[Callable[[F], F]]:
     """``--time`` (with its help) and ``--lat/--lon`` (of ``place``)."""
     return [
         click.option("--time", "time_", metavar="ISO8601", help=time_help),
@@ -43,42 +42,15 @@ def _time_and_place(time_help: str, place: str) -> list[Callable[[F], F]]:
 
 def sun_options(f: F) -> F:
     """The sun of a rendered sky: ``--sun-elevation/--sun-azimuth`` or ``--time`` with ``--lat/--lon``."""
-    return _apply(
+    return apply_decorators(
         f,
         [
             click.option("--sun-elevation", type=float, help="Sun elevation above the horizon [deg]."),
             click.option("--sun-azimuth", type=float, help="Sun azimuth, clockwise from north [deg]. Default 180."),
-            *_time_and_place(
+            *time_and_place(
                 "Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP (…/PT1H) rendering one "
                 "frame per step.",
                 "",
-            ),
-        ],
-    )
-
-
-SUN_KEYS = ("sun_elevation", "sun_azimuth", "time_", "lat", "lon")
-
-
-def image_sun_options(f: F) -> F:
-    """The sun of an input image, where its metadata lacks one and it is not to be found in the image.
-    The command receives it as one parameter, ``sun`` (a SunPosition, or None: the image's own)."""
-
-    @functools.wraps(f)
-    def wrapper(*args: Any, **kwargs: Any) -> Any:
-        kwargs["sun"] = optional_sun(*(kwargs.pop(k) for k in SUN_KEYS))
-        return f(*args, **kwargs)
-
-    return _apply(
-        wrapper,
-        [
-            click.option(
-                "--sun-elevation", type=float, help="The image's sun elevation [deg]; default: metadata, else found."
-            ),
-            click.option("--sun-azimuth", type=float, help="The image's sun azimuth, clockwise from north [deg]."),
-            *_time_and_place(
-                "When the image was taken, with timezone (one time, not a range); with --lat and --lon.",
-                " of the camera",
             ),
         ],
     )
@@ -121,66 +93,6 @@ def optional_sun(
     if len(suns) != 1:
         raise click.BadParameter("give one time, not a range", param_hint="'--time'")
     return suns[0]
-
-
-#: The options of :func:`image_options` that describe the image's projection.
-PROJECTION_KEYS = (
-    "projection",
-    "fisheye_mapping",
-    "fisheye_radius",
-    "fisheye_cx",
-    "fisheye_cy",
-    "fisheye_rotation",
-    "fisheye_flip",
-)
-
-
-def image_options(f: F) -> F:
-    """How to read an input sky image: its projection, the fisheye circle, and where the camera clips."""
-    return _apply(
-        f,
-        [
-            click.option(
-                "--projection",
-                type=click.Choice(["latlong", "fisheye"]),
-                help="The image's projection; default: its metadata, else lat-long if W = 2H, else fisheye.",
-            ),
-            click.option(
-                "--fisheye-mapping", type=click.Choice(["equidistant", "equisolid"]), help="Fisheye lens mapping."
-            ),
-            click.option(
-                "--fisheye-radius",
-                type=click.FloatRange(min=1.0),
-                help="Horizon circle radius [px] (default: detected).",
-            ),
-            click.option("--fisheye-cx", type=float, help="Circle centre x [px] (default: detected)."),
-            click.option("--fisheye-cy", type=float, help="Circle centre y [px] (default: detected)."),
-            click.option("--fisheye-rotation", type=float, help="Image angle of north, clockwise from up [deg]."),
-            click.option(
-                "--fisheye-flip/--no-fisheye-flip",
-                default=None,
-                help="East on the right (as on a map) instead of as seen looking up.",
-            ),
-            click.option(
-                "--saturation",
-                type=click.FloatRange(min=0.0, min_open=True),
-                help="Pixel value at which the camera clips (default: 0.985 for 8-bit, else a plateau at the maximum).",
-            ),
-        ],
-    )
-
-
-def image_loader(opts: dict[str, Any], sun: SunPosition | None = None) -> Callable[[str], Any]:
-    """A function that loads a sky image as the :func:`image_options` in ``opts`` say."""
-    from skytool.photo.image import load_sky_image
-
-    projection: dict[str, Any] = {k: opts[k] for k in PROJECTION_KEYS if opts.get(k) is not None}
-    saturation = opts.get("saturation")
-
-    def load(path: str) -> Any:
-        return load_sky_image(path, sun=sun, saturation=saturation, **projection)
-
-    return load
 
 
 def progress_option(f: F) -> F:

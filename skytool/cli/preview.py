@@ -5,6 +5,8 @@ from __future__ import annotations
 import click
 
 from skytool.cli.options import check_suffix
+from skytool.io.exr import read_image
+from skytool.io.preview import auto_exposure, write_preview
 
 
 @click.command("preview")
@@ -22,9 +24,6 @@ def preview(image: str, output: str, exposure: float | None) -> None:
       skytool preview sky.exr -o sky.png --exposure -3
     """
     import numpy as np
-
-    from skytool.io.exr import read_image
-    from skytool.io.preview import auto_exposure, write_preview
 
     check_suffix(output, ".png", "output")
     raw = read_image(image, allow_nonfinite=True).pixels[..., :3]

@@ -6,17 +6,19 @@ from typing import Any
 
 import click
 
+from skytool.classify.apply import read_label_map
+from skytool.cli.image_input import image_loader, image_options, image_sun_options
 from skytool.cli.options import (
     check_suffix,
     emit_json,
-    image_loader,
-    image_options,
-    image_sun_options,
     json_option,
     progress_bar,
     progress_option,
 )
+from skytool.clouds.volume import save_volumes
 from skytool.geometry.sun import SunPosition
+from skytool.reconstruct.pipeline import notes, reconstruct
+from skytool.reconstruct.preview import write_reconstruction_preview
 from skytool.reconstruct.quality import QUALITIES
 
 
@@ -61,11 +63,6 @@ def reconstruct_clouds(
       skytool reconstruct-clouds sky.hdr --labels labels.npz -o clouds.npz --preview rec.png
       skytool render-envmap --clouds clouds.npz --sun-elevation 15 --sun-azimuth 250 -o relit.exr
     """
-    from skytool.classify.apply import read_label_map
-    from skytool.clouds.volume import save_volumes
-    from skytool.reconstruct.pipeline import notes, reconstruct
-    from skytool.reconstruct.preview import write_reconstruction_preview
-
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")

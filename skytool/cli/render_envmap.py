@@ -9,7 +9,11 @@ from typing import Any
 import click
 
 from skytool.cli.options import check_suffix, comma_list, resolve_suns, sun_options
+from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
+from skytool.geometry import Fisheye, LatLong
+from skytool.render.frames import RenderRequest, render_frames
+from skytool.render.scene import merge_scene
 from skytool.sky import analytic_sky_source, model_kind
 
 COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
@@ -101,8 +105,6 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
       skytool render-envmap --clouds cumulus.npz --sun-elevation 30 --spp 64 -o cloudy.exr
       skytool render-envmap --scene scene.toml -o cloudy.exr
     """
-    from skytool.render.frames import render_frames
-
     p = _merged(ctx, params)
     suns = resolve_suns(p["sun_elevation"], p["sun_azimuth"], p["time_"], p["lat"], p["lon"])
     request = _request(p, from_time=p["time_"] is not None)
@@ -136,8 +138,6 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
         params["spp"] = params["samples"]
     if not params["scene"]:
         return params
-    from skytool.render.scene import merge_scene
-
     source = click.core.ParameterSource.COMMANDLINE
     given = {k for k in params if ctx.get_parameter_source(k) == source}
     if "samples" in given:
@@ -147,9 +147,6 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
 
 def _request(p: dict[str, Any], from_time: bool) -> Any:
     """The render request that the (merged) options describe; outputs checked before any work."""
-    from skytool.geometry import Fisheye, LatLong
-    from skytool.render.frames import RenderRequest
-
     if p["clamp_half"] and not p["half"]:
         raise click.UsageError("--clamp-half is used with --half")
     check_suffix(p["output"], ".exr", "output")
@@ -199,7 +196,7 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     """The cloud volumes of ``--clouds`` (each file's parts), their names, and the tracer's settings."""
     if not p["clouds"]:
         return [], [], None
-    from skytool.clouds.volume import load_volumes
+    # Here, not above: the cloud tracer (numba, 1.7 s to load) loads only when there are clouds.
     from skytool.render.volume.render import CloudSettings
 
     per_file = [load_volumes(f) for f in p["clouds"]]

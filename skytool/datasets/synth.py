@@ -21,6 +21,18 @@ from typing import Any
 
 import numpy as np
 
+from skytool.clouds.procedural import make_clouds
+from skytool.clouds.types import cloud_type
+from skytool.errors import ArtefactError
+from skytool.geometry import Fisheye, LatLong
+from skytool.geometry.sun import sun_from_angles
+from skytool.io.atomic import atomic_path
+from skytool.io.exr import read_image
+from skytool.render.cloudy import render_cloudy
+from skytool.render.envmap import write_envmap
+from skytool.render.volume.render import CloudSettings
+from skytool.sky import make_sky
+
 SPLITS = ("train", "test")
 SCENARIOS: dict[str, tuple[float, tuple[str, ...]]] = {
     # name: (relative frequency, cloud layers)
@@ -110,15 +122,6 @@ def render_scene(
     scene: SynthScene, output: str | Path, *, width: int = 192, spp: int = 24, preview: str | None = None
 ) -> dict[str, Any]:
     """Render ``scene`` to ``output`` (an EXR with RGB and a label channel); return its header."""
-    from skytool.clouds.procedural import make_clouds
-    from skytool.clouds.types import cloud_type
-    from skytool.geometry import Fisheye, LatLong
-    from skytool.geometry.sun import sun_from_angles
-    from skytool.render.cloudy import render_cloudy
-    from skytool.render.envmap import write_envmap
-    from skytool.render.volume.render import CloudSettings
-    from skytool.sky import make_sky
-
     volumes = []
     for kind, coverage, base_scale, layer_seed in scene.layers:
         base = cloud_type(kind).base * base_scale
@@ -169,7 +172,6 @@ def make_set(
         if progress is not None:
             progress(len(paths), len(scenes), path.name)
     manifest = out / f"{split}_manifest.json"
-    from skytool.io.atomic import atomic_path
 
     with atomic_path(manifest) as tmp:
         tmp.write_text(
@@ -182,8 +184,6 @@ def _complete(path: Path, scene: SynthScene) -> bool:
     """Whether ``path`` is a finished render of ``scene``."""
     if not path.is_file():
         return False
-    from skytool.errors import ArtefactError
-    from skytool.io.exr import read_image
 
     try:
         meta = read_image(path, allow_nonfinite=True).metadata

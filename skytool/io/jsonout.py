@@ -9,6 +9,8 @@ from typing import Any
 
 import numpy as np
 
+from skytool.io.atomic import atomic_path
+
 
 def finite(value: Any) -> Any:
     """``value`` with every non-finite float (and numpy scalar or array) turned into JSON-ready values."""
@@ -33,7 +35,5 @@ def dumps(value: Any, **kwargs: Any) -> str:
 
 def write_json(path: str | Path, value: Any, indent: int | None = 2) -> None:
     """Write ``value`` as strict JSON to ``path``, atomically."""
-    from skytool.io.atomic import atomic_path
-
     with atomic_path(path) as tmp:
         Path(tmp).write_text(dumps(value, indent=indent) + "\n")

@@ -76,3 +76,25 @@ def write_png(path: str | os.PathLike[str], img: np.ndarray) -> None:
         ok = out.close() and ok
         if not ok:
             raise SkytoolError(f"{target}: writing the PNG failed ({out.geterror() or oiio.geterror()})")
+
+
+def legend(width: int, entries: list[tuple[str, tuple[int, int, int]]], height: int = 18) -> np.ndarray:
+    """A (height, width, 3) uint8 strip: for each (name, colour) a swatch and the name beside it, in
+    white on dark grey, with equal room each (OpenImageIO's own font); the swatches alone where the
+    strip is too narrow for the names."""
+    import OpenImageIO as oiio
+
+    strip = np.full((height, width, 3), 40, dtype=np.uint8)
+    room = width // max(len(entries), 1)
+    pad = max(1, height // 6)
+    size = max(6, height - 2 * pad)
+    for k, (_, colour) in enumerate(entries):
+        x0 = k * room
+        strip[pad : height - pad, x0 + pad : x0 + pad + size] = colour
+    if room < size + 6 * len(max((e[0] for e in entries), key=len, default="")):
+        return strip
+    buf = oiio.ImageBuf(np.ascontiguousarray(strip))
+    for k, (name, _) in enumerate(entries):
+        oiio.ImageBufAlgo.render_text(buf, k * room + 2 * pad + size, height - pad - 1, name, size, "", (1.0, 1.0, 1.0))
+    drawn = buf.get_pixels(oiio.UINT8)
+    return np.ascontiguousarray(drawn[..., :3]) if drawn is not None else strip

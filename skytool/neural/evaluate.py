@@ -10,8 +10,11 @@ import numpy as np
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
+from skytool.io.exr import read_image
 from skytool.metrics import irradiance_error, relative_rmse
 from skytool.neural.encoding import sky_row
+from skytool.render.envmap import render_sky
+from skytool.sky import make_sky
 
 Evaluator = Callable[[np.ndarray, np.ndarray], np.ndarray]  # (view (N, 3), sky (1, 5)) -> (N, 3)
 
@@ -31,9 +34,6 @@ def network_envmap(evaluate: Evaluator, state: dict[str, Any], width: int) -> np
 
 
 def analytic_envmap(model: str, state: dict[str, Any], width: int) -> np.ndarray:
-    from skytool.render.envmap import render_sky
-    from skytool.sky import make_sky
-
     sky = make_sky(
         model, turbidity=state["turbidity"], albedo=state["albedo"], sun_elevation_deg=state["sun_elevation_deg"]
     )
@@ -43,8 +43,6 @@ def analytic_envmap(model: str, state: dict[str, Any], width: int) -> np.ndarray
 
 def capture_envmap(state: dict[str, Any]) -> np.ndarray:
     """The mean of a state's captures (NaN/Inf/negative pixels set to 0)."""
-    from skytool.io.exr import read_image
-
     images = [read_image(f, allow_nonfinite=True).pixels[..., :3].astype(np.float64) for f in state["files"]]
     img = np.mean(images, axis=0)
     return np.where(np.isfinite(img) & (img >= 0), img, 0.0)

@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import SkytoolError
+from skytool.geometry.frames import direction_from_angles, sun_direction
 from skytool.io.atomic import atomic_path
 from skytool.neural.encoding import ENCODINGS, encode_torch, sky_row
 from skytool.neural.fit import build_torch, linear_layers
@@ -256,8 +257,6 @@ def edge_inputs(model: NeuralSkyModel, seed: int = 0) -> list[tuple[np.ndarray, 
     """(view, sky) pairs: random views under random sky states within the trained ranges, plus edge
     cases: sun at both ends of its range, views at the zenith and the horizon, straight at the sun and
     at the antisolar point, turbidity and albedo at the ends of their ranges."""
-    from skytool.geometry.frames import direction_from_angles, sun_direction
-
     rng = np.random.default_rng(seed)
     ranges = model.header.get("input_ranges", {})
     e_lo, e_hi = ranges.get("sun_elevation_deg", [0.0, 90.0])

@@ -23,6 +23,7 @@ from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition, sun_from_angles
+from skytool.io.exr import read_image
 from skytool.sky.colour import LUMA
 
 #: Glare: always within ``GLARE_CORE_DEG`` of the sun; out to ``GLARE_MAX_DEG`` where the luminance
@@ -179,8 +180,6 @@ def load_sky_image(
     **projection_options: Any,
 ) -> SkyImage:
     """Read ``path`` and work out its projection, sun and masks (see the module docstring)."""
-    from skytool.io.exr import read_image
-
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
     if arr.shape[2] < 3 or _is_grey(arr[::3, ::3]):

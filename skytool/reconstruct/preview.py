@@ -18,6 +18,6 @@ def write_reconstruction_preview(path: str, result: Reconstruction) -> None:
     ev = auto_exposure(work.rgb[:h], work.valid[:h])
     rows = [tonemap(work.rgb[:h], ev), tonemap(render[:h], ev), palette_lut()[work.labels[:h]]]
     img = np.concatenate(rows, axis=0)
-    img = np.concatenate([img, legend_strip(img.shape[1], max(4, h // 8))], axis=0)
     scale = max(1, 768 // work.projection.width)
-    write_png(path, np.ascontiguousarray(np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)))
+    img = np.repeat(np.repeat(img, scale, axis=0), scale, axis=1)
+    write_png(path, np.ascontiguousarray(np.concatenate([img, legend_strip(img.shape[1])], axis=0)))

@@ -10,7 +10,7 @@ from scipy.ndimage import distance_transform_edt
 from skytool.clouds.types import CIRRUS, CLEAR, MASKED, STRATUS
 from skytool.geometry import LatLong
 from skytool.geometry.sun import SunPosition
-from skytool.photo.image import SkyImage
+from skytool.photo.image import GLARE_CORE_DEG, SkyImage, angle_to_sun
 from skytool.reconstruct.quality import CLOUD_LABELS, CLOUD_SHARE
 
 
@@ -87,8 +87,6 @@ def to_work_grid(image: SkyImage, labels: np.ndarray, width: int, disc_visible: 
 
 
 def fill_masked(work: WorkTarget, sun: SunPosition | None) -> np.ndarray:
-    from skytool.photo.image import GLARE_CORE_DEG, angle_to_sun
-
     sky = work.theta < np.pi / 2
     holes = sky & ~work.valid
     if not holes.any() or not work.valid.any():

@@ -18,8 +18,10 @@ from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
-from skytool.render.envmap import EnvmapResult, render_sky
+from skytool.render.envmap import EnvmapResult, disc_for, render_sky
+from skytool.render.volume.render import SKY_TABLE_WIDTH, pixel_rays, render_clouds
 from skytool.sky import Sky
+from skytool.sky.sun_disc import disc_samples
 
 CHANNELS = ("label", "transmittance", "distance")
 
@@ -52,8 +54,6 @@ def render_cloudy(
     solar_scale = getattr(sky, "solar_scale", None)
     disc = None
     if live and sun_disk and solar_scale is not None:
-        from skytool.render.envmap import disc_for
-
         disc = disc_for(projection, sun, sky.turbidity, solar_scale)
     result = render_sky(sky, projection, sun, samples=samples, sun_disk=sun_disk and disc is None, ground=ground)
     result.metadata["clouds"] = [
@@ -65,8 +65,6 @@ def render_cloudy(
         if channels:
             result.extra.update(_clear_channels(projection, channels))
         return result
-    from skytool.render.volume.render import SKY_TABLE_WIDTH, render_clouds
-    from skytool.sky.sun_disc import disc_samples
 
     t0 = time.perf_counter()
     table = sky_table(sky, sun, SKY_TABLE_WIDTH)
@@ -114,8 +112,6 @@ def render_cloudy(
 
 
 def _clear_channels(projection: Projection, channels: tuple[str, ...]) -> dict[str, np.ndarray]:
-    from skytool.render.volume.render import pixel_rays
-
     _, _, _, above = pixel_rays(projection)
     above = above.reshape(projection.height, projection.width)
     out = {}

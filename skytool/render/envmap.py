@@ -12,9 +12,12 @@ from typing import Any, cast
 import numpy as np
 
 from skytool.errors import ParameterError
-from skytool.geometry.frames import cos_angle_to, direction_from_angles
+from skytool.geometry.frames import angles_from_direction, cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
+from skytool.io.exr import write_exr
+from skytool.io.metadata import provenance
+from skytool.io.preview import auto_exposure, write_preview
 from skytool.sky import Sky, SkyModel
 from skytool.sky.sun_disc import DiscSamples, disc_samples, rings_for_pixel
 
@@ -164,8 +167,6 @@ def disc_pixels(projection: Projection, disc: DiscSamples) -> tuple[np.ndarray, 
     Each pixel gains the sum of its samples' L d(omega) divided by its own solid angle, so the image's
     sum of L d(omega) keeps the disc's irradiance exactly, whatever the resolution.
     """
-    from skytool.geometry.frames import angles_from_direction
-
     theta, phi = angles_from_direction(disc.directions)
     x, y, inside = projection.pixel_of(theta, phi)
     h, w = projection.height, projection.width
@@ -306,10 +307,6 @@ def write_envmap(
     exposure: float | None = None,
 ) -> dict[str, Any]:
     """Write ``result`` as a self-describing EXR (and optionally a PNG preview); return its header."""
-    from skytool.io.exr import write_exr
-    from skytool.io.metadata import provenance
-    from skytool.io.preview import auto_exposure, write_preview
-
     header = provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"})
     header["pixel_type"] = "half" if half else "float32"
     if preview is not None:

@@ -8,6 +8,8 @@ from typing import Any, Protocol
 import numpy as np
 
 from skytool.errors import ParameterError
+from skytool.sky.hosek_wilkie2012 import HosekWilkie2012
+from skytool.sky.preetham1999 import Preetham1999
 
 
 class _SkyState(Protocol):
@@ -55,14 +57,10 @@ Sky = SkyModel | DirectionalSky
 
 
 def _hosek(turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:
-    from skytool.sky.hosek_wilkie2012 import HosekWilkie2012
-
     return HosekWilkie2012(turbidity, albedo, sun_elevation_deg)
 
 
 def _preetham(turbidity: float, albedo: float, sun_elevation_deg: float) -> SkyModel:
-    from skytool.sky.preetham1999 import Preetham1999
-
     return Preetham1999(turbidity, sun_elevation_deg, albedo=albedo)
 
 
