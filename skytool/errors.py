@@ -8,6 +8,8 @@
 
 from __future__ import annotations
 
+import math
+
 
 class SkytoolError(Exception):
     """Work that failed; the message is one line and names the file or the step."""
@@ -39,5 +41,11 @@ def check_range(param: str, value: float, low: float, high: float, model: str = 
     v = float(value)
     where = f" for {model}" if model else ""
     if not (low <= v <= high):  # also false for NaN
-        raise ParameterError(param, f"must be in [{low:g}, {high:g}]{where}, got {v:g}")
+        raise ParameterError(param, f"must be in [{low:g}, {high:g}]{where}, got {number(v)}")
     return v
+
+
+def number(v: float) -> str:
+    """``v`` as a user typed it: every digit that tells it from its neighbours (90.0000001 stays so,
+    90.0 is 90), and nan or inf as such."""
+    return str(int(v)) if math.isfinite(v) and v == int(v) and abs(v) < 1e16 else repr(float(v))

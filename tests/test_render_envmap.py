@@ -12,6 +12,7 @@ from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.render.envmap import disc_for, disc_pixels, render_sky, strata
 from skytool.sky import make_sky
+from skytool.sky.colour import into_gamut
 from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD, HosekWilkie2012, solar_band_to_rgb, solar_direct_spectral
 from skytool.sky.sun_disc import disc_samples
 
@@ -88,7 +89,9 @@ def _dni_tangent_plane(sun_elevation, turbidity, n=600):
     domega = (2 * t / n) ** 2 / (1 + x * x + y * y) ** 1.5
     gamma = np.arctan(np.hypot(x, y))
     rad = solar_direct_spectral(turbidity, np.arcsin(np.clip(d[..., 2], -1, 1)), gamma) @ solar_band_to_rgb()
-    return np.tensordot(domega, rad, axes=([0, 1], [0, 1])), s
+    # A sun near the horizon is redder than the sRGB gamut: each direction's colour is brought into it
+    # at its own luminance (sky.colour.into_gamut), so the luminance is the spectrum's.
+    return np.tensordot(domega, into_gamut(rad), axes=([0, 1], [0, 1])), s
 
 
 @pytest.mark.parametrize("elevation", [30.0, 3.0, 0.1])
@@ -99,8 +102,8 @@ def test_solar_disc_delivers_the_direct_irradiance_at_any_width(elevation, width
     disc = disc_for(proj, sun_from_angles(elevation, 150.0), 3.0, 1.0)
     rows, cols, radiance = disc_pixels(proj, disc)
     total = radiance.T @ np.broadcast_to(proj.solid_angles(), (proj.height, width))[rows, cols]
-    np.testing.assert_allclose(total, dni, rtol=0.01)
-    assert np.all(np.isfinite(radiance))
+    np.testing.assert_allclose(total, dni, rtol=0.01, atol=1e-6 * float(dni.max()))
+    assert np.all(np.isfinite(radiance)) and radiance.min() >= 0.0
 
 
 def test_sun_disk_in_a_rendered_map_sums_to_its_recorded_dni(runner, tmp_path):

@@ -8,6 +8,7 @@ from __future__ import annotations
 
 import click
 
+from skytool.cli.options import Finite
 from skytool.errors import ParameterError
 from skytool.reconstruct.quality import QUALITIES
 
@@ -30,7 +31,7 @@ def bench_envmap(repeats: int, width: int) -> None:
 @bench.command("sky")
 @click.option(
     "--budget",
-    type=click.FloatRange(min=1),
+    type=Finite(min=1),
     default=60.0,
     show_default=True,
     help="Training time per architecture [s].",

@@ -6,6 +6,7 @@ import json
 
 import click
 
+from skytool.cli.options import FINITE
 from skytool.errors import ParameterError
 from skytool.neural.export import export_onnx as run_export
 from skytool.neural.model import load_model
@@ -16,7 +17,7 @@ from skytool.neural.model import load_model
 @click.option("-o", "--output", required=True, help="Output .onnx file.")
 @click.option(
     "--tolerance",
-    type=float,
+    type=FINITE,
     default=1e-5,
     show_default=True,
     help="Largest relative difference onnxruntime vs torch that is accepted.",

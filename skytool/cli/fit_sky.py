@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import check_suffix, comma_list, emit_json, json_option, progress_option
+from skytool.cli.options import FINITE, Finite, check_suffix, comma_list, emit_json, json_option, progress_option
 from skytool.errors import ParameterError
 from skytool.io.jsonout import write_json
 from skytool.neural.fit import FitConfig
@@ -34,8 +34,8 @@ def _hidden(text: str) -> tuple[int, ...]:
 @click.option("--albedo", default="0:1", show_default=True, help="Value or range LO:HI (analytic sources).")
 @click.option("--sun-elevation", default="0:90", show_default=True, help="Value or range LO:HI [deg] (analytic).")
 @click.option("--manifest", type=click.Path(dir_okay=False), help="CSV/JSON: file and sun angles or time (captures).")
-@click.option("--lat", type=float, help="Latitude for manifest times without one.")
-@click.option("--lon", type=float, help="Longitude for manifest times without one.")
+@click.option("--lat", type=FINITE, help="Latitude for manifest times without one.")
+@click.option("--lon", type=FINITE, help="Longitude for manifest times without one.")
 @click.option("--states", type=click.IntRange(min=2), default=1000, show_default=True, help="Sun states (analytic).")
 @click.option(
     "--views",
@@ -73,7 +73,7 @@ def _hidden(text: str) -> tuple[int, ...]:
     help="Training epochs (a fit limited by epochs, not time, gives the same model on a busy machine).",
 )
 @click.option("--batch", type=click.IntRange(min=16), default=8192, show_default=True)
-@click.option("--lr", type=click.FloatRange(min=0, min_open=True), default=3e-3, show_default=True)
+@click.option("--lr", type=Finite(min=0, min_open=True), default=3e-3, show_default=True)
 @click.option(
     "--patience",
     type=click.IntRange(min=1),
@@ -83,14 +83,14 @@ def _hidden(text: str) -> tuple[int, ...]:
 )
 @click.option(
     "--bright-weight",
-    type=click.FloatRange(min=0),
+    type=Finite(min=0),
     default=1.0,
     show_default=True,
     help="Extra loss weight on the bright sky near the sun.",
 )
 @click.option(
     "--max-time",
-    type=click.FloatRange(min=1),
+    type=Finite(min=1),
     default=540.0,
     show_default=True,
     help="Stop training after this many seconds [s], whatever --epochs says.",

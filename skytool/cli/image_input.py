@@ -12,7 +12,7 @@ from typing import Any
 
 import click
 
-from skytool.cli.options import F, apply_decorators, optional_sun, time_and_place
+from skytool.cli.options import FINITE, F, Finite, apply_decorators, optional_sun, time_and_place
 from skytool.geometry.sun import SunPosition
 from skytool.photo.image import load_sky_image
 
@@ -32,9 +32,9 @@ def image_sun_options(f: F) -> F:
         wrapper,
         [
             click.option(
-                "--sun-elevation", type=float, help="The image's sun elevation [deg]; default: metadata, else found."
+                "--sun-elevation", type=FINITE, help="The image's sun elevation [deg]; default: metadata, else found."
             ),
-            click.option("--sun-azimuth", type=float, help="The image's sun azimuth, clockwise from north [deg]."),
+            click.option("--sun-azimuth", type=FINITE, help="The image's sun azimuth, clockwise from north [deg]."),
             *time_and_place(
                 "When the image was taken, with timezone (one time, not a range); with --lat and --lon.",
                 " of the camera",
@@ -70,12 +70,12 @@ def image_options(f: F) -> F:
             ),
             click.option(
                 "--fisheye-radius",
-                type=click.FloatRange(min=1.0),
+                type=Finite(min=1.0),
                 help="Horizon circle radius [px] (default: detected).",
             ),
-            click.option("--fisheye-cx", type=float, help="Circle centre x [px] (default: detected)."),
-            click.option("--fisheye-cy", type=float, help="Circle centre y [px] (default: detected)."),
-            click.option("--fisheye-rotation", type=float, help="Image angle of north, clockwise from up [deg]."),
+            click.option("--fisheye-cx", type=FINITE, help="Circle centre x [px] (default: detected)."),
+            click.option("--fisheye-cy", type=FINITE, help="Circle centre y [px] (default: detected)."),
+            click.option("--fisheye-rotation", type=FINITE, help="Image angle of north, clockwise from up [deg]."),
             click.option(
                 "--fisheye-flip/--no-fisheye-flip",
                 default=None,
@@ -83,7 +83,7 @@ def image_options(f: F) -> F:
             ),
             click.option(
                 "--saturation",
-                type=click.FloatRange(min=0.0, min_open=True),
+                type=Finite(min=0.0, min_open=True),
                 help="Pixel value at which the camera clips (default: 0.985 for 8-bit, else a plateau at the maximum).",
             ),
         ],

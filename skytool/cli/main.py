@@ -5,6 +5,7 @@ Usage errors exit 2, failed work exits 1; neither prints a traceback unless ``--
 
 from __future__ import annotations
 
+import signal
 import sys
 from typing import Any
 
@@ -126,8 +127,36 @@ def main(argv: list[str] | None = None) -> None:
     warnings.formatwarning = _warning_line  # one line on stderr, no source excerpt
     args = sys.argv[1:] if argv is None else argv
     set_command(["skytool", *args])
-    cli.main(args=args, prog_name="skytool")
+    signal.signal(signal.SIGTERM, _terminated)
+    try:
+        code = cli.main(args=args, prog_name="skytool", standalone_mode=False)
+    except (click.exceptions.Abort, KeyboardInterrupt) as exc:
+        # Whatever the command kept (the best model, the best volume) it has written already.
+        sys.stderr.write("terminated\n" if isinstance(exc, Terminated) else "interrupted\n")
+        sys.exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED)
+    except click.ClickException as exc:
+        sys.stderr.write(f"Error: {one_line(exc)}\n")
+        sys.exit(exc.exit_code)
+    sys.exit(code if isinstance(code, int) else 0)
 
 
-if __name__ == "__main__":
-    main()
+#: Exit statuses of a command stopped by Ctrl-C (SIGINT) and by SIGTERM, as shells report them.
+EXIT_INTERRUPTED, EXIT_TERMINATED = 130, 143
+
+
+class Terminated(KeyboardInterrupt):
+    """SIGTERM, raised where the process is, so that it unwinds as from Ctrl-C: temporary files are
+    removed and the best result so far is written; the process then exits 143."""
+
+
+def _terminated(signum: int, frame: Any) -> None:
+    raise Terminated()
+
+
+def one_line(exc: click.ClickException) -> str:
+    """A click error as one line: its message (which names the option), and for a usage error where
+    to look for help."""
+    text = " ".join(exc.format_message().split())
+    if isinstance(exc, click.UsageError) and exc.ctx is not None:
+        text = f"{text} (see {exc.ctx.command_path} --help)"
+    return text

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import check_suffix, emit_json
+from skytool.cli.options import Finite, check_suffix, emit_json
 from skytool.clouds.procedural import make_clouds as build
 from skytool.errors import ParameterError
 
@@ -18,12 +18,12 @@ from skytool.errors import ParameterError
     show_default=True,
     help="Cloud type (overcast is stratus).",
 )
-@click.option("--coverage", type=click.FloatRange(0.0, 1.0), help="Fraction of the area under cloud [0, 1].")
-@click.option("--base", type=click.FloatRange(min=0.0), help="Cloud base height above the ground [m].")
-@click.option("--thickness", type=click.FloatRange(min=1.0), help="Layer thickness [m].")
-@click.option("--extinction", type=click.FloatRange(min=0.0), help="Peak extinction coefficient [m-1].")
-@click.option("--extent", type=click.FloatRange(min=100.0), help="Half width of the field around the observer [m].")
-@click.option("--voxel", type=click.FloatRange(min=1.0), help="Horizontal voxel size [m].")
+@click.option("--coverage", type=Finite(0.0, 1.0), help="Fraction of the area under cloud [0, 1].")
+@click.option("--base", type=Finite(min=0.0), help="Cloud base height above the ground [m].")
+@click.option("--thickness", type=Finite(min=1.0), help="Layer thickness [m].")
+@click.option("--extinction", type=Finite(min=0.0), help="Peak extinction coefficient [m-1].")
+@click.option("--extent", type=Finite(min=100.0), help="Half width of the field around the observer [m].")
+@click.option("--voxel", type=Finite(min=1.0), help="Horizontal voxel size [m].")
 @click.option("--seed", type=int, default=0, show_default=True)
 @click.option("-o", "--output", required=True, help="Output clouds.npz.")
 def make_clouds(

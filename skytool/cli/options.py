@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import math
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -25,6 +26,25 @@ from skytool.io.jsonout import dumps, write_json
 F = Callable[..., Any]
 
 
+class Finite(click.FloatRange):
+    """A float option that must be finite (click's own ranges let NaN through), optionally in a range."""
+
+    name = "float"
+
+    def convert(self, value: Any, param: click.Parameter | None, ctx: click.Context | None) -> Any:
+        try:
+            rv = float(value)
+        except (TypeError, ValueError):
+            self.fail(f"{value!r} is not a number", param, ctx)
+        if not math.isfinite(rv):
+            self.fail(f"{value!r} is not a finite number", param, ctx)
+        return super().convert(rv, param, ctx)
+
+
+#: A finite float option, of any value.
+FINITE = Finite()
+
+
 def apply_decorators(f: F, decorators: list[Callable[[F], F]]) -> F:
     for d in reversed(decorators):
         f = d(f)
@@ -35,8 +55,8 @@ def time_and_place(time_help: str, place: str) -> list[Callable[[F], F]]:
     """``--time`` (with its help) and ``--lat/--lon`` (of ``place``)."""
     return [
         click.option("--time", "time_", metavar="ISO8601", help=time_help),
-        click.option("--lat", type=float, help=f"Latitude{place} [deg north], with --time."),
-        click.option("--lon", type=float, help=f"Longitude{place} [deg east], with --time."),
+        click.option("--lat", type=FINITE, help=f"Latitude{place} [deg north], with --time."),
+        click.option("--lon", type=FINITE, help=f"Longitude{place} [deg east], with --time."),
     ]
 
 
@@ -45,8 +65,8 @@ def sun_options(f: F) -> F:
     return apply_decorators(
         f,
         [
-            click.option("--sun-elevation", type=float, help="Sun elevation above the horizon [deg]."),
-            click.option("--sun-azimuth", type=float, help="Sun azimuth, clockwise from north [deg]. Default 180."),
+            click.option("--sun-elevation", type=FINITE, help="Sun elevation above the horizon [deg]."),
+            click.option("--sun-azimuth", type=FINITE, help="Sun azimuth, clockwise from north [deg]. Default 180."),
             *time_and_place(
                 "Time with timezone (2024-06-21T12:00+02:00), or a range START/END/STEP (…/PT1H) rendering one "
                 "frame per step.",

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from skytool.cli.options import check_suffix, comma_list, resolve_suns, sun_options
+from skytool.cli.options import FINITE, check_suffix, comma_list, resolve_suns, sun_options
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
@@ -40,15 +40,15 @@ def _exposure(text: str | None) -> float | str | None:
     show_default=True,
     help="Sky model: hosek, preetham, or a neural model file (model.onnx or model.npz).",
 )
-@click.option("--turbidity", type=float, default=3.0, show_default=True, help="Atmospheric turbidity.")
-@click.option("--albedo", type=float, default=0.3, show_default=True, help="Ground albedo [0, 1].")
+@click.option("--turbidity", type=FINITE, default=3.0, show_default=True, help="Atmospheric turbidity.")
+@click.option("--albedo", type=FINITE, default=0.3, show_default=True, help="Ground albedo [0, 1].")
 @sun_options
 @click.option("--width", type=int, default=1024, show_default=True, help="Width [px]; lat-long height is width/2.")
 @click.option("--projection", type=click.Choice(["latlong", "fisheye"]), default="latlong", show_default=True)
 @click.option(
     "--fisheye-mapping", type=click.Choice(["equidistant", "equisolid"]), default="equidistant", show_default=True
 )
-@click.option("--fisheye-rotation", type=float, default=0.0, help="Image angle of north, clockwise from up [deg].")
+@click.option("--fisheye-rotation", type=FINITE, default=0.0, help="Image angle of north, clockwise from up [deg].")
 @click.option(
     "--fisheye-flip/--no-fisheye-flip",
     default=False,

@@ -13,6 +13,7 @@ sky (north up, east on the left); with it, as on a map (east on the right).
 from __future__ import annotations
 
 import functools
+import math
 from dataclasses import dataclass
 from typing import Any
 
@@ -60,11 +61,16 @@ class Fisheye:
 
     def __post_init__(self) -> None:
         if self.mapping not in MAPPINGS:
-            raise ParameterError("mapping", f"must be one of {', '.join(MAPPINGS)}, got {self.mapping!r}")
+            raise ParameterError("fisheye_mapping", f"must be one of {', '.join(MAPPINGS)}, got {self.mapping!r}")
         if self.width < 1 or self.height < 1:
             raise ParameterError("width", f"must be at least 1 pixel, got {self.width}x{self.height}")
+        for param, value in (("fisheye_radius", self.radius), ("fisheye_cx", self.cx), ("fisheye_cy", self.cy)):
+            if value is not None and not math.isfinite(value):
+                raise ParameterError(param, f"must be a finite number of pixels, got {value}")
         if self.radius is not None and not self.radius > 0:
-            raise ParameterError("radius", f"must be positive, got {self.radius}")
+            raise ParameterError("fisheye_radius", f"must be positive, got {self.radius}")
+        if not math.isfinite(self.rotation_deg):
+            raise ParameterError("fisheye_rotation", f"must be a finite angle [deg], got {self.rotation_deg}")
 
     @property
     def shape(self) -> tuple[int, int]:

@@ -53,3 +53,19 @@ def band_to_xyz_matrix(band_start_nm: float = 320.0, band_step_nm: float = 40.0,
 def xyz_to_srgb(xyz: np.ndarray) -> np.ndarray:
     """Linear sRGB of CIE XYZ values (..., 3)."""
     return np.asarray(xyz) @ XYZ_TO_SRGB.T
+
+
+def into_gamut(rgb: np.ndarray) -> np.ndarray:
+    """Linear sRGB colours (..., 3) brought into the gamut: a colour with a negative channel (the very
+    red light of a sun near the horizon, whose spectrum lies outside the sRGB primaries) is moved
+    towards the grey of its own luminance until its smallest channel is 0. Its luminance is kept; a
+    colour of negative luminance becomes black. Colours inside the gamut are returned unchanged."""
+    rgb = np.asarray(rgb, dtype=np.float64)
+    y = np.maximum(rgb @ LUMA.astype(np.float64), 0.0)[..., None]
+    low = rgb.min(axis=-1, keepdims=True)
+    out = rgb.copy()
+    outside = low < 0.0
+    with np.errstate(divide="ignore", invalid="ignore"):
+        t = np.where(outside, y / np.maximum(y - low, 1e-300), 1.0)
+    out = np.where(outside, y + t * (rgb - y), rgb)
+    return np.maximum(out, 0.0)  # rounding can leave -1e-17

@@ -13,6 +13,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from skytool.geometry.frames import angles_from_direction
+from skytool.sky.colour import into_gamut
 from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD, solar_band_to_rgb, solar_direct_spectral
 
 
@@ -58,7 +59,8 @@ def disc_samples(sun_dir: np.ndarray, turbidity: float, solar_scale: float, n_ri
     ).reshape(-1, 3)
     theta, _ = angles_from_direction(dirs)
     spectral = solar_direct_spectral(turbidity, np.pi / 2.0 - theta, r.reshape(-1))
-    radiance = spectral @ solar_band_to_rgb() * solar_scale
+    # A sun near the horizon is redder than the sRGB primaries reach: its blue would be negative.
+    radiance = into_gamut(spectral @ solar_band_to_rgb()) * solar_scale
     solid = np.broadcast_to(ring_sa[:, None], r.shape).reshape(-1)
     keep = np.any(radiance != 0.0, axis=1)
     return DiscSamples(dirs[keep], solid[keep].copy(), radiance[keep])
