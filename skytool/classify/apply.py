@@ -14,7 +14,7 @@ from skytool.classify.features import ImageFeatures, image_features
 from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
 from skytool.classify.model import UNNAMED, Classifier
 from skytool.clouds.types import LABEL_NAMES, MASKED
-from skytool.errors import ArtefactError, ParameterError
+from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.photo.image import SkyImage
 
@@ -59,6 +59,10 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
             f"{clf.header.get('source', 'the classifier')}: {int(np.sum(clf.classes == UNNAMED))} clusters are not "
             "named yet; name them in the TOML template and run classify fit --cluster-labels"
         )
+    sky = (image.theta < np.pi / 2) & ~image.masked
+    if not sky.any():
+        reasons = ", ".join(f"{k} {v}" for k, v in image.mask_counts().items() if v) or "none"
+        raise SkytoolError(f"{image.path}: no pixel of the sky is usable (masked: {reasons}); nothing to classify")
     feats = image_features(image, clf.config)
     timings = dict(feats.timings)
     t0 = time.perf_counter()

@@ -20,6 +20,7 @@ from skytool.cli.options import (
     json_option,
     progress_bar,
     progress_option,
+    refuse_overwrite,
 )
 from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
@@ -85,6 +86,8 @@ def apply(
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
+    refuse_overwrite({"output": output, "preview": preview, "json": json_path},
+                     {"IMAGE": image, "classifier": classifier_path})  # fmt: skip
     clf = load_classifier(classifier_path)
     clf.header.setdefault("source", classifier_path)
     sky = image_loader(opts, sun)(image)
@@ -162,6 +165,7 @@ def fit(
     each cluster's type there and finish with ``classify fit --cluster-labels TEMPLATE -o OUT``.
     """
     check_suffix(output, ".npz", "output")
+    refuse_overwrite({"output": output}, {"IMAGES": list(images), "base": base, "cluster_labels": cluster_labels})
     if cluster_labels:
         if images:
             raise click.UsageError("--cluster-labels names the clusters of an existing fit; give no IMAGES")
@@ -217,6 +221,7 @@ def evaluate_cmd(
 ) -> None:
     """Per-pixel accuracy, confusion matrix, per-class F1 and whole-sky accuracy on labelled IMAGES."""
     check_suffix(json_path, ".json", "json")
+    refuse_overwrite({"json": json_path}, {"IMAGES": list(images), "classifier": classifier_path})
     clf = load_classifier(classifier_path)
     with progress_bar(progress, len(images), "classify", "image") as bar:
         step = (lambda i, n: bar.update(1)) if bar is not None else None

@@ -2,11 +2,11 @@
 
 from __future__ import annotations
 
-import json
 from typing import TYPE_CHECKING
 
 import click
 
+from skytool.cli.options import check_suffix, emit_json, refuse_overwrite
 from skytool.clouds.export import dominant_type, export_mitsuba
 from skytool.clouds.types import mean_cosine
 from skytool.clouds.volume import load_volumes
@@ -30,10 +30,9 @@ def export_clouds(clouds: str, output: str, scene: str | None) -> None:
     Example:
       skytool export-clouds cumulus.npz -o cumulus.vol --scene cumulus.xml
     """
-    if not output.lower().endswith(".vol"):
-        raise ParameterError("output", f"must be a .vol file, got {output}")
-    if scene is not None and not scene.lower().endswith(".xml"):
-        raise ParameterError("scene", f"must be an .xml file, got {scene}")
+    check_suffix(output, ".vol", "output")
+    check_suffix(scene, ".xml", "scene")
+    refuse_overwrite({"output": output, "scene": scene}, {"CLOUDS": clouds})
     volumes = load_volumes(clouds)
     try:
         written = export_mitsuba(volumes, output, scene)
@@ -54,4 +53,4 @@ def export_clouds(clouds: str, output: str, scene: str | None) -> None:
     report: dict[str, object] = {"written": [str(p) for p in written]}
     report.update(parts[0] if len(parts) == 1 else {"parts": parts})
     report["curved_earth_ignored"] = any(v.curved for v in volumes)
-    click.echo(json.dumps(report))
+    emit_json(report, None, indent=None)

@@ -2,12 +2,9 @@
 
 from __future__ import annotations
 
-import json
-
 import click
 
-from skytool.cli.options import FINITE
-from skytool.errors import ParameterError
+from skytool.cli.options import FINITE, check_suffix, emit_json, refuse_overwrite
 from skytool.neural.export import export_onnx as run_export
 from skytool.neural.model import load_model
 
@@ -28,8 +25,8 @@ def export_onnx(model: str, output: str, tolerance: float) -> None:
     The skytool header goes into the ONNX metadata_props. The export is verified with onnxruntime
     against the torch model on random and edge inputs before it is written.
     """
-    if not output.lower().endswith(".onnx"):
-        raise ParameterError("output", f"must be an .onnx file, got {output}")
+    check_suffix(output, ".onnx", "output")
+    refuse_overwrite({"output": output}, {"MODEL": model})
     report = run_export(load_model(model), output, tolerance)
     report["output"] = output
-    click.echo(json.dumps(report, indent=2))
+    emit_json(report, None)

@@ -4,7 +4,16 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import FINITE, Finite, check_suffix, comma_list, emit_json, json_option, progress_option
+from skytool.cli.options import (
+    FINITE,
+    Finite,
+    check_suffix,
+    comma_list,
+    emit_json,
+    json_option,
+    progress_option,
+    refuse_overwrite,
+)
 from skytool.errors import ParameterError
 from skytool.io.jsonout import write_json
 from skytool.neural.fit import FitConfig
@@ -139,6 +148,7 @@ def fit_sky(
     """
     check_suffix(output, ".npz", "output")
     check_suffix(json_path, ".json", "json")
+    refuse_overwrite({"output": output, "json": json_path}, {"FILES": list(files), "manifest": manifest})
     if quick:
         states, views, epochs = QUICK_STATES, QUICK_VIEWS, QUICK_EPOCHS
         max_time, hidden = QUICK_SECONDS, QUICK_HIDDEN

@@ -9,7 +9,7 @@ import click
 import numpy as np
 
 from skytool.errors import ArtefactError
-from skytool.io.artefacts import read_any
+from skytool.io.artefacts import read_shapes
 from skytool.io.exr import read_image
 from skytool.io.jsonout import dumps
 
@@ -19,10 +19,8 @@ def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
     p = Path(path)
     ext = p.suffix.lower()
     if ext == ".npz":
-        header, arrays = read_any(p)
-        out: dict[str, Any] = {"path": str(p), "format": "npz", "skytool": header}
-        out["arrays"] = {k: {"shape": list(v.shape), "dtype": str(v.dtype)} for k, v in arrays.items()}
-        return out
+        header, shapes = read_shapes(p)
+        return {"path": str(p), "format": "npz", "skytool": header, "arrays": shapes}
     if ext == ".onnx":
         # Here, not above: the neural stack loads only for an ONNX file.
         from skytool.neural.runtime import read_onnx_header
@@ -40,7 +38,7 @@ def describe_file(path: str, stats: bool = False) -> dict[str, Any]:
             "skytool": img.metadata,
         }
         if stats:
-            px = img.pixels
+            px = img.pixels.astype(np.float64)  # float32 sums overflow on a bright HDR
             finite = np.isfinite(px)
             safe = np.where(finite, px, np.nan)
             out["stats"] = {

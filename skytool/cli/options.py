@@ -10,6 +10,7 @@
 from __future__ import annotations
 
 import math
+import os
 import sys
 from collections.abc import Callable, Iterator
 from contextlib import contextmanager
@@ -169,3 +170,39 @@ def comma_list(text: str, option: str, convert: Callable[[str], Any] = str, exam
     except ValueError:
         raise ParameterError(option, f"expected a comma-separated list such as {example}, got {text!r}") from None
     return items
+
+
+def _same_file(a: str, b: str) -> bool:
+    if os.path.realpath(a) == os.path.realpath(b):
+        return True
+    try:
+        return os.path.samefile(a, b)  # hard links: the same inode under two names
+    except OSError:
+        return False
+
+
+def refuse_overwrite(outputs: dict[str, Any], inputs: dict[str, Any]) -> None:
+    """Refuse an output that is one of the command's inputs (its resolved path or its inode), or the
+    same file as another output: before any work, so that nothing is read half and lost.
+
+    ``outputs`` and ``inputs`` map option names to a path, a list of paths, or None."""
+
+    def paths(table: dict[str, Any]) -> list[tuple[str, str]]:
+        out = []
+        for option, value in table.items():
+            values = value if isinstance(value, list | tuple) else [value]
+            out += [(option, str(v)) for v in values if v]
+        return out
+
+    outs, ins = paths(outputs), paths(inputs)
+    for k, (option, path) in enumerate(outs):
+        for in_option, in_path in ins:
+            if _same_file(path, in_path):
+                raise ParameterError(option, f"{path} is also the input {_flag(in_option)}; it would be overwritten")
+        for other, other_path in outs[k + 1 :]:
+            if _same_file(path, other_path):
+                raise ParameterError(option, f"{path} is also the output {_flag(other)}")
+
+
+def _flag(option: str) -> str:
+    return option if option.isupper() else "--" + option.replace("_", "-")

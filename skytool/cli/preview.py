@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import FINITE, check_suffix
+from skytool.cli.options import FINITE, check_suffix, refuse_overwrite
 from skytool.io.exr import read_image
 from skytool.io.preview import auto_exposure, write_preview
 
@@ -26,6 +26,7 @@ def preview(image: str, output: str, exposure: float | None) -> None:
     import numpy as np
 
     check_suffix(output, ".png", "output")
+    refuse_overwrite({"output": output}, {"IMAGE": image})
     raw = read_image(image, allow_nonfinite=True).pixels[..., :3]
     pixels = np.maximum(np.nan_to_num(raw, nan=0.0, posinf=0.0, neginf=0.0), 0.0)  # NaN/Inf/negative: black
     ev = auto_exposure(pixels) if exposure is None else float(exposure)

@@ -14,6 +14,7 @@ from skytool.cli.options import (
     json_option,
     progress_bar,
     progress_option,
+    refuse_overwrite,
 )
 from skytool.clouds.volume import save_volumes
 from skytool.geometry.sun import SunPosition
@@ -66,6 +67,7 @@ def reconstruct_clouds(
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
+    refuse_overwrite({"output": output, "preview": preview, "json": json_path}, {"IMAGE": image, "labels": labels_path})
     sky = image_loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]

@@ -8,7 +8,7 @@ from typing import Any
 
 import click
 
-from skytool.cli.options import FINITE, check_suffix, comma_list, resolve_suns, sun_options
+from skytool.cli.options import FINITE, check_suffix, comma_list, refuse_overwrite, resolve_suns, sun_options
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
@@ -151,6 +151,8 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
         raise click.UsageError("--clamp-half is used with --half")
     check_suffix(p["output"], ".exr", "output")
     check_suffix(p["preview"], ".png", "preview")
+    inputs = {"clouds": list(p["clouds"]), "scene": p["scene"], "model": p["model"]}
+    refuse_overwrite({"output": p["output"], "preview": p["preview"]}, inputs)
     channels = p["channels"]
     extra = comma_list(channels, "channels") if isinstance(channels, str) else tuple(channels)
     for c in extra:

@@ -53,6 +53,29 @@ def read_header(path: str | os.PathLike[str]) -> dict[str, Any]:
     return header
 
 
+def read_shapes(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, dict[str, Any]]]:
+    """The header of an artefact and the shape and dtype of each array, from the arrays' .npy headers
+    alone: nothing but the header is decompressed (a 1 MB file can hold a 1 GB array)."""
+    header = read_header(path)
+    shapes: dict[str, dict[str, Any]] = {}
+    try:
+        with zipfile.ZipFile(path) as zf:
+            for member in zf.namelist():
+                name = member[:-4] if member.endswith(".npy") else member
+                if name == HEADER_KEY:
+                    continue
+                with zf.open(member) as fh:
+                    version = np.lib.format.read_magic(fh)
+                    if version == (1, 0):
+                        shape, _, dtype = np.lib.format.read_array_header_1_0(fh)
+                    else:
+                        shape, _, dtype = np.lib.format.read_array_header_2_0(fh)
+                shapes[name] = {"shape": list(shape), "dtype": str(dtype)}
+    except (zipfile.BadZipFile, OSError, ValueError) as exc:
+        raise ArtefactError(f"{path}: not a readable .npz artefact (truncated or foreign: {exc})") from None
+    return header, shapes
+
+
 def read_any(path: str | os.PathLike[str]) -> tuple[dict[str, Any], dict[str, np.ndarray]]:
     """Read an artefact of any kind, without checking the kind; return ``(header, arrays)``."""
     return _load(path, arrays=True)
@@ -79,6 +102,10 @@ def _load(path: str | os.PathLike[str], arrays: bool) -> tuple[dict[str, Any], d
             out = {k: data[k] for k in data.files if k != HEADER_KEY} if arrays else {}
     except ArtefactError:
         raise
-    except (zipfile.BadZipFile, EOFError, OSError, ValueError, json.JSONDecodeError) as exc:
+    except ValueError as exc:
+        if "pickle" in str(exc):  # numpy's text invites an unsafe load: say what the file is instead
+            raise ArtefactError(f"{p}: holds pickled Python objects, which skytool never loads") from None
+        raise ArtefactError(f"{p}: not a readable .npz artefact (truncated or foreign: {exc})") from None
+    except (zipfile.BadZipFile, EOFError, OSError, json.JSONDecodeError) as exc:
         raise ArtefactError(f"{p}: not a readable .npz artefact (truncated or foreign: {exc})") from None
     return header, out

@@ -193,4 +193,10 @@ def load_model(path: str | os.PathLike[str]) -> NeuralSkyModel:
         raise ArtefactError(f"{path}: not a usable sky model ({exc})") from None
     if not all(np.all(np.isfinite(w)) and np.all(np.isfinite(b)) for w, b in model.weights):
         raise ArtefactError(f"{path}: the sky model holds NaN or Inf weights")
+    for name in ("out_mean", "out_std", "eps"):
+        value = getattr(model, name)
+        if not np.all(np.isfinite(value)):
+            raise ArtefactError(f"{path}: the sky model's output normalisation {name} holds NaN or Inf")
+    if not (np.all(model.out_std > 0) and np.all(model.eps > 0)):
+        raise ArtefactError(f"{path}: the sky model's output normalisation must be positive (out_std, eps)")
     return model

@@ -2,13 +2,14 @@
 
 from __future__ import annotations
 
+import math
 import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from skytool.errors import ParameterError
+from skytool.errors import ParameterError, SkytoolError
 from skytool.neural.data import SkySamples, analytic_samples, capture_samples, parse_range
 from skytool.neural.evaluate import evaluate_states, summarise
 from skytool.neural.fit import FitConfig, fit_model
@@ -58,6 +59,23 @@ def cross_validate(
     }
 
 
+#: A fitted model whose mean relative RMSE is above this (100 %) is no model of the sky: the fit fails.
+ABSURD_REL_RMSE = 1.0
+
+
+def check_fit(scores: dict[str, Any], log: dict[str, Any]) -> None:
+    """Refuse a fit whose error is not finite or absurd (the training diverged, or learnt nothing)."""
+    rel = scores.get("rel_rmse_mean")
+    irr = scores.get("irradiance_error_mean")
+    finite = all(isinstance(v, int | float) and math.isfinite(v) for v in (rel, irr))
+    if not finite or float(rel) > ABSURD_REL_RMSE:  # type: ignore[arg-type]
+        shown = f"{100 * float(rel):.0f} %" if finite else "not finite"  # type: ignore[arg-type]
+        raise SkytoolError(
+            f"fit-sky: the fitted model's relative error is {shown} ({log.get('stop_reason', '')}); "
+            "nothing written (try a lower --lr, or more --epochs)"
+        )
+
+
 def fit_sky(
     samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 0, echo: Echo = _quiet, test_states: int = 30
 ) -> tuple[NeuralSkyModel, dict[str, Any]]:
@@ -89,6 +107,7 @@ def fit_sky(
         scores["scored_on"] = "the captures themselves (fit error)"
     report["metrics"] = scores
     report["training"] = log
+    check_fit(scores, log)
     model.header.update(
         source=samples.source,
         units=samples.units,

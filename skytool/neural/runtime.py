@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import json
 import warnings
 from collections.abc import Callable
 from pathlib import Path
@@ -10,6 +11,7 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ArtefactError, ParameterError
+from skytool.io.metadata import check_header
 from skytool.neural.encoding import sky_row
 from skytool.neural.export import export_bytes
 from skytool.neural.model import NeuralSkyModel, load_model
@@ -17,25 +19,20 @@ from skytool.neural.session import OnnxEvaluator
 from skytool.sky.colour import KM
 
 
-def read_onnx_header(path: str) -> dict[str, Any]:
-    """skytool's header, as ``export-onnx`` stored it in the model's metadata_props."""
-    import json
-
-    import onnx
-
-    try:
-        proto = onnx.load(path, load_external_data=False)
-    except Exception as exc:
-        raise ArtefactError(f"{path}: not a readable ONNX file ({' '.join(str(exc).split())[:160]})") from None
-    props = {p.key: p.value for p in proto.metadata_props}
+def read_onnx_header(path: str, session: OnnxEvaluator | None = None) -> dict[str, Any]:
+    """skytool's header, as ``export-onnx`` stored it in the model's metadata_props, read through
+    onnxruntime (``session``, or one opened here); a foreign kind or a schema this skytool does not
+    read is refused."""
+    props = (session or OnnxEvaluator(path)).metadata()
     if "skytool" not in props:
         raise ArtefactError(f"{path}: an ONNX model without skytool metadata; export it with skytool export-onnx")
     try:
         header = json.loads(props["skytool"])
     except json.JSONDecodeError:
         raise ArtefactError(f"{path}: malformed skytool metadata") from None
-    if header.get("kind") != "sky-model":
-        raise ArtefactError(f"{path}: is a skytool {header.get('kind')}, expected a sky-model")
+    if not isinstance(header, dict):
+        raise ArtefactError(f"{path}: malformed skytool metadata")
+    check_header(header, path, "sky-model")
     return dict(header)
 
 
@@ -124,8 +121,8 @@ class NeuralSource:
             raise ArtefactError(f"{p}: no such file")
         self.path = str(p)
         if p.suffix.lower() == ".onnx":
-            self.header = read_onnx_header(str(p))
             self.evaluate: Any = OnnxEvaluator(str(p))
+            self.header = read_onnx_header(str(p), self.evaluate)
         elif p.suffix.lower() == ".npz":
             model = load_model(p)
             self.header = model.header

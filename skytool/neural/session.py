@@ -39,12 +39,19 @@ class OnnxEvaluator:
         except Exception as exc:  # onnxruntime raises its own exception types
             where = model_bytes_or_path if isinstance(model_bytes_or_path, str) else "model"
             raise ArtefactError(f"{where}: not a loadable ONNX model ({' '.join(str(exc).split())[:200]})") from None
+        self.where = model_bytes_or_path if isinstance(model_bytes_or_path, str) else "model"
         names = [i.name for i in self.session.get_inputs()]
         if names != ["view", "sky"]:
-            raise ArtefactError(
-                f"{model_bytes_or_path if isinstance(model_bytes_or_path, str) else 'model'}: "
-                f"expected inputs view and sky, found {', '.join(names)}"
-            )
+            raise ArtefactError(f"{self.where}: expected inputs view and sky, found {', '.join(names)}")
+        outputs = self.session.get_outputs()
+        shape = list(outputs[0].shape) if outputs else []
+        if len(outputs) != 1 or len(shape) != 2 or shape[1] != 3:
+            found = ", ".join(f"{o.name} {list(o.shape)}" for o in outputs) or "none"
+            raise ArtefactError(f"{self.where}: expected one output radiance of shape (N, 3), found {found}")
+
+    def metadata(self) -> dict[str, str]:
+        """The model's metadata_props, as onnxruntime reads them (no onnx package needed)."""
+        return dict(self.session.get_modelmeta().custom_metadata_map)
 
     def __call__(self, view: np.ndarray, sky: np.ndarray, out: np.ndarray | None = None) -> np.ndarray:
         """Radiance (N, 3) float32; ``out``, a float32 (N, 3) array, receives it without a copy."""
@@ -60,7 +67,10 @@ class OnnxEvaluator:
             blocks = [slice(a, min(a + rows, n)) for a in range(0, n, rows)]
 
             def run(block: slice) -> None:
-                out[block] = self.session.run(None, {"view": view[block], "sky": sky})[0]
+                got = self.session.run(None, {"view": view[block], "sky": sky})[0]
+                if got.shape != (block.stop - block.start, 3):  # a (N, 1) output would broadcast into grey
+                    raise ArtefactError(f"{self.where}: the model returned radiance of shape {got.shape}")
+                out[block] = got
 
             if len(blocks) <= 1 or self.threads == 1:
                 for block in blocks:

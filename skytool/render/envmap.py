@@ -15,6 +15,7 @@ from skytool.errors import ParameterError
 from skytool.geometry.frames import angles_from_direction, cos_angle_to, direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
+from skytool.io.checks import check_envmap
 from skytool.io.exr import write_exr
 from skytool.io.metadata import provenance
 from skytool.io.preview import auto_exposure, write_preview
@@ -307,6 +308,7 @@ def write_envmap(
     exposure: float | None = None,
 ) -> dict[str, Any]:
     """Write ``result`` as a self-describing EXR (and optionally a PNG preview); return its header."""
+    check_envmap(result.pixels, result.metadata, f"render-envmap {output}")
     header = provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"})
     header["pixel_type"] = "half" if half else "float32"
     if preview is not None:
