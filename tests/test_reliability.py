@@ -11,7 +11,7 @@ from pathlib import Path
 
 import numpy as np
 import pytest
-from conftest import REPO
+from conftest import REPO, invoke
 
 from skytool.clouds.procedural import make_clouds
 from skytool.geometry import LatLong
@@ -142,3 +142,184 @@ def test_usage_errors_are_one_line(tmp_path):
         done = _run(args, cwd=tmp_path)
         assert done.returncode == 2, (args, done.stderr)
         assert len(done.stderr.strip().splitlines()) == 1 and done.stderr.startswith("Error: "), done.stderr
+
+
+# -- inputs are never overwritten, outputs are checked first ------------------------------------------
+CLASSIFIER = REPO / "data_samples" / "classifier.npz"
+SAMPLE = REPO / "data_samples" / "sky_fisheye_cumulus.exr"
+
+
+def test_classify_refuses_to_overwrite_its_classifier(tmp_path):
+    clf = tmp_path / "clf.npz"
+    clf.write_bytes(CLASSIFIER.read_bytes())
+    os.link(clf, tmp_path / "alias.npz")  # the same file under another name
+    for out in ("clf.npz", "alias.npz", "./clf.npz"):
+        done = _run(["classify", str(SAMPLE), "-c", "clf.npz", "-o", out], cwd=tmp_path)
+        assert done.returncode == 2 and "--classifier" in done.stderr, done.stderr
+    assert clf.read_bytes() == CLASSIFIER.read_bytes()
+
+
+def test_reconstruct_refuses_to_overwrite_its_labels(tmp_path, runner):
+    labels = tmp_path / "lab.npz"
+    assert invoke(runner, ["classify", str(SAMPLE), "-c", str(CLASSIFIER), "-o", str(labels)]).exit_code == 0
+    before = labels.read_bytes()
+    res = invoke(runner, ["reconstruct-clouds", str(SAMPLE), "--labels", str(labels), "-o", str(labels)])
+    assert res.exit_code == 2 and "--labels" in res.output and labels.read_bytes() == before
+
+
+def test_two_outputs_may_not_be_one_file(tmp_path, runner):
+    res = invoke(runner, ["render-envmap", "--sun-elevation", "30", "-o", str(tmp_path / "a.exr"),
+                          "--preview", str(tmp_path / "a.exr")])  # fmt: skip
+    assert res.exit_code == 2 and not list(tmp_path.iterdir())
+
+
+def test_outputs_are_checked_before_the_work(tmp_path):
+    for args in (
+        ["fit-sky", "--quick", "-o", "m.onnx"],
+        ["fit-sky", "--quick", "-o", "missing/m.npz"],
+        ["render-envmap", "--sun-elevation", "30", "-o", "x.exr", "--preview", "x.jpg"],
+        ["render-envmap", "--sun-elevation", "30", "-o", "."],
+    ):
+        done = _run(args, cwd=tmp_path, timeout=60)
+        assert done.returncode in (1, 2) and len(done.stderr.strip().splitlines()) == 1, (args, done.stderr)
+        assert not list(tmp_path.iterdir()), args
+
+
+# -- artefacts: every field checked ---------------------------------------------------------------------
+def test_an_exr_of_a_newer_schema_is_refused(tmp_path, runner):
+    from skytool.errors import ArtefactError
+    from skytool.io.exr import read_image, write_exr
+
+    write_exr(tmp_path / "s.exr", np.ones((4, 8, 3), np.float32), {"kind": "envmap", "schema_version": 99})
+    with pytest.raises(ArtefactError, match="schema version 99"):
+        read_image(tmp_path / "s.exr")
+    res = invoke(runner, ["info", str(tmp_path / "s.exr")])
+    assert res.exit_code == 1 and "schema" in res.output
+
+
+def test_a_png_renamed_exr_is_read_as_what_it_holds(tmp_path):
+    from skytool.io.exr import read_image
+    from skytool.io.preview import write_png
+
+    img = np.full((8, 16, 3), 128, np.uint8)
+    write_png(tmp_path / "p.png", img)
+    (tmp_path / "p.png").rename(tmp_path / "p.exr")
+    with pytest.warns(UserWarning, match="png image"):
+        got = read_image(tmp_path / "p.exr")
+    assert got.low_dynamic_range and got.pixels.max() == pytest.approx(0.2158605, rel=1e-3)  # sRGB 128 decoded
+
+
+def test_pickled_npz_members_are_named_not_loaded(tmp_path, runner):
+    np.savez(tmp_path / "p.npz", __skytool__=np.array('{"kind": "clouds", "schema_version": 2}'),
+             extinction_0=np.array([object()], dtype=object))  # fmt: skip
+    res = invoke(runner, ["render-envmap", "--clouds", str(tmp_path / "p.npz"), "--sun-elevation", "30",
+                          "-o", str(tmp_path / "x.exr")])  # fmt: skip
+    assert res.exit_code == 1 and "pickled" in res.output and "allow_pickle" not in res.output
+
+
+def test_info_reads_shapes_without_decompressing(tmp_path):
+    header = '{"kind": "clouds", "schema_version": 2}'
+    np.savez_compressed(tmp_path / "big.npz", __skytool__=np.array(header), zeros=np.zeros((16, 1024, 1024 * 8)))
+    assert (tmp_path / "big.npz").stat().st_size < 5_000_000  # 1 GiB of zeros, a few MB on disk
+    # A fresh parent whose one child is `skytool info`: its peak memory is that child's.
+    probe = (
+        "import resource, subprocess, sys; "
+        f"done = subprocess.run([sys.executable, '-m', 'skytool', 'info', {str(tmp_path / 'big.npz')!r}], "
+        "capture_output=True, text=True); "
+        "print(done.returncode, resource.getrusage(resource.RUSAGE_CHILDREN).ru_maxrss); print(done.stdout)"
+    )
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    out = subprocess.run([sys.executable, "-c", probe], capture_output=True, text=True, env=env, check=True).stdout
+    code, rss_kb = (int(v) for v in out.splitlines()[0].split())
+    assert code == 0 and '"zeros"' in out and "8192" in out
+    assert rss_kb < 400_000  # decompressing the array alone would take 1 GiB
+
+
+def test_an_all_masked_image_is_an_error(tmp_path, runner):
+    from skytool.io.exr import write_exr
+
+    write_exr(tmp_path / "nan.exr", np.full((64, 128, 3), np.nan, np.float32), {})
+    res = invoke(runner, ["classify", str(tmp_path / "nan.exr"), "-c", str(CLASSIFIER), "-o", str(tmp_path / "l.npz")])
+    assert res.exit_code == 1 and "no pixel of the sky" in res.output and not (tmp_path / "l.npz").exists()
+
+
+# -- bounded work --------------------------------------------------------------------------------------
+@pytest.mark.parametrize(
+    ("args", "option"),
+    [
+        (["render-envmap", "--sun-elevation", "30", "--width", "1000000", "-o", "x.exr"], "--width"),
+        (["render-envmap", "--sun-elevation", "30", "--spp", "1000000", "-o", "x.exr"], "--spp"),
+        (["render-envmap", "--sun-elevation", "30", "--samples", "1000000", "-o", "x.exr"], "--spp"),
+        (
+            [
+                "render-envmap",
+                "--time",
+                "2020-01-01T00:00Z/2030-01-01T00:00Z/PT1H",
+                "--lat",
+                "0",
+                "--lon",
+                "0",
+                "-o",
+                "x_#.exr",
+            ],
+            "--time",
+        ),
+        (
+            [
+                "render-envmap",
+                "--time",
+                "2020-01-01T00:00Z/2030-01-01T00:00Z/P999999999999D",
+                "--lat",
+                "0",
+                "--lon",
+                "0",
+                "-o",
+                "x_#.exr",
+            ],
+            "--time",
+        ),
+        (["make-clouds", "--voxel", "1", "--extent", "50000", "-o", "c.npz"], "--voxel"),
+        (["fit-sky", "--states", "1000000", "--views", "1000", "-o", "m.npz"], "--states"),
+        (["render-envmap", "--sun-elevation", "30", "--seed", "100000000000000000000000", "-o", "x.exr"], "--seed"),
+    ],
+)
+def test_unbounded_work_is_refused_before_it_starts(tmp_path, args, option):
+    done = _run(args, cwd=tmp_path, timeout=60)
+    assert done.returncode == 2 and option in done.stderr, done.stderr
+    errors = [line for line in done.stderr.splitlines() if not line.startswith("Warning: ")]
+    assert len(errors) == 1 and not list(tmp_path.iterdir())
+
+
+def test_a_memory_estimate_is_checked_even_with_allow_large(tmp_path, monkeypatch):
+    from skytool.errors import SkytoolError
+    from skytool.io import limits
+
+    monkeypatch.setattr(limits, "available_memory", lambda: 1 << 30)
+    with pytest.raises(SkytoolError, match="GiB of memory"):
+        limits.check_render_size(16384, 8192, 1, allow_large=True)
+
+
+# -- scene files stay in their folder -------------------------------------------------------------------
+def test_scene_paths_stay_inside_the_scene_folder(tmp_path):
+    outside = tmp_path / "elsewhere"
+    outside.mkdir()
+    make_clouds("cirrus", coverage=0.5, extent=2000.0).save(outside / "c.npz")
+    scenes = tmp_path / "scenes"
+    scenes.mkdir()
+    (scenes / "s.toml").write_text(
+        '[sun]\nelevation = 30.0\n[clouds]\nfiles = ["../elsewhere/c.npz"]\n[render]\nwidth = 16\n'
+    )
+    done = _run(["render-envmap", "--scene", "scenes/s.toml", "-o", "x.exr"], cwd=tmp_path)
+    assert done.returncode == 2 and "--allow-outside-paths" in done.stderr and not (tmp_path / "x.exr").exists()
+    done = _run(["render-envmap", "--scene", "scenes/s.toml", "--allow-outside-paths", "-o", "x.exr"], cwd=tmp_path)
+    assert done.returncode == 0, done.stderr
+
+
+def test_a_cloud_file_named_twice_is_refused(tmp_path):
+    make_clouds("cirrus", coverage=0.5, extent=2000.0).save(tmp_path / "c.npz")
+    (tmp_path / "s.toml").write_text('[sun]\nelevation = 30.0\n[clouds]\nfiles = ["c.npz", "./c.npz"]\n')
+    done = _run(["render-envmap", "--scene", "s.toml", "-o", "x.exr"], cwd=tmp_path)
+    assert done.returncode == 2 and "more than once" in done.stderr
+    done = _run(["render-envmap", "--clouds", "c.npz", "--clouds", "c.npz", "--sun-elevation", "30", "-o", "x.exr"],
+                cwd=tmp_path)  # fmt: skip
+    assert done.returncode == 2 and "more than once" in done.stderr

@@ -370,8 +370,12 @@ def test_single_scattering_and_sun_switches_are_recorded(tmp_path, runner, cumul
 
 
 def test_scene_file_drives_the_render_and_unknown_keys_are_named(tmp_path, runner, cumulus):
+    import shutil
+
     from skytool.io.exr import read_image
 
+    shutil.copy(cumulus, tmp_path / "cu.npz")  # a scene's files lie inside its folder
+    cumulus = tmp_path / "cu.npz"
     scene = tmp_path / "scene.toml"
     scene.write_text(
         f'[sky]\nmodel = "hosek"\nturbidity = 4.0\n[sun]\nelevation = 25.0\nazimuth = 200.0\n'
@@ -399,7 +403,10 @@ def test_scene_file_drives_the_render_and_unknown_keys_are_named(tmp_path, runne
 
 def test_overlapping_volumes_and_foreign_files_are_refused(tmp_path, runner, cumulus):
     base = ["render-envmap", "--width", "16", "--sun-elevation", "30", "-o", str(tmp_path / "x.exr")]
-    res = invoke(runner, [*base, "--clouds", str(cumulus), "--clouds", str(cumulus)])
+    import shutil
+
+    shutil.copy(cumulus, tmp_path / "copy.npz")  # the same volume twice, from two files
+    res = invoke(runner, [*base, "--clouds", str(cumulus), "--clouds", str(tmp_path / "copy.npz")])
     assert res.exit_code == 2 and "overlap" in res.output
     np.savez(tmp_path / "foreign.npz", x=np.zeros(2))
     res = invoke(runner, [*base, "--clouds", str(tmp_path / "foreign.npz")])

@@ -14,6 +14,7 @@ from skytool.classify.output import write_label_preview, write_labels
 from skytool.classify.train import confusion_table, evaluate
 from skytool.cli.image_input import image_loader, image_options, image_sun_options
 from skytool.cli.options import (
+    SEED,
     check_suffix,
     comma_list,
     emit_json,
@@ -118,7 +119,7 @@ def apply(
 @click.option(
     "--rows-per-image", type=click.IntRange(min=100), default=20000, show_default=True, help="Pixels sampled per image."
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option(
     "--augment/--no-augment",
     default=True,
@@ -244,7 +245,7 @@ def evaluate_cmd(
 @click.option("-o", "--output", "directory", required=True, help="Directory for the images (and a manifest).")
 @click.option("--split", type=click.Choice(["train", "test"]), default="train", show_default=True)
 @click.option("--count", type=click.IntRange(min=1), default=50, show_default=True)
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option(
     "--width", type=click.IntRange(min=32), default=192, show_default=True, help="Fisheye size; lat-long is 2x as wide."
 )

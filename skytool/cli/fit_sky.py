@@ -6,6 +6,7 @@ import click
 
 from skytool.cli.options import (
     FINITE,
+    SEED,
     Finite,
     check_suffix,
     comma_list,
@@ -16,6 +17,7 @@ from skytool.cli.options import (
 )
 from skytool.errors import ParameterError
 from skytool.io.jsonout import write_json
+from skytool.io.limits import MAX_TRAINING_ROWS, check_limit
 from skytool.neural.fit import FitConfig
 from skytool.neural.pipeline import fit_sky as run_fit
 from skytool.neural.pipeline import training_samples
@@ -104,11 +106,12 @@ def _hidden(text: str) -> tuple[int, ...]:
     show_default=True,
     help="Stop training after this many seconds [s], whatever --epochs says.",
 )
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")
 @click.option("--cv", type=click.IntRange(min=0), default=0, help="K-fold cross-validation over sky states first.")
 @json_option("the metrics (and the CV folds)")
 @click.option("-o", "--output", required=True, help="Output model.npz.")
+@click.option("--allow-large", is_flag=True, help="Lift the limit of 50 million training rows (--states x --views).")
 @progress_option
 def fit_sky(
     source: str,
@@ -136,6 +139,7 @@ def fit_sky(
     cv: int,
     json_path: str | None,
     output: str,
+    allow_large: bool,
     progress: bool,
 ) -> None:
     """Fit the neural sky model (a small network) and write a self-describing model.npz.
@@ -166,6 +170,8 @@ def fit_sky(
         max_time_s=max_time,
         progress=progress,
     )
+    if source != "envmaps":
+        check_limit("states", states * views, MAX_TRAINING_ROWS, "--states x --views, training rows:", allow_large)
     if (source == "envmaps") != bool(files):
         raise click.UsageError(
             "--source envmaps needs the capture FILES" if not files else f"FILES are for --source envmaps, not {source}"

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import Finite, check_suffix, emit_json
+from skytool.cli.options import SEED, Finite, check_suffix, emit_json
 from skytool.clouds.procedural import make_clouds as build
 from skytool.errors import ParameterError
 
@@ -24,8 +24,9 @@ from skytool.errors import ParameterError
 @click.option("--extinction", type=Finite(min=0.0), help="Peak extinction coefficient [m-1].")
 @click.option("--extent", type=Finite(min=100.0), help="Half width of the field around the observer [m].")
 @click.option("--voxel", type=Finite(min=1.0), help="Horizontal voxel size [m].")
-@click.option("--seed", type=int, default=0, show_default=True)
+@click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("-o", "--output", required=True, help="Output clouds.npz.")
+@click.option("--allow-large", is_flag=True, help="Lift the limit of 200 million voxels; memory is still checked.")
 def make_clouds(
     kind: str,
     coverage: float | None,
@@ -36,6 +37,7 @@ def make_clouds(
     voxel: float | None,
     seed: int,
     output: str,
+    allow_large: bool,
 ) -> None:
     """Write a procedural cloud field with physically plausible heights and optics.
 
@@ -59,12 +61,14 @@ def make_clouds(
             extent=extent,
             voxel=voxel,
             seed=seed,
+            allow_large=allow_large,
         )
+    except ParameterError:
+        raise
     except ValueError as exc:
         name = str(exc).split(" ")[0]
-        raise ParameterError(
-            name if name in ("coverage", "thickness", "extent", "voxel") else "type", str(exc)
-        ) from None
+        known = {"coverage", "thickness", "extent", "voxel", "base", "extinction"}
+        raise ParameterError(name if name in known else "type", str(exc)) from None
     volume.save(output)
     e = volume.extinction
     column = e.max(axis=0) > 0

@@ -20,7 +20,7 @@ from typing import Any
 import click
 
 from skytool.errors import ParameterError
-from skytool.geometry.sun import SunPosition, parse_times, sun_from_angles, sun_from_times
+from skytool.geometry.sun import MAX_FRAMES, SunPosition, parse_times, sun_from_angles, sun_from_times
 from skytool.io.atomic import check_output_folder
 from skytool.io.jsonout import dumps, write_json
 
@@ -44,6 +44,9 @@ class Finite(click.FloatRange):
 
 #: A finite float option, of any value.
 FINITE = Finite()
+#: Seeds: whole numbers that the path tracer's 64-bit streams take (with room for the stages' offsets).
+MAX_SEED = 2**62
+SEED = click.IntRange(0, MAX_SEED)
 
 
 def apply_decorators(f: F, decorators: list[Callable[[F], F]]) -> F:
@@ -83,14 +86,16 @@ def resolve_suns(
     time_: str | None,
     lat: float | None,
     lon: float | None,
+    allow_large: bool = False,
 ) -> list[SunPosition]:
-    """The sun position(s) the options ask for."""
+    """The sun position(s) the options ask for (a --time range of at most MAX_FRAMES frames unless
+    ``allow_large``)."""
     if time_ is not None:
         if sun_elevation is not None or sun_azimuth is not None:
             raise click.UsageError("give either --sun-elevation/--sun-azimuth or --time/--lat/--lon, not both")
         if lat is None or lon is None:
             raise click.UsageError("--time needs --lat and --lon")
-        return sun_from_times(parse_times(time_), lat, lon)
+        return sun_from_times(parse_times(time_, max_frames=10**9 if allow_large else MAX_FRAMES), lat, lon)
     if lat is not None or lon is not None:
         raise click.UsageError("--lat/--lon are used with --time")
     if sun_elevation is None:

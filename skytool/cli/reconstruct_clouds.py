@@ -9,6 +9,7 @@ import click
 from skytool.classify.apply import read_label_map
 from skytool.cli.image_input import image_loader, image_options, image_sun_options
 from skytool.cli.options import (
+    SEED,
     check_suffix,
     emit_json,
     json_option,
@@ -34,7 +35,7 @@ from skytool.reconstruct.quality import QUALITIES
     show_default=True,
     help="Work grid, volume resolution, iterations and samples (see skytool bench reconstruct).",
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the path tracer.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the path tracer.")
 @click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
 @json_option("the summary")
 @progress_option

@@ -8,10 +8,11 @@ from typing import Any
 
 import click
 
-from skytool.cli.options import FINITE, check_suffix, comma_list, refuse_overwrite, resolve_suns, sun_options
+from skytool.cli.options import FINITE, SEED, check_suffix, comma_list, refuse_overwrite, resolve_suns, sun_options
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
+from skytool.io.limits import MAX_WIDTH, check_limit, check_render_size
 from skytool.render.frames import RenderRequest, render_frames
 from skytool.render.scene import merge_scene
 from skytool.sky import analytic_sky_source, model_kind
@@ -76,12 +77,18 @@ def _exposure(text: str | None) -> float | str | None:
 @click.option(
     "--allow-extrapolation", is_flag=True, help="Evaluate a neural model outside its trained ranges (with a warning)."
 )
+@click.option(
+    "--allow-large",
+    is_flag=True,
+    help="Lift the limits on --width (16384), --spp (4096) and frames (10,000); memory is still checked.",
+)
+@click.option("--allow-outside-paths", is_flag=True, help="Let a scene file name files outside its own folder.")
 @click.option("--scene", type=click.Path(dir_okay=False), help="A scene file (TOML); options given here override it.")
 @click.option("--clouds", multiple=True, type=click.Path(dir_okay=False), help="A clouds.npz volume (repeatable).")
 @click.option(
     "--max-bounces", type=click.IntRange(min=1), default=1024, show_default=True, help="Scattering events per path."
 )
-@click.option("--seed", type=int, default=0, show_default=True, help="Seed of the cloud path tracer.")
+@click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the cloud path tracer.")
 @click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
 @click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
 @click.option(
@@ -106,7 +113,7 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
       skytool render-envmap --scene scene.toml -o cloudy.exr
     """
     p = _merged(ctx, params)
-    suns = resolve_suns(p["sun_elevation"], p["sun_azimuth"], p["time_"], p["lat"], p["lon"])
+    suns = resolve_suns(p["sun_elevation"], p["sun_azimuth"], p["time_"], p["lat"], p["lon"], p["allow_large"])
     request = _request(p, from_time=p["time_"] is not None)
     if model_kind(p["model"]) == "neural":
         # The neural stack (onnxruntime, the ONNX export) loads only for a neural model.
@@ -142,7 +149,7 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
     given = {k for k in params if ctx.get_parameter_source(k) == source}
     if "samples" in given:
         given.add("spp")
-    return merge_scene(params, given, params["scene"])
+    return merge_scene(params, given, params["scene"], allow_outside=params["allow_outside_paths"])
 
 
 def _request(p: dict[str, Any], from_time: bool) -> Any:
@@ -159,6 +166,7 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
         if c not in CHANNELS:
             raise ParameterError("channels", f"must be among {', '.join(CHANNELS)}, got {c!r}")
     width = p["width"]
+    check_limit("width", width, MAX_WIDTH, "a width of", p["allow_large"])
     projection = (
         LatLong(width)
         if p["projection"] == "latlong"
@@ -173,6 +181,7 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
     volumes, names, settings = _clouds(p)
     traced = any(not v.is_empty() for v in volumes)
     spp = p["spp"] if p["spp"] is not None else (DEFAULT_CLOUD_SPP if traced else DEFAULT_SPP)
+    check_render_size(projection.width, projection.height, spp, p["allow_large"])
     if settings is not None:
         settings.spp = spp
     return RenderRequest(
@@ -201,6 +210,10 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     # Here, not above: the cloud tracer (numba, 1.7 s to load) loads only when there are clouds.
     from skytool.render.volume.render import CloudSettings
 
+    resolved = [str(Path(f).resolve()) for f in p["clouds"]]
+    twice = [f for k, f in enumerate(p["clouds"]) if resolved.index(resolved[k]) != k]
+    if twice:
+        raise ParameterError("clouds", f"{twice[0]} is given more than once")
     per_file = [load_volumes(f) for f in p["clouds"]]
     volumes = [v for parts in per_file for v in parts]
     names = [
@@ -218,5 +231,6 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
         sun_light=p["sun_light"],
         curved=p["curved"],
         forward_peak=p["forward_peak"],
+        allow_large=p["allow_large"],
     )
     return volumes, names, settings

@@ -22,6 +22,7 @@ import numpy as np
 
 from skytool.clouds.types import cloud_type
 from skytool.clouds.volume import CloudVolume
+from skytool.io.limits import MAX_VOXELS, check_limit, check_memory
 
 #: Default horizontal half-extent [m] and voxel sizes (horizontal, vertical) [m] per type.
 GRIDS = {
@@ -67,8 +68,10 @@ def make_clouds(
     extent: float | None = None,
     voxel: float | None = None,
     seed: int = 0,
+    allow_large: bool = False,
 ) -> CloudVolume:
-    """A procedural cloud field of type ``kind``; ``None`` takes the type's defaults."""
+    """A procedural cloud field of type ``kind``; ``None`` takes the type's defaults. More than
+    MAX_VOXELS voxels, or more memory than is available, is refused (the first unless ``allow_large``)."""
     ctype = cloud_type(kind)
     name = ctype.name
     half, dxy, dz = GRIDS[name]
@@ -88,13 +91,16 @@ def make_clouds(
             raise ValueError(f"{label} must be at least {low:g}, got {value:g}")
     if cov > 1.0:
         raise ValueError(f"coverage must be in [0, 1], got {cov:g}")
-    if h0 < 0 or sigma_t < 0:
-        raise ValueError("base and extinction must be non-negative")
+    if not (math.isfinite(h0) and math.isfinite(sigma_t)) or h0 < 0 or sigma_t < 0:
+        raise ValueError("base and extinction must be finite and non-negative")
     if name != "cirrus":
         dz = min(dz, thick / 8.0)
     n = max(2, round(2.0 * half / dxy))
     margin = 2 if name == "stratus" else 1
     nz = max(2, math.ceil(thick / dz) + margin)
+    voxels = n * n * nz
+    check_limit("voxel", voxels, MAX_VOXELS, f"a {n}x{n}x{nz} grid of voxels:", allow_large)
+    check_memory(voxels * 40.0, f"a {n}x{n}x{nz} cloud grid", "--extent or a larger --voxel")  # float64 noise
     rng = np.random.default_rng(seed)
     h = (np.arange(nz) + 0.5) * dz  # height of voxel centres above the grid's base
     grid_base = h0 - (dz if name == "stratus" else 0.0)

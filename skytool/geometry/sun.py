@@ -79,7 +79,10 @@ def parse_duration(text: str) -> dt.timedelta:
     if not m or text.strip().upper() in ("P", "PT"):
         raise ParameterError("time", f"step {text!r} is not an ISO 8601 duration such as PT1H or PT30M")
     parts = {k: float(v) for k, v in m.groupdict().items() if v is not None}
-    step = dt.timedelta(**parts)
+    try:
+        step = dt.timedelta(**parts)
+    except OverflowError:
+        raise ParameterError("time", f"step {text!r} is too long to be a duration") from None
     if step <= dt.timedelta(0):
         raise ParameterError("time", f"step {text!r} must be positive")
     return step
@@ -96,7 +99,11 @@ def parse_time(text: str) -> dt.datetime:
     return t
 
 
-def parse_times(text: str, max_frames: int = 100_000) -> list[dt.datetime]:
+#: Frames of a --time range at most without --allow-large: over a year, hourly.
+MAX_FRAMES = 10_000
+
+
+def parse_times(text: str, max_frames: int = MAX_FRAMES) -> list[dt.datetime]:
     """One time, or a range ``START/END/STEP`` (ISO 8601 times and duration), END included."""
     parts = text.split("/")
     if len(parts) == 1:
@@ -110,5 +117,7 @@ def parse_times(text: str, max_frames: int = 100_000) -> list[dt.datetime]:
         raise ParameterError("time", f"range {text!r} ends before it starts")
     count = int((end - start) / step) + 1
     if count > max_frames:
-        raise ParameterError("time", f"range {text!r} has {count} frames; at most {max_frames}")
+        raise ParameterError(
+            "time", f"range {text!r} has {count} frames; at most {max_frames} (give --allow-large for more)"
+        )
     return [start + i * step for i in range(count)]

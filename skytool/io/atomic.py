@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import contextlib
 import os
+import re
 import tempfile
 from collections.abc import Iterator
 from pathlib import Path
@@ -16,6 +17,38 @@ def _umask() -> int:
     mask = os.umask(0o022)
     os.umask(mask)
     return mask
+
+
+#: The temporary files of skytool's writes are named ``.<target>.skytool<pid>.<random>.tmp<suffix>``.
+TMP_TAG = "skytool"
+_TMP = re.compile(rf"^\..+\.{TMP_TAG}(\d+)\.[^.]+\.tmp(\.[^.]*)?$")
+
+
+def _alive(pid: int) -> bool:
+    try:
+        os.kill(pid, 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
+def clean_stale(folder: Path) -> list[Path]:
+    """Remove the temporary files that a killed skytool (SIGKILL, a power cut) left in ``folder``: those
+    whose writing process is gone. Another process's file in the making is left alone."""
+    removed: list[Path] = []
+    try:
+        names = os.listdir(folder)
+    except OSError:
+        return removed
+    for name in names:
+        m = _TMP.match(name)
+        if m and int(m.group(1)) != os.getpid() and not _alive(int(m.group(1))):
+            with contextlib.suppress(OSError):
+                (folder / name).unlink()
+                removed.append(folder / name)
+    return removed
 
 
 def check_output_folder(path: str | os.PathLike[str], option: str = "output") -> Path:
@@ -42,8 +75,11 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     """
     target = Path(path)
     folder = check_output_folder(target)
+    clean_stale(folder)
     try:
-        fd, tmp_name = tempfile.mkstemp(prefix=f".{target.name}.", suffix=f".tmp{target.suffix}", dir=folder)
+        fd, tmp_name = tempfile.mkstemp(
+            prefix=f".{target.name}.{TMP_TAG}{os.getpid()}.", suffix=f".tmp{target.suffix}", dir=folder
+        )
     except OSError as exc:
         raise SkytoolError(f"{target}: cannot write in {folder} ({exc.strerror or exc})") from None
     os.close(fd)

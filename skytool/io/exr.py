@@ -9,6 +9,7 @@ from __future__ import annotations
 
 import json
 import os
+import warnings
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
@@ -19,12 +20,15 @@ import OpenImageIO as oiio
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.atomic import atomic_path
 from skytool.io.jsonout import dumps
-from skytool.io.metadata import check_header
+from skytool.io.metadata import SCHEMA_VERSIONS, check_header
 
 PREFIX = "skytool:"
 JSON_ATTRIBUTE = "skytool:json"
 HALF_MAX = 65504.0
 HDR_EXTENSIONS = (".exr", ".hdr")
+#: OpenImageIO's names of the formats that hold linear HDR values, and the format each suffix promises.
+HDR_FORMATS = ("openexr", "hdr")
+SUFFIX_FORMATS = {".exr": "openexr", ".hdr": "hdr", ".png": "png", ".jpg": "jpeg", ".jpeg": "jpeg"}
 LDR_EXTENSIONS = (".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 
@@ -196,12 +200,21 @@ def read_image(
     arr = np.asarray(pixels, dtype=np.float32)
     if arr.ndim == 2:
         arr = arr[:, :, None]
-    ldr = basetype in (oiio.UINT8, oiio.UINT16) and ext in LDR_EXTENSIONS
+    # The content decides, not the suffix: a PNG renamed .exr is still 8-bit sRGB.
+    ldr = basetype in (oiio.UINT8, oiio.UINT16) and fmt not in HDR_FORMATS
+    expected = SUFFIX_FORMATS.get(ext)
+    if expected is not None and fmt != expected:
+        warnings.warn(f"{p}: holds a {fmt} image, not what its {ext} name says; read as {fmt}", stacklevel=2)
     if ldr:
         arr = _srgb_decode(arr)
     image = Image(str(p), arr, list(spec.channelnames), metadata, fmt, ldr)
     if expected_kind is not None:
         check_header(metadata, str(p), expected_kind)
+    elif "kind" in metadata or "schema_version" in metadata:
+        kind = metadata.get("kind")
+        if kind not in SCHEMA_VERSIONS:
+            raise ArtefactError(f"{p}: a skytool file of unknown kind {kind!r}")
+        check_header(metadata, str(p), str(kind))
     if not allow_nonfinite:
         bad = int(np.count_nonzero(~np.isfinite(arr)))
         if bad:

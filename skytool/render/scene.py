@@ -78,8 +78,20 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
 }
 
 
-def load_scene(path: str) -> dict[str, Any]:
-    """The scene as render-envmap parameter values; paths of cloud files resolved against the scene's folder."""
+def _inside(p: Path, name: str, allow_outside: bool) -> str:
+    """``name`` resolved against the scene's folder, which it must stay inside unless ``allow_outside``."""
+    folder = p.resolve().parent
+    target = (folder / name).resolve()
+    if not allow_outside and not target.is_relative_to(folder):
+        raise ParameterError(
+            "scene", f"{p}: {name} lies outside the scene's folder {folder}; give --allow-outside-paths to allow it"
+        )
+    return str(target)
+
+
+def load_scene(path: str, allow_outside: bool = False) -> dict[str, Any]:
+    """The scene as render-envmap parameter values; the files it names resolved against its folder,
+    which they must stay inside unless ``allow_outside``, and each named once."""
     p = Path(path)
     if not p.is_file():
         raise ParameterError("scene", f"{p}: no such file")
@@ -106,15 +118,18 @@ def load_scene(path: str) -> dict[str, Any]:
         files = values["clouds"]
         if not all(isinstance(f, str) for f in files):
             raise ParameterError("scene", f"{p}: clouds.files must be a list of file names")
-        values["clouds"] = tuple(str((p.parent / f) if not Path(f).is_absolute() else Path(f)) for f in files)
+        values["clouds"] = tuple(_inside(p, f, allow_outside) for f in files)
+        twice = sorted({f for f in values["clouds"] if values["clouds"].count(f) > 1})
+        if twice:
+            raise ParameterError("scene", f"{p}: clouds.files names {Path(twice[0]).name} more than once")
     if "channels" in values:
         bad = [c for c in values["channels"] if c not in CHANNELS]
         if bad:
             raise ParameterError("scene", f"{p}: render.channels has unknown {bad}; known: {', '.join(CHANNELS)}")
         values["channels"] = ",".join(values["channels"])
     model = values.get("model")
-    if isinstance(model, str) and model.lower().endswith((".onnx", ".npz")) and not Path(model).is_absolute():
-        values["model"] = str(p.parent / model)
+    if isinstance(model, str) and model.lower().endswith((".onnx", ".npz")):
+        values["model"] = _inside(p, model, allow_outside)
     return values
 
 
@@ -127,11 +142,11 @@ CHOICES = {
 }
 
 
-def merge_scene(params: dict[str, Any], given: set[str], path: str) -> dict[str, Any]:
+def merge_scene(params: dict[str, Any], given: set[str], path: str, allow_outside: bool = False) -> dict[str, Any]:
     """``params`` (render-envmap's option values) with the scene file's values under those not ``given``
     on the command line. A sun given on the command line replaces the scene's, whichever way either
     gives it (angles, or a time and place)."""
-    values = load_scene(path)
+    values = load_scene(path, allow_outside)
     if given & {"time_", "lat", "lon"}:
         for key in ("sun_elevation", "sun_azimuth"):
             values.pop(key, None)

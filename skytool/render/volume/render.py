@@ -23,6 +23,7 @@ from skytool.errors import ParameterError
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
+from skytool.io.limits import MAX_SPP
 from skytool.render.envmap import disc_pixels
 from skytool.render.volume.columns import SUN_ON
 from skytool.render.volume.integrator import Light, Rays, Traced, ray_transmittances, render_pixels
@@ -48,12 +49,17 @@ class CloudSettings:
     camera_height: float = 1.0  # [m] above the ground
     solid_ground: bool = True  # False: no ground at all (furnace tests), paths escape downwards too
     forward_peak: str = "delta"  # water clouds' diffraction peak as unscattered light, or "exact"
+    allow_large: bool = False  # more than MAX_SPP samples per pixel
 
     def __post_init__(self) -> None:
         if self.spp < 1:
             raise ParameterError("spp", f"must be at least 1, got {self.spp}")
         if self.max_bounces < 1:
             raise ParameterError("max_bounces", f"must be at least 1, got {self.max_bounces}")
+        if not 0 <= self.seed <= 2**62:
+            raise ParameterError("seed", f"must be a whole number from 0 to 2**62, got {self.seed}")
+        if self.spp > MAX_SPP and not self.allow_large:
+            raise ParameterError("spp", f"{self.spp} samples per pixel is above {MAX_SPP}; give --allow-large for more")
         if self.forward_peak not in ("delta", "exact"):
             raise ParameterError("forward_peak", f"must be delta or exact, got {self.forward_peak!r}")
         if not math.isfinite(self.camera_height) or self.camera_height < 0:
