@@ -323,3 +323,105 @@ def test_a_cloud_file_named_twice_is_refused(tmp_path):
     done = _run(["render-envmap", "--clouds", "c.npz", "--clouds", "c.npz", "--sun-elevation", "30", "-o", "x.exr"],
                 cwd=tmp_path)  # fmt: skip
     assert done.returncode == 2 and "more than once" in done.stderr
+
+
+# -- signals ---------------------------------------------------------------------------------------------
+def _wait_for(path: Path, text: str, timeout: float = 60.0) -> bool:
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < timeout:
+        if path.exists() and text in path.read_text(errors="replace"):
+            return True
+        time.sleep(0.05)
+    return False
+
+
+def _start(args: list[str], cwd: Path, log: Path) -> subprocess.Popen:
+    env = {**os.environ, "PYTHONPATH": str(REPO)}
+    return subprocess.Popen([*SKYTOOL, *args], cwd=cwd, env=env, stdout=subprocess.DEVNULL, stderr=log.open("w"))
+
+
+@pytest.mark.slow
+@pytest.mark.parametrize("second", [False, True])
+def test_ctrl_c_in_fit_sky_keeps_the_best_model_and_exits_130(tmp_path, second):
+    import signal
+    import time
+
+    from skytool.neural.model import load_model
+
+    log = tmp_path / "err.txt"
+    # The progress bar says when the epochs have begun; with --no-progress the fit says nothing until then.
+    proc = _start(["fit-sky", "--quick", "--epochs", "100000", "--max-time", "600", "-o", "m.npz"], tmp_path, log)
+    assert _wait_for(log, "epoch", 120.0), log.read_text()
+    time.sleep(1.0)
+    proc.send_signal(signal.SIGINT)
+    if second:
+        time.sleep(0.1)
+        proc.send_signal(signal.SIGINT)  # held until the model is written
+    assert proc.wait(120) == 130, log.read_text()
+    model = load_model(tmp_path / "m.npz")
+    assert model.header["training"]["interrupted"]
+    assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+def test_ctrl_c_after_the_solve_keeps_the_volume(tmp_path, runner, monkeypatch):
+    from skytool.clouds.volume import load_volumes
+    from skytool.reconstruct import pipeline
+
+    labels = tmp_path / "lab.npz"
+    assert invoke(runner, ["classify", str(SAMPLE), "-c", str(CLASSIFIER), "-o", str(labels)]).exit_code == 0
+    real = pipeline.Renderer.render
+
+    def render(self, volumes, spp, seed, sunlight=True):
+        if seed >= pipeline.Seeds.FINAL:  # Ctrl-C during the final renders, after the solve
+            raise KeyboardInterrupt
+        return real(self, volumes, spp, seed, sunlight)
+
+    monkeypatch.setattr(pipeline.Renderer, "render", render)
+    res = invoke(runner, ["reconstruct-clouds", str(SAMPLE), "--labels", str(labels), "--quality", "tiny",
+                          "--no-progress", "-o", str(tmp_path / "c.npz")])  # fmt: skip
+    assert res.exit_code == 130, res.output
+    (volume, *_) = load_volumes(tmp_path / "c.npz")
+    assert volume.header["reconstruction"]["interrupted"] and not volume.is_empty()
+
+
+def test_sigterm_removes_the_temporary_file_and_exits_143(tmp_path):
+    import signal
+
+    log = tmp_path / "err.txt"
+    proc = _start(["make-clouds", "--extent", "40000", "--voxel", "40", "-o", "c.npz"], tmp_path, log)
+    import time
+
+    t0 = time.monotonic()
+    while time.monotonic() - t0 < 60 and not list(tmp_path.glob(".c.npz.*")) and proc.poll() is None:
+        time.sleep(0.01)
+    proc.send_signal(signal.SIGTERM)
+    code = proc.wait(60)
+    if code == 0:  # it finished first: a valid file and no temporary one
+        assert (tmp_path / "c.npz").is_file()
+    else:
+        assert code == 143, log.read_text()
+        assert not (tmp_path / "c.npz").exists()
+    assert not list(tmp_path.glob(".c.npz.*"))
+
+
+@pytest.mark.slow
+def test_twenty_kills_during_writes_then_one_write_leaves_no_temporary_file(tmp_path):
+    import signal
+    import time
+
+    killed = 0
+    for k in range(20):
+        log = tmp_path / "err.txt"
+        proc = _start(["render-envmap", "--sun-elevation", "30", "--width", "2048", "-o", "sky.exr"], tmp_path, log)
+        t0 = time.monotonic()
+        while time.monotonic() - t0 < 60 and proc.poll() is None and not list(tmp_path.glob(".sky.exr.*")):
+            time.sleep(0.002)
+        time.sleep(0.01 * (k % 5))
+        proc.send_signal(signal.SIGKILL)
+        proc.wait(60)
+        killed += proc.returncode == -signal.SIGKILL
+    assert killed >= 15  # most were killed in the write
+    done = _run(["render-envmap", "--sun-elevation", "30", "--width", "64", "-o", "sky.exr"], cwd=tmp_path)
+    assert done.returncode == 0 and not [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 import click
 
 from skytool.cli.options import (
@@ -179,11 +181,18 @@ def fit_sky(
     samples, encoding = training_samples(
         source, list(files), turbidity, albedo, sun_elevation, manifest, lat, lon, states, views, seed
     )
-    model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True))
-    model.save(output)
-    if json_path:
-        write_json(json_path, result)
+
+    def keep(model: Any, result: dict[str, Any]) -> None:
+        model.save(output)
+        if json_path:
+            write_json(json_path, result)
+
+    model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True), keep=keep)
     summary = {"output": output, "parameters": model.n_parameters, **result["metrics"]}
     if "cv" in result:
         summary["cv"] = {k: v for k, v in result["cv"].items() if k != "folds"}
     emit_json(summary, None)
+    training = result["training"]
+    if training.get("interrupted"):
+        click.echo(f"interrupted: kept the best model (epoch {training['best_epoch']}) in {output}", err=True)
+        raise click.exceptions.Exit(130)

@@ -132,8 +132,9 @@ def main(argv: list[str] | None = None) -> None:
         code = cli.main(args=args, prog_name="skytool", standalone_mode=False)
     except (click.exceptions.Abort, KeyboardInterrupt) as exc:
         # Whatever the command kept (the best model, the best volume) it has written already.
-        sys.stderr.write("terminated\n" if isinstance(exc, Terminated) else "interrupted\n")
-        sys.exit(EXIT_TERMINATED if isinstance(exc, Terminated) else EXIT_INTERRUPTED)
+        terminated = isinstance(exc, Terminated) or _SIGNALS["terminated"]  # click turns it into Abort
+        sys.stderr.write("terminated\n" if terminated else "interrupted\n")
+        sys.exit(EXIT_TERMINATED if terminated else EXIT_INTERRUPTED)
     except click.ClickException as exc:
         sys.stderr.write(f"Error: {one_line(exc)}\n")
         sys.exit(exc.exit_code)
@@ -149,7 +150,11 @@ class Terminated(KeyboardInterrupt):
     removed and the best result so far is written; the process then exits 143."""
 
 
+_SIGNALS = {"terminated": False}
+
+
 def _terminated(signum: int, frame: Any) -> None:
+    _SIGNALS["terminated"] = True
     raise Terminated()
 
 

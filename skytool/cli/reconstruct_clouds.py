@@ -19,6 +19,7 @@ from skytool.cli.options import (
 )
 from skytool.clouds.volume import save_volumes
 from skytool.geometry.sun import SunPosition
+from skytool.io.atomic import deferred_interrupts
 from skytool.reconstruct.pipeline import notes, reconstruct
 from skytool.reconstruct.preview import write_reconstruction_preview
 from skytool.reconstruct.quality import QUALITIES
@@ -81,10 +82,11 @@ def reconstruct_clouds(
         result = reconstruct(sky, labels, preset, seed=seed, progress=step if bar is not None else None)
     summary = result.summary
     summary["labels"] = str(labels_path)
-    save_volumes(output, result.volumes, reconstruction=summary, source_image=str(image))
-    if preview:
-        write_reconstruction_preview(preview, result)
-    emit_json(summary, json_path)
+    with deferred_interrupts():  # a second Ctrl-C waits until the best volume is written
+        save_volumes(output, result.volumes, reconstruction=summary, source_image=str(image))
+        if preview:
+            write_reconstruction_preview(preview, result)
+        emit_json(summary, json_path)
     for note in notes(result, image, labels_path, output):
         click.echo(note, err=True)
     if result.interrupted:

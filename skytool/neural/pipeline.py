@@ -10,6 +10,7 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import ParameterError, SkytoolError
+from skytool.io.atomic import deferred_interrupts
 from skytool.neural.data import SkySamples, analytic_samples, capture_samples, parse_range
 from skytool.neural.evaluate import evaluate_states, summarise
 from skytool.neural.fit import FitConfig, fit_model
@@ -77,12 +78,20 @@ def check_fit(scores: dict[str, Any], log: dict[str, Any]) -> None:
 
 
 def fit_sky(
-    samples: SkySamples, encoding: str, config: FitConfig, *, cv: int = 0, echo: Echo = _quiet, test_states: int = 30
+    samples: SkySamples,
+    encoding: str,
+    config: FitConfig,
+    *,
+    cv: int = 0,
+    echo: Echo = _quiet,
+    test_states: int = 30,
+    keep: Callable[[NeuralSkyModel, dict[str, Any]], None] | None = None,
 ) -> tuple[NeuralSkyModel, dict[str, Any]]:
     """Fit the final model (after ``cv``-fold cross-validation when asked) and score it.
 
     Analytic sources are scored on fresh sun states drawn with another seed; captures on themselves
-    (the fit error; the held-out error is what cross-validation reports).
+    (the fit error; the held-out error is what cross-validation reports). ``keep(model, report)``
+    writes the result while Ctrl-C is held, so that an interrupted fit still leaves its best model.
     """
     report: dict[str, Any] = {}
     if cv:
@@ -90,6 +99,24 @@ def fit_sky(
     t0 = time.perf_counter()
     model, log = fit_model(samples, encoding, config)
     log["total_seconds"] = time.perf_counter() - t0
+    # From here the model exists: a Ctrl-C waits until it is scored and (by ``keep``) written.
+    with deferred_interrupts():
+        report = _score(model, log, samples, config, report, echo, test_states)
+        if keep is not None:
+            keep(model, report)
+    return model, report
+
+
+def _score(
+    model: NeuralSkyModel,
+    log: dict[str, Any],
+    samples: SkySamples,
+    config: FitConfig,
+    report: dict[str, Any],
+    echo: Echo,
+    test_states: int,
+) -> dict[str, Any]:
+    """The fitted model's error on fresh sun states (analytic) or on the captures, into its header."""
     echo(f"fit: {log['stop_reason']}; {log['epochs_run']} epochs in {log['train_seconds']:.1f} s")
     if samples.source.get("type") == "analytic":
         src = samples.source
@@ -122,7 +149,7 @@ def fit_sky(
     if "cv" in report:
         model.header["cv"] = {k: v for k, v in report["cv"].items() if k != "folds"}
         model.header["cv_folds"] = report["cv"]["folds"]
-    return model, report
+    return report
 
 
 def training_samples(

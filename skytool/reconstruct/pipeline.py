@@ -252,20 +252,28 @@ def reconstruct(
         history = optimiser.history
     volumes = make_volume(layout, setup.volume_field(best_u) if n_cloud else np.zeros(setup.spread.size))
     if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
-        gain = sunlight_colour(setup, renderer, volumes, seed)
-        colour = (float(gain[0]), float(gain[1]), float(gain[2]))
-        renderer.dni = FittedSky(setup.fit, setup.sun, colour).sun_irradiance()
+        try:
+            gain = sunlight_colour(setup, renderer, volumes, seed)
+            colour = (float(gain[0]), float(gain[1]), float(gain[2]))
+            renderer.dni = FittedSky(setup.fit, setup.sun, colour).sun_irradiance()
+        except KeyboardInterrupt:  # after the solve: the volume is kept, with a white sun
+            interrupted = True
     setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
     summary = _summary(setup, history, interrupted, colour)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
                             interrupted=interrupted, sun_colour=colour)  # fmt: skip
     if renderer is not None and final_renders and not interrupted:
         t0 = time.perf_counter()
-        a = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL)
-        b = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL + 1)
-        setup.timings["final_render"] = time.perf_counter() - t0
-        result.render = 0.5 * (a + b)
-        summary["error"] = _final_error(setup, a, b, result.render)
+        try:
+            a = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL)
+            b = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL + 1)
+        except KeyboardInterrupt:  # the volume is done: it is kept, without its final error
+            result.interrupted = summary["interrupted"] = True
+            summary["error"] = {"note": "interrupted during the final renders; not measured"}
+        else:
+            setup.timings["final_render"] = time.perf_counter() - t0
+            result.render = 0.5 * (a + b)
+            summary["error"] = _final_error(setup, a, b, result.render)
     elif renderer is None:
         clear = clear_render(setup.work, setup.sky, setup.sun)
         summary["error"] = {"rel_rmse_cloud": 0.0, "irradiance_rel": float(_irradiance_error(clear, setup.work))}
