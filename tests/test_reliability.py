@@ -390,20 +390,20 @@ def test_sigterm_removes_the_temporary_file_and_exits_143(tmp_path):
     import signal
 
     log = tmp_path / "err.txt"
-    proc = _start(["make-clouds", "--extent", "40000", "--voxel", "40", "-o", "c.npz"], tmp_path, log)
+    proc = _start(["render-envmap", "--sun-elevation", "30", "--width", "4096", "-o", "s.exr"], tmp_path, log)
     import time
 
     t0 = time.monotonic()
-    while time.monotonic() - t0 < 60 and not list(tmp_path.glob(".c.npz.*")) and proc.poll() is None:
-        time.sleep(0.01)
-    proc.send_signal(signal.SIGTERM)
+    while time.monotonic() - t0 < 60 and not list(tmp_path.glob(".s.exr.*")) and proc.poll() is None:
+        time.sleep(0.002)
+    proc.send_signal(signal.SIGTERM)  # during the write of the EXR
     code = proc.wait(60)
     if code == 0:  # it finished first: a valid file and no temporary one
-        assert (tmp_path / "c.npz").is_file()
+        assert (tmp_path / "s.exr").is_file()
     else:
         assert code == 143, log.read_text()
-        assert not (tmp_path / "c.npz").exists()
-    assert not list(tmp_path.glob(".c.npz.*"))
+        assert not (tmp_path / "s.exr").exists()
+    assert not list(tmp_path.glob(".s.exr.*"))
 
 
 @pytest.mark.slow

@@ -381,10 +381,13 @@ def load_classifier(path: str) -> Classifier:
         or mean.shape != (f,)
         or scale.shape != (f,)
         or classes.shape != (k,)
-        or not np.all(np.isfinite(centres))
         or not np.all(scale > 0)
     ):
         raise ArtefactError(f"{path}: classifier arrays do not match its {f} features")
+    for name, values in (("mean", mean), ("scale", scale), ("transform", transform), ("offset", offset),
+                         ("centres", centres)):  # fmt: skip
+        if not np.all(np.isfinite(values)):
+            raise ArtefactError(f"{path}: the classifier's {name} holds NaN or Inf")
     bad = ~np.isin(classes, (*CLASS_IDS, UNNAMED))
     if bad.any():
         raise ArtefactError(f"{path}: cluster classes {sorted(set(classes[bad].tolist()))} are not cloud classes")

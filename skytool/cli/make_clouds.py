@@ -19,11 +19,13 @@ from skytool.errors import ParameterError
     help="Cloud type (overcast is stratus).",
 )
 @click.option("--coverage", type=Finite(0.0, 1.0), help="Fraction of the area under cloud [0, 1].")
-@click.option("--base", type=Finite(min=0.0), help="Cloud base height above the ground [m].")
-@click.option("--thickness", type=Finite(min=1.0), help="Layer thickness [m].")
-@click.option("--extinction", type=Finite(min=0.0), help="Peak extinction coefficient [m-1].")
-@click.option("--extent", type=Finite(min=100.0), help="Half width of the field around the observer [m].")
-@click.option("--voxel", type=Finite(min=1.0), help="Horizontal voxel size [m].")
+@click.option("--base", type=Finite(0.0, 30000.0), help="Cloud base height above the ground [m], up to 30 km.")
+@click.option("--thickness", type=Finite(1.0, 30000.0), help="Layer thickness [m], 1 m to 30 km.")
+@click.option("--extinction", type=Finite(0.0, 1.0e4), help="Peak extinction coefficient [m-1], up to 1e4.")
+@click.option(
+    "--extent", type=Finite(100.0, 500000.0), help="Half width of the field around the observer [m], up to 500 km."
+)
+@click.option("--voxel", type=Finite(1.0, 100000.0), help="Horizontal voxel size [m].")
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("-o", "--output", required=True, help="Output clouds.npz.")
 @click.option("--allow-large", is_flag=True, help="Lift the limit of 200 million voxels; memory is still checked.")

@@ -4,15 +4,17 @@ from __future__ import annotations
 
 import click
 
-from skytool.cli.options import FINITE, check_suffix, refuse_overwrite
+from skytool.cli.options import Finite, check_suffix, refuse_overwrite
 from skytool.io.exr import read_image
-from skytool.io.preview import auto_exposure, write_preview
+from skytool.io.preview import MAX_EV, auto_exposure, write_preview
 
 
 @click.command("preview")
 @click.argument("image", type=click.Path(dir_okay=False, exists=True))
 @click.option("-o", "--output", required=True, help="Output .png.")
-@click.option("--exposure", type=FINITE, help="Exposure [EV]; default: automatic, as render-envmap's previews.")
+@click.option(
+    "--exposure", type=Finite(-MAX_EV, MAX_EV), help="Exposure [EV]; default: automatic, as render-envmap's previews."
+)
 def preview(image: str, output: str, exposure: float | None) -> None:
     """Write a tone-mapped PNG of IMAGE (EXR, HDR, or an 8-bit image), and print the exposure used.
 

@@ -13,6 +13,7 @@ from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
 from skytool.io.limits import MAX_WIDTH, check_limit, check_render_size
+from skytool.io.preview import check_exposure
 from skytool.render.frames import RenderRequest, render_frames
 from skytool.render.scene import merge_scene
 from skytool.sky import analytic_sky_source, model_kind
@@ -29,9 +30,10 @@ def _exposure(text: str | None) -> float | str | None:
     if text == "series":
         return "series"
     try:
-        return float(text)
+        value = float(text)
     except ValueError:
         raise ParameterError("exposure", f"expected EV (a number), auto or series, got {text!r}") from None
+    return check_exposure(value)
 
 
 @click.command("render-envmap")

@@ -81,18 +81,16 @@ def make_clouds(
     h0 = ctype.base if base is None else float(base)
     thick = ctype.thickness if thickness is None else float(thickness)
     sigma_t = ctype.extinction if extinction is None else float(extinction)
-    for label, value, low in (
-        ("coverage", cov, 0.0),
-        ("thickness", thick, 1.0),
-        ("extent", half, dxy),
-        ("voxel", dxy, 1.0),
+    for label, value, low, high in (
+        ("coverage", cov, 0.0, 1.0),
+        ("thickness", thick, 1.0, 30000.0),
+        ("extent", half, dxy, 500000.0),
+        ("voxel", dxy, 1.0, 100000.0),
+        ("base", h0, 0.0, 30000.0),
+        ("extinction", sigma_t, 0.0, 1.0e4),
     ):
-        if not math.isfinite(value) or value < low:
-            raise ValueError(f"{label} must be at least {low:g}, got {value:g}")
-    if cov > 1.0:
-        raise ValueError(f"coverage must be in [0, 1], got {cov:g}")
-    if not (math.isfinite(h0) and math.isfinite(sigma_t)) or h0 < 0 or sigma_t < 0:
-        raise ValueError("base and extinction must be finite and non-negative")
+        if not (math.isfinite(value) and low <= value <= high):
+            raise ValueError(f"{label} must be in [{low:g}, {high:g}], got {value:g}")
     if name != "cirrus":
         dz = min(dz, thick / 8.0)
     n = max(2, round(2.0 * half / dxy))

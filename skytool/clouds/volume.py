@@ -19,6 +19,7 @@ with trilinear interpolation between voxel centres (or ``nearest``); the type wi
 
 from __future__ import annotations
 
+import math
 import os
 from dataclasses import dataclass, field
 from typing import Any
@@ -32,6 +33,8 @@ from skytool.io.artefacts import read_npz, write_npz
 KIND = "clouds"
 EARTH_RADIUS_M = 6371.0e3
 INTERPOLATIONS = ("trilinear", "nearest")
+#: How far from the observer, and how high, a cloud grid may reach [m] (clouds seen from one place).
+MAX_REACH_M, MAX_HEIGHT_M = 1.0e6, 1.0e5
 UNITS = "extinction [m-1]; lengths [m]; ENU frame around the observer; heights above the ground"
 
 
@@ -55,8 +58,20 @@ class CloudVolume:
             raise ValueError(f"type_index {self.type_index.shape} does not match extinction {self.extinction.shape}")
         if not np.all(np.isfinite(self.extinction)) or np.any(self.extinction < 0):
             raise ValueError("extinction must be finite and non-negative")
+        if len(self.origin) != 3 or len(self.voxel) != 3:
+            raise ValueError(f"origin and voxel must be three numbers each, got {self.origin} and {self.voxel}")
+        if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (*self.origin, *self.voxel)):
+            raise ValueError(f"origin and voxel must be numbers, got {self.origin} and {self.voxel}")
+        if not all(math.isfinite(float(v)) for v in (*self.origin, *self.voxel)):
+            raise ValueError(f"origin and voxel sizes must be finite, got {self.origin} and {self.voxel}")
         if min(self.voxel) <= 0:
             raise ValueError(f"voxel sizes must be positive, got {self.voxel}")
+        lo, hi = self.bounds()
+        if max(abs(lo[0]), abs(lo[1]), abs(hi[0]), abs(hi[1])) > MAX_REACH_M or lo[2] < -1000.0 or hi[2] > MAX_HEIGHT_M:
+            raise ValueError(
+                f"the grid reaches {lo.tolist()} to {hi.tolist()} m: clouds lie within {MAX_REACH_M / 1000:g} km of "
+                f"the observer and below {MAX_HEIGHT_M / 1000:g} km"
+            )
         if not self.types:
             raise ValueError("a cloud volume needs at least one cloud type")
         self.types = [as_optics(t) for t in self.types]

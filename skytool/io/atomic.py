@@ -120,3 +120,9 @@ def deferred_interrupts() -> Iterator[list[int]]:
             signal.signal(s, handler)
         if held:
             os.kill(os.getpid(), held[0])  # now that the result is written
+
+
+def named(text: str, tmp: Path | str, target: Path | str) -> str:
+    """``text`` (a library's error) with the temporary file's name replaced by the target's: the user
+    never hears of the hidden temporary file."""
+    return " ".join(str(text).replace(str(tmp), str(target)).split())

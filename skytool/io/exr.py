@@ -19,6 +19,7 @@ import OpenImageIO as oiio
 
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.atomic import atomic_path
+from skytool.io.atomic import named as _named
 from skytool.io.jsonout import dumps
 from skytool.io.metadata import SCHEMA_VERSIONS, check_header
 
@@ -140,12 +141,12 @@ def write_exr(
     with atomic_path(target) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
-            raise SkytoolError(f"{target}: cannot create an EXR writer ({oiio.geterror()})")
+            raise SkytoolError(f"{target}: cannot create an EXR writer ({_named(oiio.geterror(), tmp, target)})")
         ok = out.open(str(tmp), spec)
         ok = ok and out.write_image(data)
         ok = out.close() and ok
         if not ok:
-            raise SkytoolError(f"{target}: writing failed ({out.geterror() or oiio.geterror()})")
+            raise SkytoolError(f"{target}: writing failed ({_named(out.geterror() or oiio.geterror(), tmp, target)})")
 
 
 def _srgb_decode(v: np.ndarray) -> np.ndarray:
@@ -176,13 +177,13 @@ def read_image(
         raise ArtefactError(f"{p}: unsupported image type {ext or '(none)'}; expected .exr or .hdr")
     inp = oiio.ImageInput.open(str(p))
     if inp is None:
-        raise ArtefactError(f"{p}: not a readable image ({_one_line(oiio.geterror())})")
+        raise ArtefactError(f"{p}: not a readable image ({_oiio_error()})")
     try:
         spec = inp.spec()
         fmt = inp.format_name()
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
         if pixels is None:
-            raise ArtefactError(f"{p}: truncated or corrupt image data ({_one_line(inp.geterror())})")
+            raise ArtefactError(f"{p}: truncated or corrupt image data ({_oiio_error(inp)})")
         metadata = {
             a.name[len(PREFIX) :]: _decode(a.value)
             for a in spec.extra_attribs
@@ -195,6 +196,8 @@ def read_image(
             except json.JSONDecodeError:
                 raise ArtefactError(f"{p}: malformed {JSON_ATTRIBUTE} metadata") from None
         basetype = spec.format.basetype
+    except (UnicodeDecodeError, ValueError, TypeError, RuntimeError) as exc:  # corrupt attributes
+        raise ArtefactError(f"{p}: corrupt image metadata ({_one_line(str(exc))[:160]})") from None
     finally:
         inp.close()
     arr = np.asarray(pixels, dtype=np.float32)
@@ -220,6 +223,14 @@ def read_image(
         if bad:
             raise ArtefactError(f"{p}: {bad} pixel values are NaN or Inf; expected finite radiance")
     return image
+
+
+def _oiio_error(source: Any = None) -> str:
+    """OpenImageIO's last error as one line; its text can itself be undecodable bytes of a corrupt file."""
+    try:
+        return _one_line((source or oiio).geterror())
+    except UnicodeDecodeError:
+        return "corrupt data"
 
 
 def _one_line(text: str) -> str:

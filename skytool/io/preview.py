@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import math
 import os
 from pathlib import Path
 
@@ -9,6 +10,7 @@ import numpy as np
 
 from skytool.errors import ParameterError, SkytoolError
 from skytool.io.atomic import atomic_path
+from skytool.io.atomic import named as _named
 
 _LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 
@@ -31,8 +33,21 @@ def auto_exposure(pixels: np.ndarray, mask: np.ndarray | None = None) -> float:
     return float(np.log2(0.18 / log_avg))
 
 
+#: Preview exposures beyond this many EV either way are refused (2**64 spans any HDR image here).
+MAX_EV = 64.0
+
+
+def check_exposure(exposure_ev: float, option: str = "exposure") -> float:
+    """A finite exposure within +-MAX_EV, or a ParameterError naming ``option``."""
+    ev = float(exposure_ev)
+    if not (math.isfinite(ev) and abs(ev) <= MAX_EV):
+        raise ParameterError(option, f"must be a finite exposure within +-{MAX_EV:g} EV, got {ev!r}")
+    return ev
+
+
 def tonemap(pixels: np.ndarray, exposure_ev: float) -> np.ndarray:
     """Exposure, a luminance-preserving Reinhard curve, and the sRGB transfer function, to uint8."""
+    exposure_ev = check_exposure(exposure_ev)
     rgb = np.nan_to_num(np.asarray(pixels[..., :3], dtype=np.float32), nan=0.0, posinf=0.0, neginf=0.0)
     rgb = np.maximum(rgb, 0.0) * np.float32(2.0**exposure_ev)
     lum = np.tensordot(rgb, _LUMA, axes=([-1], [0]))[..., None]
@@ -71,11 +86,13 @@ def write_png(path: str | os.PathLike[str], img: np.ndarray) -> None:
     with atomic_path(target) as tmp:
         out = oiio.ImageOutput.create(str(tmp))
         if out is None:
-            raise SkytoolError(f"{target}: cannot create a PNG writer ({oiio.geterror()})")
+            raise SkytoolError(f"{target}: cannot create a PNG writer ({_named(oiio.geterror(), tmp, target)})")
         ok = out.open(str(tmp), spec) and out.write_image(data)
         ok = out.close() and ok
         if not ok:
-            raise SkytoolError(f"{target}: writing the PNG failed ({out.geterror() or oiio.geterror()})")
+            raise SkytoolError(
+                f"{target}: writing the PNG failed ({_named(out.geterror() or oiio.geterror(), tmp, target)})"
+            )
 
 
 def legend(width: int, entries: list[tuple[str, tuple[int, int, int]]], height: int = 18) -> np.ndarray:

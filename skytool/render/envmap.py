@@ -18,7 +18,7 @@ from skytool.geometry.sun import SunPosition
 from skytool.io.checks import check_envmap
 from skytool.io.exr import write_exr
 from skytool.io.metadata import provenance
-from skytool.io.preview import auto_exposure, write_preview
+from skytool.io.preview import auto_exposure, tonemap, write_png
 from skytool.sky import Sky, SkyModel
 from skytool.sky.sun_disc import DiscSamples, disc_samples, rings_for_pixel
 
@@ -319,7 +319,9 @@ def write_envmap(
         pixels = np.concatenate([result.pixels, *(v[..., None] for v in result.extra.values())], axis=2)
         channels = ["R", "G", "B", *result.extra]
         header["extra_channels"] = list(result.extra)
+    # The preview is tone mapped first: a preview that cannot be made leaves no EXR behind.
+    shown = tonemap(result.pixels, float(exposure)) if preview is not None and exposure is not None else None
     write_exr(output, pixels, header, channels=channels, half=half, clamp_half=clamp_half, compression=compression)
-    if preview is not None:
-        write_preview(preview, result.pixels, exposure)
+    if preview is not None and shown is not None:
+        write_png(preview, shown)
     return header
