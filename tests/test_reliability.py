@@ -425,3 +425,108 @@ def test_twenty_kills_during_writes_then_one_write_leaves_no_temporary_file(tmp_
     assert killed >= 15  # most were killed in the write
     done = _run(["render-envmap", "--sun-elevation", "30", "--width", "64", "-o", "sky.exr"], cwd=tmp_path)
     assert done.returncode == 0 and not [p.name for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+# -- neural models: outputs and fields checked ----------------------------------------------------------
+def _onnx(path: Path, output, header: dict | None = None) -> Path:
+    """A tiny ONNX model with skytool's inputs (view (N, 3), sky (1, 5)) and the given output node."""
+    import json
+
+    import onnx
+    from onnx import TensorProto, helper
+
+    view = helper.make_tensor_value_info("view", TensorProto.FLOAT, ["N", 3])
+    sky = helper.make_tensor_value_info("sky", TensorProto.FLOAT, [1, 5])
+    nodes, out_shape = output
+    out = helper.make_tensor_value_info("radiance", TensorProto.FLOAT, out_shape)
+    model = helper.make_model(
+        helper.make_graph(nodes, "g", [view, sky], [out]), opset_imports=[helper.make_opsetid("", 18)]
+    )
+    head = header or {"kind": "sky-model", "schema_version": 1, "source": {"type": "analytic", "model": "hosek"},
+                      "units": "test", "input_ranges": {}}  # fmt: skip
+    model.metadata_props.append(onnx.StringStringEntryProto(key="skytool", value=json.dumps(head)))
+    onnx.save(model, str(path))
+    return path
+
+
+def _nan_model(path: Path) -> Path:
+    from onnx import helper
+
+    nodes = [
+        helper.make_node("Constant", [], ["nan"], value_float=float("nan")),
+        helper.make_node("Mul", ["view", "nan"], ["radiance"]),
+    ]
+    return _onnx(path, (nodes, ["N", 3]))
+
+
+def test_an_onnx_model_of_one_output_channel_is_refused(tmp_path, runner):
+    from onnx import helper
+
+    nodes = [helper.make_node("ReduceSum", ["view"], ["radiance"], keepdims=1, axes=None)]
+    path = _onnx(tmp_path / "one.onnx", (nodes, ["N", 1]))
+    res = invoke(runner, ["render-envmap", "--model", str(path), "--sun-elevation", "30", "--width", "16",
+                          "-o", str(tmp_path / "x.exr")])  # fmt: skip
+    assert res.exit_code == 1 and "(N, 3)" in res.output and not (tmp_path / "x.exr").exists()
+
+
+def test_an_onnx_model_that_returns_nan_writes_nothing(tmp_path, runner):
+    path = _nan_model(tmp_path / "nan.onnx")
+    res = invoke(runner, ["render-envmap", "--model", str(path), "--sun-elevation", "30", "--width", "16",
+                          "-o", str(tmp_path / "x.exr")])  # fmt: skip
+    assert res.exit_code == 1 and "NaN" in res.output and "render-envmap" in res.output
+    assert not (tmp_path / "x.exr").exists()
+
+
+def test_an_onnx_header_of_a_newer_schema_is_refused(tmp_path, runner):
+    from onnx import helper
+
+    nodes = [helper.make_node("Identity", ["view"], ["radiance"])]
+    head = {"kind": "sky-model", "schema_version": 99, "source": {}, "units": "test", "input_ranges": {}}
+    path = _onnx(tmp_path / "new.onnx", (nodes, ["N", 3]), head)
+    res = invoke(runner, ["info", str(path)])
+    assert res.exit_code == 1 and "schema version 99" in res.output
+
+
+def test_a_model_npz_with_nan_normalisation_is_refused(tmp_path):
+    import json
+
+    from skytool.errors import ArtefactError
+    from skytool.neural.data import analytic_samples
+    from skytool.neural.fit import FitConfig, fit_model
+    from skytool.neural.model import load_model
+
+    samples = analytic_samples("hosek", (2.0, 4.0), (0.2, 0.4), (10.0, 60.0), 12, 64, 0)
+    model, _ = fit_model(samples, "analytic", FitConfig(hidden=(8,), epochs=2, progress=False))
+    model.save(tmp_path / "m.npz")
+    with np.load(tmp_path / "m.npz") as d:
+        arrays = {k: d[k] for k in d.files}
+    for key, value in (("out_std", np.nan), ("out_mean", np.inf), ("out_std", 0.0)):
+        bad = {**arrays, key: np.full_like(arrays[key], value)}
+        np.savez(tmp_path / "bad.npz", **bad)
+        with pytest.raises(ArtefactError, match="normalisation"):
+            load_model(tmp_path / "bad.npz")
+    assert json.loads(str(arrays["__skytool__"]))["kind"] == "sky-model"
+
+
+def test_an_absurd_or_infinite_fit_fails():
+    from skytool.errors import SkytoolError
+    from skytool.neural.pipeline import check_fit
+
+    check_fit({"rel_rmse_mean": 0.05, "irradiance_error_mean": 0.02}, {})
+    for rel, irr in ((float("inf"), 0.1), (0.1, float("nan")), (70.83, 0.5)):
+        with pytest.raises(SkytoolError, match="nothing written"):
+            check_fit({"rel_rmse_mean": rel, "irradiance_error_mean": irr}, {"stop_reason": "epochs"})
+
+
+def test_info_stats_are_strict_json_and_do_not_overflow(tmp_path, runner):
+    import json
+
+    from skytool.io.exr import write_exr
+
+    px = np.full((64, 128, 3), 3.0e38, np.float32)  # a float32 sum of these overflows
+    px[0, 0, 0] = np.nan
+    write_exr(tmp_path / "big.exr", px, {})
+    res = invoke(runner, ["info", "--stats", str(tmp_path / "big.exr")])
+    assert res.exit_code == 0 and "NaN" not in res.output and "Infinity" not in res.output
+    stats = json.loads(res.output)["stats"]
+    assert stats["nonfinite_values"] == 1 and stats["mean"][1] == pytest.approx(3.0e38, rel=1e-6)

@@ -16,6 +16,7 @@ from skytool.classify.model import UNNAMED, Classifier
 from skytool.clouds.types import LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
+from skytool.io.metadata import check_header
 from skytool.photo.image import SkyImage
 
 VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
@@ -111,6 +112,8 @@ def read_label_map(path: str | os.PathLike[str], image: SkyImage, option: str = 
             raise ArtefactError(f"{p}: malformed skytool header")
         if header.get("kind") not in (None, "labels"):
             raise ArtefactError(f"{p}: is a skytool {header.get('kind')}, expected labels")
+        if header.get("kind") == "labels":
+            check_header(header, str(p), "labels")
         key = "label" if "label" in arrays else "labels" if "labels" in arrays else None
         if key is None:
             raise ArtefactError(f"{p}: holds no 'label' array")
