@@ -279,6 +279,7 @@ def test_an_all_masked_image_is_an_error(tmp_path, runner):
             "--time",
         ),
         (["make-clouds", "--voxel", "1", "--extent", "50000", "-o", "c.npz"], "--voxel"),
+        (["make-clouds", "--extinction", "1000", "-o", "c.npz"], "--extinction"),
         (["fit-sky", "--states", "1000000", "--views", "1000", "-o", "m.npz"], "--states"),
         (["render-envmap", "--sun-elevation", "30", "--seed", "100000000000000000000000", "-o", "x.exr"], "--seed"),
     ],
@@ -530,3 +531,22 @@ def test_info_stats_are_strict_json_and_do_not_overflow(tmp_path, runner):
     assert res.exit_code == 0 and "NaN" not in res.output and "Infinity" not in res.output
     stats = json.loads(res.output)["stats"]
     assert stats["nonfinite_values"] == 1 and stats["mean"][1] == pytest.approx(3.0e38, rel=1e-6)
+
+
+def test_a_cloud_file_denser_than_any_cloud_is_refused(tmp_path, runner):
+    from skytool.clouds.volume import MAX_EXTINCTION
+
+    v = make_clouds("stratus", coverage=1.0, extent=2000.0, voxel=100.0)
+    np.savez(tmp_path / "d.npz", **{k: v for k, v in np.load(_saved(v, tmp_path)).items()})
+    with np.load(tmp_path / "d.npz") as d:
+        arrays = {k: d[k] for k in d.files}
+    arrays["extinction_0"] = (arrays["extinction_0"] > 0).astype(np.float32) * 1000.0
+    np.savez(tmp_path / "dense.npz", **arrays)
+    res = invoke(runner, ["render-envmap", "--clouds", str(tmp_path / "dense.npz"), "--sun-elevation", "30",
+                          "--width", "8", "-o", str(tmp_path / "x.exr")])  # fmt: skip
+    assert res.exit_code == 1 and f"above {MAX_EXTINCTION:g} m-1" in res.output and not (tmp_path / "x.exr").exists()
+
+
+def _saved(volume, folder: Path) -> Path:
+    volume.save(folder / "v.npz")
+    return folder / "v.npz"

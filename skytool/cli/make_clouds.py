@@ -21,7 +21,7 @@ from skytool.errors import ParameterError
 @click.option("--coverage", type=Finite(0.0, 1.0), help="Fraction of the area under cloud [0, 1].")
 @click.option("--base", type=Finite(0.0, 30000.0), help="Cloud base height above the ground [m], up to 30 km.")
 @click.option("--thickness", type=Finite(1.0, 30000.0), help="Layer thickness [m], 1 m to 30 km.")
-@click.option("--extinction", type=Finite(0.0, 1.0e4), help="Peak extinction coefficient [m-1], up to 1e4.")
+@click.option("--extinction", type=Finite(0.0, 10.0), help="Peak extinction coefficient [m-1], up to 10.")
 @click.option(
     "--extent", type=Finite(100.0, 500000.0), help="Half width of the field around the observer [m], up to 500 km."
 )

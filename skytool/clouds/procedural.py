@@ -87,7 +87,7 @@ def make_clouds(
         ("extent", half, dxy, 500000.0),
         ("voxel", dxy, 1.0, 100000.0),
         ("base", h0, 0.0, 30000.0),
-        ("extinction", sigma_t, 0.0, 1.0e4),
+        ("extinction", sigma_t, 0.0, 10.0),
     ):
         if not (math.isfinite(value) and low <= value <= high):
             raise ValueError(f"{label} must be in [{low:g}, {high:g}], got {value:g}")

@@ -33,6 +33,8 @@ from skytool.io.artefacts import read_npz, write_npz
 KIND = "clouds"
 EARTH_RADIUS_M = 6371.0e3
 INTERPOLATIONS = ("trilinear", "nearest")
+#: Extinction at most [m-1]: 50 times the densest cloud, and a bound on the path tracer's events per metre.
+MAX_EXTINCTION = 10.0
 #: How far from the observer, and how high, a cloud grid may reach [m] (clouds seen from one place).
 MAX_REACH_M, MAX_HEIGHT_M = 1.0e6, 1.0e5
 UNITS = "extinction [m-1]; lengths [m]; ENU frame around the observer; heights above the ground"
@@ -58,6 +60,11 @@ class CloudVolume:
             raise ValueError(f"type_index {self.type_index.shape} does not match extinction {self.extinction.shape}")
         if not np.all(np.isfinite(self.extinction)) or np.any(self.extinction < 0):
             raise ValueError("extinction must be finite and non-negative")
+        if self.extinction.size and float(self.extinction.max()) > MAX_EXTINCTION:
+            raise ValueError(
+                f"extinction {float(self.extinction.max()):.3g} m-1 is above {MAX_EXTINCTION:g} m-1 "
+                "(50 times the densest cloud, about 0.2 m-1)"
+            )
         if len(self.origin) != 3 or len(self.voxel) != 3:
             raise ValueError(f"origin and voxel must be three numbers each, got {self.origin} and {self.voxel}")
         if not all(isinstance(v, int | float) and not isinstance(v, bool) for v in (*self.origin, *self.voxel)):
