@@ -606,3 +606,42 @@ def test_a_clouds_file_with_bad_optics_is_refused_in_one_line(tmp_path, runner):
                           "--width", "16", "-o", str(tmp_path / "x.exr")])  # fmt: skip
     assert res.exit_code == 1 and "bad.npz" in res.output and "g must be in" in res.output
     assert not (tmp_path / "x.exr").exists()
+
+
+def test_threads_share_the_cloud_pixels_whatever_their_order_in_the_image():
+    """The traced pixels go to the kernel in a shuffled order (each keeps its own random stream), so
+    two threads share a field whose clouds all lie in one half of the image; the image does not change."""
+    import numba
+
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume import render as volume_render
+    from skytool.sky import make_sky
+
+    v = make_clouds("cumulus", coverage=0.6, extent=3000.0, voxel=150.0, seed=4)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=40.0)
+    sun = sun_from_angles(40.0, 90.0)
+    seen = []
+    real = volume_render.render_pixels
+
+    def spy(medium, light, rays, *args):
+        seen.append(rays.ids.copy())
+        return real(medium, light, rays, *args)
+
+    before = numba.get_num_threads()
+    images = []
+    try:
+        volume_render.render_pixels = spy
+        for n in (1, 2):
+            numba.set_num_threads(n)
+            images.append(render_cloudy(sky, LatLong(48), sun, [v], CloudSettings(spp=2)).pixels)
+    finally:
+        numba.set_num_threads(before)
+        volume_render.render_pixels = real
+    np.testing.assert_array_equal(images[0], images[1])
+    ids = seen[0]
+    assert not np.all(np.diff(ids) > 0)  # not in image order
+    half = ids.size // 2
+    # each half of the work (what each of two threads takes) holds pixels from all over the image
+    assert abs(np.median(ids[:half]) - np.median(ids[half:])) < 0.1 * (ids.max() - ids.min())

@@ -155,7 +155,11 @@ def render_clouds(
         wanted = above & rays_meet_boxes(centre, du, dv, camera, packed.boxes)
         if only is not None:
             wanted &= np.asarray(only, dtype=bool).reshape(-1)
+        # In a shuffled order: numba splits the pixels among threads by count, in order, and cloudy
+        # pixels cluster in image order, so one thread got most of the work. Each pixel's random
+        # stream comes from its own index, so the image is the same in any order and thread count.
         todo = np.nonzero(wanted)[0]
+        todo = todo[np.random.default_rng(0x5EED).permutation(todo.size)]
         sun_row = sun_vector(sun, dni_ground, turbidity, settings.sun_light)
         bounce = settings.ground_bounce and ground_albedo > 0
         ground = ground_row(ground_albedo, bounce, settings.curved, settings.solid_ground)
