@@ -645,3 +645,23 @@ def test_threads_share_the_cloud_pixels_whatever_their_order_in_the_image():
     half = ids.size // 2
     # each half of the work (what each of two threads takes) holds pixels from all over the image
     assert abs(np.median(ids[:half]) - np.median(ids[half:])) < 0.1 * (ids.max() - ids.min())
+
+
+def test_progress_in_chunks_gives_the_same_image():
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.sky import make_sky
+
+    v = make_clouds("cumulus", coverage=0.6, extent=3000.0, voxel=150.0, seed=4)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=40.0)
+    sun = sun_from_angles(40.0, 90.0)
+    reports = []
+    quiet = render_cloudy(sky, LatLong(128), sun, [v], CloudSettings(spp=1)).pixels
+    told = render_cloudy(
+        sky, LatLong(128), sun, [v], CloudSettings(spp=1), progress=lambda d, t: reports.append((d, t))
+    )
+    np.testing.assert_array_equal(quiet, told.pixels)
+    done = [d for d, _ in reports]
+    total = reports[-1][1]
+    assert len(reports) > 1 and done == sorted(done) and done[-1] == total == told.metadata["cloud_traced_pixels"]

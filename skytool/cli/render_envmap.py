@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+import sys
 import warnings
 from pathlib import Path
 from typing import Any
@@ -101,6 +102,12 @@ def _exposure(text: str | None) -> float | str | None:
     help="Water clouds' diffraction peak: as unscattered light (delta scaling), or traced as it is.",
 )
 @click.option("--channels", default="", help="Extra EXR channels: label,transmittance,distance.")
+@click.option(
+    "--progress/--no-progress",
+    default=True,
+    show_default=True,
+    help="A progress bar with an ETA on stderr while clouds are traced (once a frame has taken 2 s).",
+)
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
 @click.pass_context
 def render_envmap(ctx: click.Context, **params: Any) -> None:
@@ -136,6 +143,32 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
         click.echo(f"skip {output}: sun below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}", err=True)
 
     render_frames(request, suns, sky_for, on_frame=written, on_skip=skipped)
+
+
+class TraceProgress:
+    """A tqdm bar per frame over its traced pixels, on stderr; it appears only once the trace has taken
+    two seconds, so that short renders stay quiet."""
+
+    def __init__(self) -> None:
+        self.bar: Any = None
+        self.name = ""
+
+    def __call__(self, name: str, done: int, total: int) -> None:
+        from tqdm import tqdm
+
+        if self.bar is None or name != self.name:
+            self.close()
+            self.name = name
+            self.bar = tqdm(total=total, desc=f"trace {Path(name).name}", unit="px", unit_scale=True,
+                            delay=2.0, file=sys.stderr, leave=False)  # fmt: skip
+        self.bar.update(done - self.bar.n)
+        if done >= total:
+            self.close()
+
+    def close(self) -> None:
+        if self.bar is not None:
+            self.bar.close()
+            self.bar = None
 
 
 def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
@@ -202,6 +235,7 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
         clamp_half=p["clamp_half"],
         compression=p["compression"],
         from_time=from_time,
+        progress=TraceProgress() if p["progress"] and volumes else None,
     )
 
 

@@ -45,6 +45,7 @@ def render_cloudy(
     sun_disk: bool = True,
     ground: str = "black",
     channels: tuple[str, ...] = (),
+    progress: Any = None,
 ) -> EnvmapResult:
     """Render ``sky`` with ``volumes`` (a :class:`skytool.render.volume.render.CloudSettings` in ``settings``).
 
@@ -77,7 +78,7 @@ def render_cloudy(
     ]
     clouds = render_clouds(
         result.pixels, projection, live, table, sun, dni, sky.turbidity,
-        sky.albedo if ground == "lambert" else 0.0, settings, live_names, disc=disc,
+        sky.albedo if ground == "lambert" else 0.0, settings, live_names, disc=disc, progress=progress,
     )  # fmt: skip
     result.pixels = clouds.pixels.astype(np.float32)
     result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})

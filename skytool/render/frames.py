@@ -45,6 +45,8 @@ class RenderRequest:
     clamp_half: bool = False
     compression: str = "zip"
     from_time: bool = False  # the suns come from --time (a range is a series)
+    #: ``progress(frame output, done, total)`` as a frame's cloud pixels are traced.
+    progress: Callable[[str, int, int], None] | None = None
 
 
 @dataclass
@@ -87,7 +89,7 @@ def plan_frames(request: RenderRequest, suns: Sequence[SunPosition]) -> list[Fra
     return frames
 
 
-def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition) -> EnvmapResult:
+def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition, name: str = "") -> EnvmapResult:
     """One envmap: the clear sky, with the clouds path-traced over it where there are any."""
     if request.volumes or request.channels:
         # Here, not above: a clear sky loads none of the cloud code.
@@ -105,6 +107,7 @@ def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition) -> EnvmapRe
             sun_disk=request.sun_disk,
             ground=request.ground,
             channels=request.channels,
+            progress=(lambda done, total: request.progress(name, done, total)) if request.progress else None,
         )
     return render_sky(
         sky, request.projection, sun, samples=request.spp, sun_disk=request.sun_disk, ground=request.ground
@@ -136,10 +139,10 @@ def render_frames(
         if request.preview is None:
             raise ParameterError("exposure", "series sets the previews' exposure: give --preview too")
         key = max(frames, key=lambda f: f.sun.elevation_deg)
-        rendered[key.index] = render_frame(request, sky_for(key.sun), key.sun)
+        rendered[key.index] = render_frame(request, sky_for(key.sun), key.sun, key.output)
         exposure = auto_exposure(rendered[key.index].pixels)
     for frame in frames:
-        result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun)
+        result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun, frame.output)
         write_envmap(
             result,
             frame.output,

@@ -10,8 +10,10 @@ seen through their transmittance. Pixels below the horizon keep the clear-sky gr
 
 from __future__ import annotations
 
+import itertools
 import math
 import time
+from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
 
@@ -129,10 +131,12 @@ def render_clouds(
     names: list[str] | None = None,
     only: np.ndarray | None = None,
     disc: Any = None,
+    progress: Callable[[int, int], None] | None = None,
 ) -> CloudRender:
     """Composite the clouds over the clear render ``clear`` (H, W, 3).
 
     ``only`` (H, W) bool restricts the tracing to those pixels (the others keep ``clear``).
+    ``progress(done, total)`` is called as the traced pixels are done, in chunks (the image is the same).
 
     ``disc`` (:class:`skytool.sky.sun_disc.DiscSamples`, or None) is the solar disc, not in ``clear``:
     each of its samples is dimmed by the transmittance along its own direction and splatted into its
@@ -172,7 +176,7 @@ def render_clouds(
             light = Light(np.ascontiguousarray(sky_table, dtype=np.float64), sun_row, ground)
             rays = Rays(camera, np.ascontiguousarray(centre[todo]), np.ascontiguousarray(du[todo]),
                         np.ascontiguousarray(dv[todo]), todo.astype(np.int64))  # fmt: skip
-            render_pixels(packed.medium, light, rays, settings.spp, settings.max_bounces, settings.seed, traced_out)
+            _trace(packed.medium, light, rays, settings, traced_out, progress)
             radiance, tr, di, lab = traced_out
             timings["trace"] = time.perf_counter() - t1
             out[todo] = radiance + tr[:, None] * out[todo]
@@ -200,6 +204,28 @@ def render_clouds(
         effects=effects,
         disc_transmittance=disc_t,
     )
+
+
+#: Chunks of a traced image at most when progress is reported, and pixels per chunk at least.
+PROGRESS_CHUNKS, PROGRESS_CHUNK_PIXELS = 100, 1024
+
+
+def _trace(medium: Any, light: Light, rays: Rays, settings: CloudSettings, out: Traced, progress: Any) -> None:
+    """All the pixels of ``rays`` in one kernel call, or (with ``progress``) in chunks, reporting after
+    each. Each pixel's stream is its own, so chunks give the same image as one call."""
+    n = rays.ids.shape[0]
+    args = (settings.spp, settings.max_bounces, settings.seed)
+    if progress is None or n < 2 * PROGRESS_CHUNK_PIXELS:
+        render_pixels(medium, light, rays, *args, out)
+        if progress is not None:
+            progress(n, n)
+        return
+    chunks = min(PROGRESS_CHUNKS, n // PROGRESS_CHUNK_PIXELS)
+    edges = np.linspace(0, n, chunks + 1).astype(np.int64)
+    for a, b in itertools.pairwise(edges):
+        part = Rays(rays.camera, rays.centre[a:b], rays.du[a:b], rays.dv[a:b], rays.ids[a:b])
+        render_pixels(medium, light, part, *args, Traced(*(v[a:b] for v in out)))
+        progress(int(b), n)
 
 
 #: Offset of the random streams of the disc's transmittance from the pixels' (which use the seed).
