@@ -27,8 +27,6 @@ from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
 from skytool.io.jsonout import write_json
 
-SUBCOMMANDS = ("apply", "fit", "evaluate", "synth")
-
 
 class ClassifyGroup(click.Group):
     """``classify IMAGE ...`` is ``classify apply IMAGE ...``; a misspelt subcommand is an error."""
@@ -38,7 +36,7 @@ class ClassifyGroup(click.Group):
             from difflib import get_close_matches
             from pathlib import Path
 
-            near = get_close_matches(args[0], SUBCOMMANDS, n=1, cutoff=0.6)
+            near = get_close_matches(args[0], list(self.commands), n=1, cutoff=0.6)
             if near and not Path(args[0]).exists():
                 raise click.UsageError(f"no subcommand {args[0]!r}: did you mean {near[0]!r}?", ctx=ctx)
             args = ["apply", *args]

@@ -14,17 +14,19 @@ from skytool.errors import SkytoolError
 def check_values(values: Any, what: str, stage: str, *, non_negative: bool = True) -> None:
     """Refuse ``values`` (an array or a number) holding NaN or Inf, or (with ``non_negative``) a
     negative value: a one-line SkytoolError naming ``stage`` and ``what``."""
-    a = np.asarray(values, dtype=np.float64)
+    a = np.asarray(values)
+    if not np.issubdtype(a.dtype, np.floating):
+        a = a.astype(np.float64)
     if a.size == 0:
         return
-    bad = ~np.isfinite(a)
-    if bad.any():
-        raise SkytoolError(f"{stage}: {int(bad.sum())} of the {what} values are NaN or Inf; nothing was written")
-    if non_negative and float(a.min()) < 0.0:
+    # The extremes alone, in the array's own precision: NaN or Inf anywhere makes one of them so.
+    lo, hi = float(np.min(a)), float(np.max(a))
+    if not (np.isfinite(lo) and np.isfinite(hi)):
+        bad = int(np.count_nonzero(~np.isfinite(a)))
+        raise SkytoolError(f"{stage}: {bad} of the {what} values are NaN or Inf; nothing was written")
+    if non_negative and lo < 0.0:
         n = int(np.count_nonzero(a < 0))
-        raise SkytoolError(
-            f"{stage}: {n} of the {what} values are negative (down to {float(a.min()):.4g}); nothing was written"
-        )
+        raise SkytoolError(f"{stage}: {n} of the {what} values are negative (down to {lo:.4g}); nothing was written")
 
 
 #: The metadata fields of an envmap that are radiances or irradiances, and so non-negative.
