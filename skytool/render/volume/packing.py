@@ -15,7 +15,7 @@ from skytool.clouds.types import PHASES
 from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
 from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
-from skytool.render.volume.columns import GROUND_COLUMNS, SUN_COLUMNS
+from skytool.render.volume.columns import GF_COLUMNS, GI_COLUMNS, GROUND_COLUMNS, SUN_COLUMNS, TP_COLUMNS
 from skytool.render.volume.integrator import Medium
 from skytool.render.volume.majorant import build_majorant
 from skytool.render.volume.tracking import R_EARTH
@@ -157,6 +157,8 @@ def pack(
             if np.all(alo < bhi - tol) and np.all(blo < ahi - tol):
                 which = f"{names[a]} and {names[b]}" if names else f"volumes {a} and {b}"
                 raise ParameterError("clouds", f"{which} overlap; cloud volumes must occupy separate layers or areas")
+    assert all(len(r) == GI_COLUMNS for r in gi_rows) and all(len(r) == GF_COLUMNS for r in gf_rows)
+    assert all(len(r) == TP_COLUMNS for r in tp_rows)
     return PackedClouds(
         ext=np.ascontiguousarray(np.concatenate(ext_parts), dtype=np.float32),
         typ=np.ascontiguousarray(np.concatenate(typ_parts), dtype=np.uint8),
