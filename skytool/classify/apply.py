@@ -9,11 +9,13 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
+from skytool.classify.cloudmask import DECIDED_MASKS, DEFAULT_METHOD, Decision, cloud_mask, resolve_method, work_index
 from skytool.classify.features import ImageFeatures, image_features
 from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
 from skytool.classify.model import UNNAMED, Classifier
-from skytool.clouds.types import LABEL_NAMES, MASKED
+from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.io.metadata import check_header
@@ -32,6 +34,8 @@ class ClassifyResult:
     dominant: str
     features: ImageFeatures
     timings: dict[str, float] = field(default_factory=dict)
+    method: str = "kmeans"
+    decision: Decision | None = None
 
     def summary(self, image: SkyImage) -> dict[str, Any]:
         counts = image.mask_counts()
@@ -48,13 +52,20 @@ class ClassifyResult:
             "cloud_fraction": round(1.0 - self.fractions["clear"], 6),
             "dominant": self.dominant,
             "masked_pixels": {**counts, "total": masked_total},
+            "method": self.method,
+            **({"cloud_sky_decision": self.decision.describe()} if self.decision is not None else {}),
             "sky_fit": self.features.sky_fit.describe(),
             "seconds": round(sum(self.timings.values()), 4),
         }
 
 
-def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) -> ClassifyResult:
-    """Label every pixel of ``image`` with ``clf`` (see :mod:`skytool.classify.model`)."""
+def classify_image(
+    image: SkyImage, clf: Classifier, *, filtering: bool = True, method: str = DEFAULT_METHOD
+) -> ClassifyResult:
+    """Label every pixel of ``image``: cloud or sky by ``method`` (:mod:`skytool.classify.cloudmask`;
+    ``kmeans`` lets the classifier decide that too), and the type of cloud by ``clf``
+    (:mod:`skytool.classify.model`)."""
+    chosen = resolve_method(method, image)
     if not clf.named:
         raise ArtefactError(
             f"{clf.header.get('source', 'the classifier')}: {int(np.sum(clf.classes == UNNAMED))} clusters are not "
@@ -64,6 +75,10 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
     if not sky.any():
         reasons = ", ".join(f"{k} {v}" for k, v in image.mask_counts().items() if v) or "none"
         raise SkytoolError(f"{image.path}: no pixel of the sky is usable (masked: {reasons}); nothing to classify")
+    if chosen != "kmeans":
+        result = _classify_two_stage(image, clf, filtering, chosen)
+        result.method = chosen
+        return result
     feats = image_features(image, clf.config)
     timings = dict(feats.timings)
     t0 = time.perf_counter()
@@ -82,6 +97,55 @@ def classify_image(image: SkyImage, clf: Classifier, *, filtering: bool = True) 
     fractions = coverage(labels, image.projection.solid_angles())
     timings["filter_and_map"] = time.perf_counter() - t0
     return ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings)
+
+
+def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, method: str) -> ClassifyResult:
+    """Cloud or sky per input pixel by ``method``, then the cloud type by the classifier."""
+    cloud, decision, timings = cloud_mask(image, clf.config.work_size, method)
+    feats = image_features(image, clf.config)
+    timings.update(feats.timings)
+    t0 = time.perf_counter()
+    work = feats.work
+    s = clf.config.work_size
+    types = np.full((s, s), MASKED, dtype=np.uint8)
+    rows = feats.rows()
+    if rows.shape[0]:
+        types[work.valid] = clf.predict_cloud_type(rows).astype(np.uint8)
+    timings["nearest"] = time.perf_counter() - t0
+    t0 = time.perf_counter()
+    back = work.back_index
+    # The working-grid picture of cloud and sky: the majority of the input pixels' decisions.
+    hit = back >= 0
+    total = np.bincount(back[hit], minlength=s * s)
+    clouded = np.bincount(back[hit], weights=cloud[hit].astype(np.float64), minlength=s * s)
+    work_cloud = (clouded > 0.5 * np.maximum(total, 1)).reshape(s, s) & work.valid
+    raw = np.where(work.valid, np.where(work_cloud, types, CLEAR), MASKED).astype(np.uint8)
+    if filtering:
+        work_labels = overcast_rule(filter_labels(raw, work.valid, min_region=1), work.theta, work.valid)
+    else:
+        work_labels = raw
+    # Every cloud pixel of the input takes the type of the nearest working pixel that has one.
+    typed = work.valid & (work_labels != CLEAR) & (work_labels != MASKED)
+    if not typed.any():
+        typed = work.valid & (types != MASKED)
+        source = np.where(typed, types, MASKED)
+    else:
+        source = work_labels
+    _, (iy, ix) = ndimage.distance_transform_edt(~typed, return_indices=True)
+    nearest_type = source[iy, ix].ravel()
+    sky = (image.theta < np.pi / 2) & ~image.masked_except(DECIDED_MASKS)
+    labels = np.full(image.shape, MASKED, dtype=np.uint8)
+    labels[sky & ~cloud] = CLEAR
+    pick = sky & cloud
+    where = np.flatnonzero(pick.ravel())
+    flat_back = work_index(image, s).ravel()[where]
+    labels.ravel()[where] = nearest_type[flat_back]
+    fractions = coverage(labels, image.projection.solid_angles())
+    timings["filter_and_map"] = time.perf_counter() - t0
+    result = ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings)
+    result.method = method
+    result.decision = decision
+    return result
 
 
 # -- label maps ------------------------------------------------------------------------------------

@@ -138,6 +138,26 @@ class Classifier:
             classes[flip] = self.classes[self.nearest(rows[flip], among=water_centres)]
         return classes
 
+    def predict_cloud_type(self, rows: np.ndarray) -> np.ndarray:
+        """The cloud type of every (N, F) row, for pixels already decided to be cloud: the nearest
+        cloud centre's type, then the sun stage's (ice or water)."""
+        cloud_centres = np.flatnonzero(self.classes != CLEAR)
+        if cloud_centres.size == 0:
+            raise ArtefactError(f"{self.header.get('source', 'the classifier')}: names no cluster a cloud type")
+        classes = self.classes[self.nearest(rows, among=cloud_centres)]
+        stage = self.sun_stage
+        near = near_sun(rows, self.config, stage.zone_deg) if stage is not None else None
+        if stage is None or near is None or not near.any():
+            return classes
+        idx = np.flatnonzero(near)
+        ice, water = stage.decide((rows[idx] - self.mean) / self.scale)
+        classes[idx[ice]] = CIRRUS
+        water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
+        flip = idx[water & (classes[idx] == CIRRUS)]
+        if flip.size and water_centres.size:
+            classes[flip] = self.classes[self.nearest(rows[flip], among=water_centres)]
+        return classes
+
 
 def near_sun(rows: np.ndarray, config: FeatureConfig, zone_deg: float) -> np.ndarray | None:
     """(N,) bool: the rows within ``zone_deg`` of the sun (None: the features hold no angle to it)."""

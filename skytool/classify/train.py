@@ -13,10 +13,11 @@ from typing import Any
 import numpy as np
 
 from skytool.classify.apply import classify_image, image_label_map
+from skytool.classify.cloudmask import DEFAULT_METHOD
 from skytool.classify.features import FeatureConfig, image_features
 from skytool.classify.filtering import coverage, dominant
 from skytool.classify.model import CLASS_IDS, CLASS_NAMES, UNNAMED, Classifier, class_id, load_classifier
-from skytool.clouds.types import LABEL_NAMES, MASKED
+from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry.frames import cos_angle_to
 from skytool.io.atomic import atomic_path
@@ -230,6 +231,9 @@ class Evaluation:
     images: list[dict[str, Any]]
     masked_fraction: float
     seconds_per_image: float
+    #: Cloud or sky right, over every labelled sky pixel: a pixel skytool masks counts as wrong.
+    cloud_sky_accuracy: float = float("nan")
+    method: str = "auto"
 
     @property
     def pixel_accuracy(self) -> float:
@@ -254,6 +258,8 @@ class Evaluation:
 
     def describe(self) -> dict[str, Any]:
         return {
+            "method": self.method,
+            "cloud_sky_accuracy": self.cloud_sky_accuracy,
             "pixel_accuracy": self.pixel_accuracy,
             "whole_sky_accuracy": self.whole_sky_accuracy,
             "f1": self.f1(),
@@ -276,14 +282,17 @@ def evaluate(
     labels: str | None = None,
     loader: Loader = load_sky_image,
     progress: Callable[[int, int], None] | None = None,
+    method: str = DEFAULT_METHOD,
 ) -> Evaluation:
-    """Classify every labelled image and compare with its labels (pixels valid in both)."""
+    """Classify every labelled image with ``method`` and compare with its labels: the classes on the
+    pixels valid in both, and cloud or sky on every labelled pixel (masked counts as wrong)."""
     n = max(CLASS_IDS) + 1
     confusion = np.zeros((n, n), dtype=np.int64)
     records = []
     masked = 0
     sky = 0
     seconds = 0.0
+    cloud_sky_right = 0
     for i, path in enumerate(paths):
         image = loader(path)
         truth = image_label_map(image, labels)
@@ -292,8 +301,13 @@ def evaluate(
                 "labels", f"{path}: has no labels to evaluate against (no label channel; give --labels)"
             )
         t0 = time.perf_counter()
-        result = classify_image(image, clf)
+        result = classify_image(image, clf, method=method)
         seconds += time.perf_counter() - t0
+        labelled = truth != MASKED
+        said_cloud = (result.labels != CLEAR) & (result.labels != MASKED)
+        cloud_sky_right += int(
+            np.count_nonzero(labelled & (result.labels != MASKED) & ((truth != CLEAR) == said_cloud))
+        )
         both = (truth != MASKED) & (result.labels != MASKED)
         np.add.at(confusion, (truth[both].astype(np.int64), result.labels[both].astype(np.int64)), 1)
         masked += int(np.count_nonzero((truth != MASKED) & (result.labels == MASKED)))
@@ -313,7 +327,9 @@ def evaluate(
             progress(i + 1, len(paths))
     if not records:
         raise ArtefactError("no images to evaluate")
-    return Evaluation(confusion, records, masked / max(sky, 1), seconds / len(records))
+    return Evaluation(
+        confusion, records, masked / max(sky, 1), seconds / len(records), cloud_sky_right / max(sky, 1), method
+    )
 
 
 def confusion_table(ev: Evaluation) -> str:

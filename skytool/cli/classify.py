@@ -7,6 +7,7 @@ from typing import Any
 import click
 
 from skytool.classify.apply import classify_image
+from skytool.classify.cloudmask import DEFAULT_METHOD, METHODS
 from skytool.classify.features import FeatureConfig
 from skytool.classify.fitting import collector, fit_new, fit_sun_stage_only, name_clusters
 from skytool.classify.model import load_classifier
@@ -26,6 +27,16 @@ from skytool.cli.options import (
 from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
 from skytool.io.jsonout import write_json
+
+method_option = click.option(
+    "--method",
+    type=click.Choice(METHODS),
+    default=DEFAULT_METHOD,
+    show_default=True,
+    help="Cloud or sky: auto (threshold for 8-bit, kmeans for HDR), threshold (blue-red ratio, the sun's glare "
+    "by the sky around it), nbr (the plain blue-red ratio baseline), adaptive (experimental: a per-image "
+    "clear-sky surface), kmeans (the classifier decides cloud and type together). The type is the classifier's.",
+)
 
 
 class ClassifyGroup(click.Group):
@@ -65,6 +76,7 @@ def classify() -> None:
 @click.option("--preview", help="Write a colour-coded PNG of the labels over the image, with the legend.")
 @json_option("the summary")
 @click.option("--no-filter", is_flag=True, help="Keep the raw nearest-centre labels (no region filtering).")
+@method_option
 @image_options
 @image_sun_options
 def apply(
@@ -74,6 +86,7 @@ def apply(
     preview: str | None,
     json_path: str | None,
     no_filter: bool,
+    method: str,
     sun: SunPosition | None,
     **opts: Any,
 ) -> None:
@@ -90,8 +103,9 @@ def apply(
     clf = load_classifier(classifier_path)
     clf.header.setdefault("source", classifier_path)
     sky = image_loader(opts, sun)(image)
-    result = classify_image(sky, clf, filtering=not no_filter)
+    result = classify_image(sky, clf, filtering=not no_filter, method=method)
     summary = result.summary(sky)
+    summary["method_option"] = method
     summary["classifier"] = classifier_path
     if output:
         write_labels(output, sky, result, summary)
@@ -208,6 +222,7 @@ def fit(
     help="Label map path template ({stem}, {name}, {dir}); default: each EXR's label channel.",
 )
 @json_option("the full report (per image too)")
+@method_option
 @progress_option
 @image_options
 def evaluate_cmd(
@@ -215,6 +230,7 @@ def evaluate_cmd(
     classifier_path: str,
     labels_template: str | None,
     json_path: str | None,
+    method: str,
     progress: bool,
     **opts: Any,
 ) -> None:
@@ -224,13 +240,16 @@ def evaluate_cmd(
     clf = load_classifier(classifier_path)
     with progress_bar(progress, len(images), "classify", "image") as bar:
         step = (lambda i, n: bar.update(1)) if bar is not None else None
-        ev = evaluate(list(images), clf, labels=labels_template, loader=image_loader(opts), progress=step)
+        ev = evaluate(
+            list(images), clf, labels=labels_template, loader=image_loader(opts), progress=step, method=method
+        )
     report = ev.describe()
     report["classifier"] = classifier_path
     if json_path:
         write_json(json_path, report, indent=1)
     click.echo(
-        f"images: {len(images)}; pixel accuracy {100 * ev.pixel_accuracy:.1f} %; "
+        f"images: {len(images)}; method {method}; cloud-vs-sky {100 * ev.cloud_sky_accuracy:.1f} % "
+        "(masked counts as wrong); pixel accuracy {100 * ev.pixel_accuracy:.1f} %; "
         f"whole-sky accuracy {100 * ev.whole_sky_accuracy:.1f} %; "
         f"masked {100 * ev.masked_fraction:.1f} % of the sky; {ev.seconds_per_image:.3f} s per image"
     )

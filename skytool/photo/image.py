@@ -65,6 +65,14 @@ class SkyImage:
             out |= m
         return out
 
+    def masked_except(self, reasons: tuple[str, ...]) -> np.ndarray:
+        """Masked for any reason but ``reasons``."""
+        out = np.zeros(self.shape, dtype=bool)
+        for name, m in self.masks.items():
+            if name not in reasons:
+                out |= m
+        return out
+
     def mask_counts(self) -> dict[str, int]:
         return {k: int(np.count_nonzero(v)) for k, v in self.masks.items()}
 
@@ -108,7 +116,60 @@ def detect_fisheye_circle(lum: np.ndarray) -> tuple[float, float, float]:
     ys, xs = np.nonzero(disc)
     cy, cx = float(ys.mean()) + 0.5, float(xs.mean()) + 0.5
     radius = float(np.sqrt(disc.sum() / np.pi))
-    return cx, cy, radius
+    refined = _refine_circle(finite, cx, cy, radius)
+    return refined if refined is not None else (cx, cy, radius)
+
+
+#: Circle refinement: rays cast from the rough centre, searched from this fraction of the rough radius
+#: to that one, and the fraction of the rays that must agree on one circle.
+_RAY_COUNT = 180
+_RAY_RANGE = (0.6, 1.25)
+_RAY_AGREE = 0.5
+
+
+def _refine_circle(lum: np.ndarray, cx: float, cy: float, radius: float) -> tuple[float, float, float] | None:
+    """The lens circle's edge where the light falls most steeply along each ray from the centre.
+
+    The lit area alone takes in the dim glow that lens flare spreads around the circle; the edge of the
+    image circle is the sharpest drop of (linear) light on the way out. A skyline or a mast makes its
+    own drop on some rays, so the circle is fitted to the rays that agree (least squares, after
+    dropping the rays more than 2 px off the median circle)."""
+    if radius < 16:
+        return None
+    h, w = lum.shape
+    angles = np.linspace(0.0, 2.0 * np.pi, _RAY_COUNT, endpoint=False)
+    steps = np.arange(_RAY_RANGE[0] * radius, _RAY_RANGE[1] * radius, 0.5)
+    xs = cx + np.cos(angles)[:, None] * steps[None, :]
+    ys = cy + np.sin(angles)[:, None] * steps[None, :]
+    inside = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
+    smooth = ndimage.uniform_filter(lum.astype(np.float32), 3)
+    prof = ndimage.map_coordinates(smooth, [ys.ravel() - 0.5, xs.ravel() - 0.5], order=1, mode="constant")
+    prof = np.where(inside, prof.reshape(xs.shape), 0.0)
+    drop = prof[:, :-4] - prof[:, 4:]  # fall over 2 px
+    k = np.argmax(drop, axis=1)
+    strong = drop[np.arange(_RAY_COUNT), k] > 0.25 * float(np.median(prof[:, : len(steps) // 4]))
+    if np.count_nonzero(strong) < _RAY_AGREE * _RAY_COUNT:
+        return None
+    r_edge = steps[k + 2]
+    ex = cx + np.cos(angles) * r_edge
+    ey = cy + np.sin(angles) * r_edge
+    keep = strong.copy()
+    fit = None
+    for _ in range(3):
+        a = np.stack([ex[keep], ey[keep], np.ones(np.count_nonzero(keep))], axis=1)
+        rhs = ex[keep] ** 2 + ey[keep] ** 2
+        sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
+        fcx, fcy = sol[0] / 2.0, sol[1] / 2.0
+        fr = float(np.sqrt(max(sol[2] + fcx * fcx + fcy * fcy, 0.0)))
+        fit = (float(fcx), float(fcy), fr)
+        off = np.abs(np.hypot(ex - fcx, ey - fcy) - fr)
+        new = strong & (off <= max(2.0, float(np.median(off[keep]))))
+        if np.count_nonzero(new) < _RAY_AGREE * _RAY_COUNT or np.array_equal(new, keep):
+            break
+        keep = new
+    if fit is None or not (0.7 * radius <= fit[2] <= 1.1 * radius):
+        return None
+    return fit
 
 
 def resolve_projection(
@@ -182,6 +243,11 @@ def load_sky_image(
     """Read ``path`` and work out its projection, sun and masks (see the module docstring)."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
+    if arr.shape[2] >= 3 and img.low_dynamic_range and _all_clipped(arr[..., :3]):
+        raise ArtefactError(
+            f"{path}: is saturated (every lit pixel is clipped white); nothing tells cloud from sky: "
+            "take the frame at a lower exposure"
+        )
     if arr.shape[2] < 3 or _is_grey(arr[::3, ::3]):
         raise ArtefactError(
             f"{path}: is monochrome ({arr.shape[2]} channel{'s' if arr.shape[2] > 1 else ''} of the same values); "
@@ -233,6 +299,13 @@ def load_sky_image(
         sun_source=sun_source,
         extra={n: arr[..., i] for i, n in enumerate(img.channels) if i >= 3},
     )
+
+
+def _all_clipped(rgb: np.ndarray) -> bool:
+    """Every pixel is black (outside a lens) or white at the 8-bit ceiling."""
+    lo = np.nanmin(rgb, axis=2)
+    lit = np.nanmax(rgb, axis=2) > 0.02
+    return bool(lit.any() and np.all(lo[lit] >= LDR_SATURATION))
 
 
 def _is_grey(arr: np.ndarray) -> bool:
@@ -354,11 +427,12 @@ def input_pixel_scale(projection: Projection, size: int) -> float:
     return 1.0
 
 
-def to_work(image: SkyImage, size: int) -> WorkImage:
-    """Resample ``image`` (its unmasked pixels only) onto the working grid of ``size``."""
+def to_work(image: SkyImage, size: int, use: tuple[str, ...] = ()) -> WorkImage:
+    """Resample ``image`` (its unmasked pixels only, and those masked only for the reasons ``use``)
+    onto the working grid of ``size``."""
     grid = WorkGrid(size)
     wt, wp, winside = grid.angles()
-    keep = ~image.masked
+    keep = ~image.masked_except(use)
     rgb = np.where(keep[..., None], image.pixels, 0.0).astype(np.float32)
     weight = keep.astype(np.float32)
     f = input_pixel_scale(image.projection, size)

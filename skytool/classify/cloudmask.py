@@ -1,0 +1,304 @@
+"""Cloud or sky: the per-pixel decision that comes before the cloud type.
+
+``nbr``
+    The normalised blue-red ratio (B - R) / (B + R) of every pixel in linear RGB against one global
+    threshold (0.30): the simplest method in the literature, and the baseline the bench measures
+    every other method against. The sun and its glare read as cloud (they are white).
+``threshold``
+    The same decision, except in the sun's glare and bloom (the glare mask, and white clipped pixels
+    wholly within ``BLOOM_MAX_DEG`` of the sun): each such region takes the majority decision of the
+    sky in a ring around it, so that a clipped sun in a clear sky is sky.
+``adaptive`` (experimental)
+    ``b = ln(B/R)`` against a threshold that each image sets for itself: a clear-sky surface (smooth in
+    the zenith angle and the angle to the sun) fitted by trimmed least squares to the bluest pixels,
+    and the cloud level below it; cloud where ``b`` is less blue than the surface by more than its
+    scatter and nearer the cloud level. It follows a colour cast that defeats one global threshold,
+    but its fit is fragile under strong veiling glare and horizon haze (docs/results.md).
+``kmeans``
+    The thesis' one-stage classifier: the nearest representative feature vector decides cloud or sky
+    and the type together.
+``auto`` (the default)
+    ``threshold`` for an 8-bit frame and ``kmeans`` for HDR. Measured (docs/results.md): on 8-bit
+    sky-camera frames the global threshold beats the k-means classifier (a real 400-frame archive:
+    93.5 % against 67-74 %; our simulated cameras on the four CC0 captures: 70.7 % against 63.8 %);
+    on HDR the classifier keeps its held-out goals, where the threshold calls a low sun's warm clear
+    sky cloud (22-64 % of a clear Hosek sky).
+
+Every method but ``kmeans`` decides each input pixel at the input's resolution and is invariant to the
+exposure (a ratio of channels); the k-means classifier then names the type of the cloud pixels.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from skytool.errors import ParameterError
+from skytool.photo.image import SkyImage
+
+METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
+DEFAULT_METHOD = "auto"
+#: The baseline's threshold on (B - R) / (B + R) in linear RGB, and the same on ln(B/R).
+NBR_THRESHOLD = 0.30
+LBR_THRESHOLD = float(2.0 * np.arctanh(NBR_THRESHOLD))
+#: The clear-sky surface must be at least this much bluer (ln B/R) than the cloud level for the image
+#: to count as showing both; else it shows one population.
+MIN_CONTRAST = 0.3
+#: Pixels this far below the clear-sky surface (in robust sigmas, at least ``MIN_SIGMA``) are out of
+#: its fit.
+TRIM_SIGMAS = 2.5
+MIN_SIGMA = 0.03
+#: The threshold stays this far above the cloud level (ln B/R).
+MARGIN = 0.08
+#: Cloud is at least this much less blue (ln B/R) than the clear sky around it ...
+MIN_GAP = 0.15
+#: ... and an image shows both populations when at least this fraction of its sky is that much below.
+MIN_SHARE = 0.002
+#: The fit of the clear-sky surface starts from the bluest pixels above this quantile.
+START_QUANTILE = 0.7
+#: The sun's bloom: clipped pixels within this angle of the sun take the sky's decision around them.
+BLOOM_MAX_DEG = 20.0
+#: ... the ring that decides: from this many to that many of the region's radii (beyond the halo).
+RING_INNER, RING_OUTER = 1.5, 3.0
+
+
+def check_method(method: str) -> str:
+    if method not in METHODS:
+        raise ParameterError("method", f"must be one of {', '.join(METHODS)}, got {method!r}")
+    return method
+
+
+def resolve_method(method: str, image: SkyImage) -> str:
+    """``auto``: ``threshold`` for an 8-bit frame, ``kmeans`` for HDR (see the module docstring)."""
+    check_method(method)
+    if method != "auto":
+        return method
+    return "threshold" if image.low_dynamic_range else "kmeans"
+
+
+def log_blue_red(rgb: np.ndarray) -> np.ndarray:
+    """ln(B/R) of (..., 3) linear RGB, with a floor for black pixels (which read as neutral)."""
+    r = np.asarray(rgb[..., 0], dtype=np.float32)
+    b = np.asarray(rgb[..., 2], dtype=np.float32)
+    lit = rgb[..., 1][rgb[..., 1] > 0]
+    typical = float(np.median(lit[:: max(1, lit.size // 20000)])) if lit.size else 1.0
+    eps = np.float32(max(typical, 1e-30) * 1e-3)
+    return np.log((b + eps) / (r + eps))
+
+
+def basis(theta: np.ndarray, gamma: np.ndarray | None) -> np.ndarray:
+    """(..., K) smooth functions of the zenith angle (and of the angle to the sun, where known)."""
+    ct = np.cos(theta).astype(np.float32)
+    cols = [np.ones_like(ct), ct, ct * ct, 1.0 / (ct + np.float32(0.05))]
+    if gamma is not None:
+        g = gamma.astype(np.float32)
+        cols += [np.exp(-g / np.float32(0.15)), np.exp(-g / np.float32(0.5)), np.cos(g)]
+    return np.stack(cols, axis=-1)
+
+
+@dataclass
+class Decision:
+    """The threshold field on the working grid, and what the summary reports of it."""
+
+    threshold: np.ndarray  # (S, S) float32, ln(B/R); cloud below it
+    clear_level: np.ndarray  # (S, S) float32, the clear-sky surface
+    cloud_level: float
+    populations: str  # "both", "sky" or "cloud"
+    notes: list[str] = field(default_factory=list)
+
+    def describe(self) -> dict[str, Any]:
+        return {
+            "populations": self.populations,
+            "cloud_level_ln_b_over_r": round(self.cloud_level, 4),
+            "clear_level_ln_b_over_r": [round(float(v), 4) for v in np.quantile(self.clear_level, [0.05, 0.5, 0.95])],
+            "notes": list(self.notes),
+        }
+
+
+def fit_clear_surface(b: np.ndarray, design: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
+    """Trimmed least squares of ``b`` (N,) on ``design`` (N, K), from the rows ``start``: each round
+    drops the rows far below the surface (cloud). Returns the coefficients, the robust sigma of the
+    kept rows and the kept rows."""
+    keep = start.copy()
+    coef = np.zeros(design.shape[1], dtype=np.float64)
+    sigma = MIN_SIGMA
+    for _ in range(8):
+        if np.count_nonzero(keep) < design.shape[1] * 4:
+            break
+        coef, *_ = np.linalg.lstsq(design[keep].astype(np.float64), b[keep].astype(np.float64), rcond=None)
+        resid = b - (design @ coef).astype(np.float32)
+        sigma = max(1.4826 * float(np.median(np.abs(resid[keep]))), MIN_SIGMA)
+        new = resid > -TRIM_SIGMAS * sigma
+        if np.array_equal(new, keep):
+            break
+        keep = new
+    return coef, sigma, keep
+
+
+def decide(
+    b: np.ndarray, valid: np.ndarray, theta: np.ndarray, gamma: np.ndarray | None, clipped: np.ndarray
+) -> Decision:
+    """The ``auto`` threshold field for the working-grid colour ``b`` (see the module docstring)."""
+    notes: list[str] = []
+    usable = valid & ~clipped
+    if np.count_nonzero(usable) < 64:
+        usable = valid
+    design = basis(theta, gamma)
+    rows = design[usable]
+    values = b[usable]
+    # Start from the bluer half of each zenith band, so that cloud over most of the sky still leaves
+    # the fit the clear sky that shows.
+    start = values >= np.quantile(values, START_QUANTILE)
+    coef, sigma, _ = fit_clear_surface(values, rows, start)
+    clear = (design @ coef).astype(np.float32)
+    resid = values - clear[usable]
+    tau = max(TRIM_SIGMAS * sigma, MIN_GAP)
+    below = resid < -tau
+    share = float(np.count_nonzero(below)) / max(values.size, 1)
+    cloud_level = float(np.median(values[below])) if np.count_nonzero(below) >= 32 else 0.0
+    contrast = float(np.median(clear[usable])) - cloud_level
+    if share >= MIN_SHARE and contrast >= MIN_CONTRAST:
+        populations = "both"
+        # Cloud: less blue than the clear sky by more than its own scatter, and nearer the cloud level
+        # than the clear sky.
+        threshold = np.minimum(clear - np.float32(tau), 0.5 * (clear + np.float32(cloud_level)))
+        threshold = np.maximum(threshold, np.float32(cloud_level + MARGIN))
+    else:
+        # One population: sky if it is blue in absolute terms (the baseline's rule), else cloud.
+        median = float(np.median(values))
+        populations = "sky" if median >= LBR_THRESHOLD else "cloud"
+        notes.append(f"one population ({populations}): median ln(B/R) {median:.3f} against {LBR_THRESHOLD:.3f}")
+        if populations == "cloud":
+            # The surface fitted to cloud says nothing about the sky: the baseline decides.
+            cloud_level = median
+            threshold = np.full_like(clear, np.float32(LBR_THRESHOLD))
+        else:
+            cloud_level = 0.0
+            threshold = np.minimum(clear - np.float32(tau), 0.5 * clear)
+    return Decision(threshold.astype(np.float32), clear, cloud_level, populations, notes)
+
+
+#: The masks that the cloud/sky decision overrules: it labels clipped pixels and the sun's glare.
+DECIDED_MASKS = ("saturated", "glare")
+
+
+def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray, Decision | None, dict[str, float]]:
+    """(H, W) bool: cloud, for every input pixel of the sky (masked ones are False), by ``method``."""
+    import time
+
+    from scipy import ndimage
+
+    from skytool.photo.image import angle_to_sun, to_work
+
+    timings: dict[str, float] = {}
+    t0 = time.perf_counter()
+    sky = (image.theta < np.pi / 2) & ~image.masked_except(DECIDED_MASKS)
+    # White: every channel clipped (a clipped blue sky keeps its red, and its colour decides).
+    saturated = image.masks.get("saturated", np.zeros(image.shape, dtype=bool)) & sky
+    clipped_in = saturated.copy()
+    if clipped_in.any():
+        level = float(image.pixels[clipped_in].max(axis=1).min())
+        clipped_in &= image.pixels.min(axis=2) >= np.float32(0.97 * level)
+    b_in = log_blue_red(image.pixels)
+    if method == "adaptive":
+        # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise.
+        ms = sky.astype(np.float32)
+        num = ndimage.uniform_filter(np.where(sky, b_in, 0.0).astype(np.float32), 3, mode="constant")
+        den = ndimage.uniform_filter(ms, 3, mode="constant")
+        b_in = np.where(den > 1e-6, num / np.maximum(den, 1e-6), b_in).astype(np.float32)
+    if method in ("nbr", "threshold"):
+        r, b = image.pixels[..., 0], image.pixels[..., 2]
+        nbr = (b - r) / np.maximum(b + r, np.float32(1e-30))
+        out = sky & (nbr < NBR_THRESHOLD)
+        if method == "threshold":
+            sun_zone = (saturated | image.masks.get("glare", np.zeros(image.shape, dtype=bool))) & sky
+            if sun_zone.any():
+                out = _bloom(out, sun_zone, sky, image)
+        timings["cloud_mask"] = time.perf_counter() - t0
+        return out, None, timings
+    work = to_work(image, work_size, use=DECIDED_MASKS)
+    valid = work.valid
+    back = work.back_index
+    hit = back >= 0
+    total = np.bincount(back[hit], minlength=work_size * work_size)
+    clipped = np.bincount(back[hit], weights=clipped_in[hit].astype(np.float64), minlength=work_size * work_size)
+    clip_work = (clipped > 0.5 * np.maximum(total, 1)).reshape(work_size, work_size)
+    m = valid.astype(np.float32)
+    b_work = log_blue_red(work.rgb)
+    num = ndimage.uniform_filter(b_work * m, 3, mode="constant")
+    den = ndimage.uniform_filter(m, 3, mode="constant")
+    b_work = np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+    gamma = angle_to_sun(work.theta, work.phi, image.sun) if image.sun is not None else None
+    dec = decide(b_work, valid, work.theta, gamma, clip_work & valid)
+    # The smooth threshold at every input pixel: from its nearest working pixel, filled out to the rim.
+    field = _filled(dec.threshold, valid)
+    index = work_index(image, work_size)
+    thr = field.ravel()[index]
+    cloud = sky & (b_in < thr)
+    if clipped_in.any():
+        cloud = _bloom(cloud, clipped_in, sky, image)
+    timings["cloud_mask"] = time.perf_counter() - t0
+    return cloud, dec, timings
+
+
+def _filled(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``values`` with every invalid pixel set to its nearest valid one's."""
+    from scipy import ndimage
+
+    if valid.all() or not valid.any():
+        return values
+    _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
+    return values[iy, ix]
+
+
+def work_index(image: SkyImage, size: int) -> np.ndarray:
+    """(H, W) flat working-grid index of every input pixel's direction."""
+    from skytool.photo.image import WorkGrid
+
+    bx, by, _ = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
+    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
+    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
+    return iy * size + ix
+
+
+def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage) -> np.ndarray:
+    """Clipped regions that lie wholly within ``BLOOM_MAX_DEG`` of the sun are its bloom: each takes the
+    majority decision of the unclipped sky in a ring around it; the rest keep their own decision."""
+    from scipy import ndimage
+
+    out = cloud.copy()
+    if image.sun is None:
+        return out
+    from skytool.photo.image import angle_to_sun
+
+    regions, n = ndimage.label(clipped)
+    if n == 0:
+        return out
+    boxes = ndimage.find_objects(regions)
+    h, w = clipped.shape
+    for i, box in enumerate(boxes, start=1):
+        if box is None:
+            continue
+        ys, xs = box
+        region_full = regions[box] == i
+        r_eq = max(float(np.sqrt(np.count_nonzero(region_full) / np.pi)), 2.0)
+        pad = int(np.ceil(RING_OUTER * r_eq)) + 1
+        sl = (
+            slice(max(ys.start - pad, 0), min(ys.stop + pad, h)),
+            slice(max(xs.start - pad, 0), min(xs.stop + pad, w)),
+        )
+        region = regions[sl] == i
+        gamma = np.degrees(angle_to_sun(image.theta[sl][region], image.phi[sl][region], image.sun))
+        if not gamma.size or float(gamma.max()) > BLOOM_MAX_DEG:
+            continue
+        # The sky in a ring clear of the glare's white halo: 1.5 to 3 times the region's radius.
+        dist = ndimage.distance_transform_edt(~region)
+        ring = (dist > RING_INNER * r_eq) & (dist <= RING_OUTER * r_eq) & ~clipped[sl] & sky[sl]
+        if np.count_nonzero(ring) < 4:
+            continue
+        clear_around = np.count_nonzero(ring & ~cloud[sl]) > 0.5 * np.count_nonzero(ring)
+        if clear_around:
+            out[sl][region] = False
+    return out

@@ -1,0 +1,222 @@
+"""Cloud or sky on real-camera frames: the methods, the lens circle, the camera simulator, the labels."""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+from conftest import REPO, invoke
+
+from skytool.classify.apply import classify_image, read_label_map
+from skytool.classify.cloudmask import LBR_THRESHOLD, NBR_THRESHOLD, cloud_mask, resolve_method
+from skytool.classify.model import load_classifier
+from skytool.clouds.types import CLEAR, MASKED
+from skytool.datasets.camera import Camera, shoot
+from skytool.errors import SkytoolError
+from skytool.geometry import LatLong
+from skytool.geometry.sun import sun_from_angles
+from skytool.io.preview import write_png
+from skytool.photo.image import detect_fisheye_circle, load_sky_image
+
+CLASSIFIER = REPO / "data_samples" / "classifier.npz"
+KLOOFENDAL = REPO / "data_samples" / "kloofendal_48d_partly_cloudy_puresky_1k.hdr"
+LABELS = REPO / "tests" / "data" / "labels" / "hdr_skies"
+SUN = sun_from_angles(40.0, 120.0)
+
+
+@pytest.fixture(scope="module")
+def classifier():
+    return load_classifier(str(CLASSIFIER))
+
+
+def _latlong_sky(
+    cloud_rows: slice | None = None, grey: bool = False, sun_disc: bool = False
+) -> tuple[np.ndarray, np.ndarray, LatLong]:
+    """A 256x128 lat-long blue sky (bluer overhead), optionally with a white band of cloud or the sun."""
+    proj = LatLong(256)
+    theta, _, _ = proj.angles()
+    theta = np.broadcast_to(theta, (128, 256))
+    blue = np.stack([0.05 + 0.1 * (theta / (np.pi / 2)), 0.12 + 0.1 * (theta / (np.pi / 2)), 0.35 + 0 * theta], -1)
+    pix = np.full((128, 256, 3), 0.4, dtype=np.float32) if grey else blue.astype(np.float32)
+    labels = np.where(theta < np.pi / 2, 4 if grey else CLEAR, MASKED).astype(np.uint8)
+    if sun_disc:
+        from skytool.geometry.frames import cos_angle_to
+
+        _, phi, _ = proj.angles()
+        near = cos_angle_to(theta, np.broadcast_to(phi, theta.shape), SUN.direction) > np.cos(np.radians(3.0))
+        pix[near] = 500.0
+    if cloud_rows is not None:
+        pix[cloud_rows] = 0.6
+        labels[cloud_rows] = 1
+    return pix, labels, proj
+
+
+def _frame(tmp_path, name: str, pix, labels, proj, camera: Camera, sun=SUN):
+    img, lab = shoot(pix, labels, proj, sun, camera, seed=1)
+    path = tmp_path / f"{name}.png"
+    write_png(path, img)
+    return path, lab
+
+
+def _cloud_sky_accuracy(pred: np.ndarray, truth: np.ndarray) -> float:
+    m = truth != MASKED
+    said = (pred != CLEAR) & (pred != MASKED)
+    return float(np.mean((pred[m] != MASKED) & ((truth[m] != CLEAR) == said[m])))
+
+
+# -- the methods -----------------------------------------------------------------------------------
+def test_nbr_is_the_literal_blue_red_ratio_threshold(tmp_path):
+    rng = np.random.default_rng(3)
+    pix = rng.uniform(0.01, 1.0, (64, 128, 3)).astype(np.float32)
+    from skytool.io.exr import write_exr
+
+    path = tmp_path / "noise.exr"
+    write_exr(path, pix, {"projection": "latlong"})
+    image = load_sky_image(str(path), detect_sun=False)
+    cloud, _, _ = cloud_mask(image, 64, "nbr")
+    ratio = (pix[..., 2].astype(np.float64) - pix[..., 0]) / (pix[..., 2].astype(np.float64) + pix[..., 0])
+    sky = image.theta < np.pi / 2
+    assert np.array_equal(cloud[sky], ratio[sky] < NBR_THRESHOLD)
+    assert LBR_THRESHOLD == pytest.approx(np.log((1 + NBR_THRESHOLD) / (1 - NBR_THRESHOLD)))
+
+
+def test_auto_is_threshold_for_8_bit_and_kmeans_for_hdr(tmp_path):
+    pix, labels, proj = _latlong_sky()
+    path, _ = _frame(tmp_path, "clear", pix, labels, proj, Camera())
+    assert resolve_method("auto", load_sky_image(str(path))) == "threshold"
+    assert resolve_method("auto", load_sky_image(str(KLOOFENDAL))) == "kmeans"
+    assert resolve_method("nbr", load_sky_image(str(KLOOFENDAL))) == "nbr"
+
+
+@pytest.mark.parametrize("method", ["threshold", "nbr", "adaptive"])
+def test_all_sky_frame_is_sky_and_all_cloud_frame_is_cloud(tmp_path, classifier, method):
+    pix, labels, proj = _latlong_sky()
+    clear_path, clear_truth = _frame(tmp_path, "clear", pix, labels, proj, Camera(obstruction_deg=0.0))
+    result = classify_image(load_sky_image(str(clear_path)), classifier, method=method)
+    assert _cloud_sky_accuracy(result.labels, clear_truth) >= 0.97
+    grey, glabels, gproj = _latlong_sky(grey=True)
+    grey_path, grey_truth = _frame(tmp_path, "grey", grey, glabels, gproj, Camera(obstruction_deg=0.0), sun=None)
+    result = classify_image(load_sky_image(str(grey_path)), classifier, method=method)
+    assert _cloud_sky_accuracy(result.labels, grey_truth) >= 0.97
+
+
+@pytest.mark.parametrize("method", ["threshold", "nbr", "adaptive"])
+def test_a_band_of_cloud_is_found_through_a_real_camera(tmp_path, classifier, method):
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
+    camera = Camera(wb_red=1.1, wb_blue=0.9, vignetting=0.3, jpeg_quality=70, obstruction_deg=0.0)
+    path, truth = _frame(tmp_path, "band", pix, labels, proj, camera)
+    result = classify_image(load_sky_image(str(path)), classifier, method=method)
+    assert _cloud_sky_accuracy(result.labels, truth) >= 0.95
+
+
+def test_saturated_frame_is_a_clear_error_and_clipped_cloud_is_cloud_not_masked(tmp_path, classifier):
+    path = tmp_path / "white.png"
+    img = np.zeros((200, 200, 3), dtype=np.uint8)
+    yy, xx = np.mgrid[0:200, 0:200]
+    circle = np.hypot(xx - 100, yy - 100) < 90
+    img[circle] = 255
+    write_png(path, img)
+    with pytest.raises(SkytoolError, match="saturated.*lower exposure"):
+        load_sky_image(str(path))
+    # Half the sky blue, half clipped white: the white half is cloud, and nothing is masked.
+    img[circle & (xx < 100)] = (70, 120, 230)
+    write_png(path, img)
+    image = load_sky_image(str(path), sun=SUN)
+    result = classify_image(image, classifier)
+    white = circle & (xx > 110) & (result.labels != MASKED)
+    assert image.masks["saturated"][white].all()
+    assert np.mean(result.labels[white] != CLEAR) > 0.99
+    assert np.mean(result.labels[circle & (xx < 90)] == CLEAR) > 0.99
+
+
+def test_black_frame_is_a_one_line_error_naming_the_file(tmp_path):
+    path = tmp_path / "black.png"
+    write_png(path, np.zeros((120, 120, 3), dtype=np.uint8))
+    with pytest.raises(SkytoolError, match="black"):
+        load_sky_image(str(path))
+
+
+def test_clipped_sun_in_a_clear_sky_is_sky_by_threshold_and_cloud_by_the_baseline(tmp_path, classifier):
+    pix, labels, proj = _latlong_sky(sun_disc=True)
+    camera = Camera(exposure=1.0, bloom=0.02, ghost=0.0, obstruction_deg=0.0)
+    path, truth = _frame(tmp_path, "sun", pix, labels, proj, camera)
+    image = load_sky_image(str(path), sun=SUN)
+    x, y, _ = image.projection.pixel_of(np.radians(50.0), np.radians(120.0))
+    assert image.masks["saturated"][int(y), int(x)], "the camera clips the sun"
+    by_threshold = classify_image(image, classifier, method="threshold")
+    by_nbr = classify_image(image, classifier, method="nbr")
+    assert by_threshold.labels[int(y), int(x)] == CLEAR
+    assert by_nbr.labels[int(y), int(x)] != CLEAR
+    assert _cloud_sky_accuracy(by_threshold.labels, truth) > _cloud_sky_accuracy(by_nbr.labels, truth)
+
+
+@pytest.mark.parametrize("change", [{"rotation_deg": 90.0}, {"flip": True}])
+def test_a_rotated_or_mirrored_camera_sees_the_same_cloud_fraction(tmp_path, classifier, change):
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(10, 30))
+    base = Camera(obstruction_deg=0.0, ghost=0.0)
+    fractions = []
+    for i, cam in enumerate([base, Camera(**{**base.describe(), **change})]):
+        path, _ = _frame(tmp_path, f"cam{i}", pix, labels, proj, cam)
+        fractions.append(classify_image(load_sky_image(str(path)), classifier).fractions["clear"])
+    assert fractions[0] == pytest.approx(fractions[1], abs=0.01)
+
+
+# -- the lens circle -----------------------------------------------------------------------------------
+@pytest.mark.parametrize("surround", [0.0, 0.25])
+def test_circle_is_found_inside_a_lens_flare_glow(tmp_path, surround):
+    pix, labels, proj = _latlong_sky()
+    camera = Camera(radius=200.0, cx=236.0, cy=228.0, surround=surround, obstruction_deg=0.0, vignetting=0.1)
+    img, _ = shoot(pix, labels, proj, SUN, camera)
+    lum = (img.astype(np.float32) / 255.0) ** 2.2 @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    cx, cy, r = detect_fisheye_circle(lum)
+    assert r == pytest.approx(200.0, rel=0.02)
+    assert np.hypot(cx - 236.0, cy - 228.0) < 3.0
+
+
+# -- the camera simulator ---------------------------------------------------------------------------
+def test_camera_is_deterministic_and_labels_the_outside_masked():
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
+    cam = Camera.draw(np.random.default_rng(5))
+    a, la = shoot(pix, labels, proj, SUN, cam, seed=2)
+    b, lb = shoot(pix, labels, proj, SUN, cam, seed=2)
+    assert np.array_equal(a, b) and np.array_equal(la, lb)
+    assert a.shape == (cam.height, cam.width, 3) and a.dtype == np.uint8
+    yy, xx = np.mgrid[0 : cam.height, 0 : cam.width] + 0.5
+    outside = np.hypot(xx - cam.cx, yy - cam.cy) > cam.radius + 1
+    assert np.all(la[outside] == MASKED)
+    assert np.count_nonzero(la == 1) > 0
+
+
+# -- the labelled captures ---------------------------------------------------------------------------
+def test_capture_labels_ship_with_provenance_and_cover_the_sky():
+    prov = (LABELS / "PROVENANCE.md").read_text()
+    for stem in ("kloofendal_48d_partly_cloudy", "rustig_koppie", "wasteland_clouds", "evening_road_01"):
+        assert f"{stem}_labels.png" in prov
+        assert (LABELS / f"{stem}_labels.png").is_file()
+
+
+def test_kloofendal_labels_read_against_the_capture_and_methods_are_measured(classifier):
+    image = load_sky_image(str(KLOOFENDAL))
+    truth = read_label_map(LABELS / "kloofendal_48d_partly_cloudy_labels.png", image)
+    sky = truth != MASKED
+    assert 0.2 < np.mean(truth[sky] != CLEAR) < 0.4
+    accuracy = {m: _cloud_sky_accuracy(classify_image(image, classifier, method=m).labels, truth) for m in
+                ("nbr", "adaptive", "kmeans")}  # fmt: skip
+    # The capture's teal cast puts its cloud above the global threshold: the baseline calls it sky.
+    assert accuracy["nbr"] < 0.75
+    assert accuracy["adaptive"] > accuracy["nbr"]
+    assert accuracy["kmeans"] > accuracy["nbr"]
+
+
+def test_cli_method_option_is_recorded_and_bad_values_exit_2(tmp_path, runner):
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
+    path, _ = _frame(tmp_path, "band", pix, labels, proj, Camera(obstruction_deg=0.0))
+    result = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER), "--method", "nbr"])
+    assert result.exit_code == 0, result.output
+    summary = json.loads(result.output)
+    assert summary["method"] == "nbr" and summary["method_option"] == "nbr"
+    result = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER)])
+    assert json.loads(result.output)["method"] == "threshold"
+    bad = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER), "--method", "otsu"])
+    assert bad.exit_code == 2 and "--method" in bad.output
