@@ -78,7 +78,7 @@ def test_nbr_is_the_literal_blue_red_ratio_threshold(tmp_path):
     ratio = (pix[..., 2].astype(np.float64) - pix[..., 0]) / (pix[..., 2].astype(np.float64) + pix[..., 0])
     sky = image.theta < np.pi / 2
     assert np.array_equal(cloud[sky], ratio[sky] < NBR_THRESHOLD)
-    assert LBR_THRESHOLD == pytest.approx(np.log((1 + NBR_THRESHOLD) / (1 - NBR_THRESHOLD)))
+    assert pytest.approx(np.log((1 + NBR_THRESHOLD) / (1 - NBR_THRESHOLD))) == LBR_THRESHOLD
 
 
 def test_auto_is_threshold_for_8_bit_and_kmeans_for_hdr(tmp_path):
@@ -117,7 +117,7 @@ def test_saturated_frame_is_a_clear_error_and_clipped_cloud_is_cloud_not_masked(
     circle = np.hypot(xx - 100, yy - 100) < 90
     img[circle] = 255
     write_png(path, img)
-    with pytest.raises(SkytoolError, match="saturated.*lower exposure"):
+    with pytest.raises(SkytoolError, match=r"saturated.*lower exposure"):
         load_sky_image(str(path))
     # Half the sky blue, half clipped white: the white half is cloud, and nothing is masked.
     img[circle & (xx < 100)] = (70, 120, 230)
