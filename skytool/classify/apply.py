@@ -4,14 +4,22 @@ from __future__ import annotations
 
 import os
 import time
+from collections.abc import Callable
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
 import numpy as np
-from scipy import ndimage
 
-from skytool.classify.cloudmask import DECIDED_MASKS, DEFAULT_METHOD, Decision, cloud_mask, resolve_method, work_index
+from skytool.classify.cloudmask import (
+    DECIDED_MASKS,
+    DEFAULT_METHOD,
+    Decision,
+    cloud_mask,
+    fill_nearest,
+    grid_majority,
+    resolve_method,
+)
 from skytool.classify.features import ImageFeatures, image_features
 from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
 from skytool.classify.model import UNNAMED, Classifier
@@ -19,7 +27,7 @@ from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.io.metadata import check_header
-from skytool.photo.image import SkyImage
+from skytool.photo.image import SkyImage, grid_index
 
 VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
 
@@ -76,18 +84,13 @@ def classify_image(
         reasons = ", ".join(f"{k} {v}" for k, v in image.mask_counts().items() if v) or "none"
         raise SkytoolError(f"{image.path}: no pixel of the sky is usable (masked: {reasons}); nothing to classify")
     if chosen != "kmeans":
-        result = _classify_two_stage(image, clf, filtering, chosen)
-        result.method = chosen
-        return result
+        return _classify_two_stage(image, clf, filtering, chosen)
     feats = image_features(image, clf.config)
     timings = dict(feats.timings)
     t0 = time.perf_counter()
     work = feats.work
     s = clf.config.work_size
-    raw = np.full((s, s), MASKED, dtype=np.uint8)
-    rows = feats.rows()
-    if rows.shape[0]:
-        raw[work.valid] = clf.predict(rows).astype(np.uint8)
+    raw = _work_predictions(feats, s, clf.predict)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     work_labels = overcast_rule(filter_labels(raw, work.valid), work.theta, work.valid) if filtering else raw
@@ -107,18 +110,11 @@ def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, metho
     t0 = time.perf_counter()
     work = feats.work
     s = clf.config.work_size
-    types = np.full((s, s), MASKED, dtype=np.uint8)
-    rows = feats.rows()
-    if rows.shape[0]:
-        types[work.valid] = clf.predict_cloud_type(rows).astype(np.uint8)
+    types = _work_predictions(feats, s, clf.predict_cloud_type)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    back = work.back_index
     # The working-grid picture of cloud and sky: the majority of the input pixels' decisions.
-    hit = back >= 0
-    total = np.bincount(back[hit], minlength=s * s)
-    clouded = np.bincount(back[hit], weights=cloud[hit].astype(np.float64), minlength=s * s)
-    work_cloud = (clouded > 0.5 * np.maximum(total, 1)).reshape(s, s) & work.valid
+    work_cloud = grid_majority(work.back_index, cloud, s) & work.valid
     raw = np.where(work.valid, np.where(work_cloud, types, CLEAR), MASKED).astype(np.uint8)
     if filtering:
         work_labels = overcast_rule(filter_labels(raw, work.valid, min_region=1), work.theta, work.valid)
@@ -126,26 +122,27 @@ def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, metho
         work_labels = raw
     # Every cloud pixel of the input takes the type of the nearest working pixel that has one.
     typed = work.valid & (work_labels != CLEAR) & (work_labels != MASKED)
+    source = work_labels
     if not typed.any():
-        typed = work.valid & (types != MASKED)
-        source = np.where(typed, types, MASKED)
-    else:
-        source = work_labels
-    _, (iy, ix) = ndimage.distance_transform_edt(~typed, return_indices=True)
-    nearest_type = source[iy, ix].ravel()
+        typed, source = work.valid & (types != MASKED), types
+    nearest_type = fill_nearest(source, typed).ravel()
     sky = (image.theta < np.pi / 2) & ~image.masked_except(DECIDED_MASKS)
     labels = np.full(image.shape, MASKED, dtype=np.uint8)
     labels[sky & ~cloud] = CLEAR
     pick = sky & cloud
-    where = np.flatnonzero(pick.ravel())
-    flat_back = work_index(image, s).ravel()[where]
-    labels.ravel()[where] = nearest_type[flat_back]
+    labels[pick] = nearest_type[grid_index(image, s)[0][pick]]
     fractions = coverage(labels, image.projection.solid_angles())
     timings["filter_and_map"] = time.perf_counter() - t0
-    result = ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings)
-    result.method = method
-    result.decision = decision
-    return result
+    return ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings, method, decision)
+
+
+def _work_predictions(feats: ImageFeatures, size: int, predict: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:
+    """(S, S) uint8: ``predict`` of every valid working pixel's features, ``MASKED`` elsewhere."""
+    out = np.full((size, size), MASKED, dtype=np.uint8)
+    rows = feats.rows()
+    if rows.shape[0]:
+        out[feats.work.valid] = predict(rows).astype(np.uint8)
+    return out
 
 
 # -- label maps ------------------------------------------------------------------------------------

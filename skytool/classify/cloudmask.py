@@ -30,13 +30,15 @@ exposure (a ratio of channels); the k-means classifier then names the type of th
 
 from __future__ import annotations
 
+import time
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
+from scipy import ndimage
 
 from skytool.errors import ParameterError
-from skytool.photo.image import SkyImage
+from skytool.photo.image import SkyImage, angle_to_sun, grid_index, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"
@@ -186,28 +188,10 @@ DECIDED_MASKS = ("saturated", "glare")
 
 def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray, Decision | None, dict[str, float]]:
     """(H, W) bool: cloud, for every input pixel of the sky (masked ones are False), by ``method``."""
-    import time
-
-    from scipy import ndimage
-
-    from skytool.photo.image import angle_to_sun, to_work
-
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     sky = (image.theta < np.pi / 2) & ~image.masked_except(DECIDED_MASKS)
-    # White: every channel clipped (a clipped blue sky keeps its red, and its colour decides).
     saturated = image.masks.get("saturated", np.zeros(image.shape, dtype=bool)) & sky
-    clipped_in = saturated.copy()
-    if clipped_in.any():
-        level = float(image.pixels[clipped_in].max(axis=1).min())
-        clipped_in &= image.pixels.min(axis=2) >= np.float32(0.97 * level)
-    b_in = log_blue_red(image.pixels)
-    if method == "adaptive":
-        # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise.
-        ms = sky.astype(np.float32)
-        num = ndimage.uniform_filter(np.where(sky, b_in, 0.0).astype(np.float32), 3, mode="constant")
-        den = ndimage.uniform_filter(ms, 3, mode="constant")
-        b_in = np.where(den > 1e-6, num / np.maximum(den, 1e-6), b_in).astype(np.float32)
     if method in ("nbr", "threshold"):
         r, b = image.pixels[..., 0], image.pixels[..., 2]
         nbr = (b - r) / np.maximum(b + r, np.float32(1e-30))
@@ -218,24 +202,21 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
                 out = _bloom(out, sun_zone, sky, image)
         timings["cloud_mask"] = time.perf_counter() - t0
         return out, None, timings
+    # White: every channel clipped (a clipped blue sky keeps its red, and its colour decides).
+    clipped_in = saturated.copy()
+    if clipped_in.any():
+        level = float(image.pixels[clipped_in].max(axis=1).min())
+        clipped_in &= image.pixels.min(axis=2) >= np.float32(0.97 * level)
+    # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise.
+    b_in = _masked_mean3(log_blue_red(image.pixels), sky)
     work = to_work(image, work_size, use=DECIDED_MASKS)
     valid = work.valid
-    back = work.back_index
-    hit = back >= 0
-    total = np.bincount(back[hit], minlength=work_size * work_size)
-    clipped = np.bincount(back[hit], weights=clipped_in[hit].astype(np.float64), minlength=work_size * work_size)
-    clip_work = (clipped > 0.5 * np.maximum(total, 1)).reshape(work_size, work_size)
-    m = valid.astype(np.float32)
-    b_work = log_blue_red(work.rgb)
-    num = ndimage.uniform_filter(b_work * m, 3, mode="constant")
-    den = ndimage.uniform_filter(m, 3, mode="constant")
-    b_work = np.where(den > 1e-6, num / np.maximum(den, 1e-6), 0.0).astype(np.float32)
+    clip_work = grid_majority(work.back_index, clipped_in, work_size)
+    b_work = _masked_mean3(log_blue_red(work.rgb), valid, outside=0.0)
     gamma = angle_to_sun(work.theta, work.phi, image.sun) if image.sun is not None else None
     dec = decide(b_work, valid, work.theta, gamma, clip_work & valid)
     # The smooth threshold at every input pixel: from its nearest working pixel, filled out to the rim.
-    field = _filled(dec.threshold, valid)
-    index = work_index(image, work_size)
-    thr = field.ravel()[index]
+    thr = fill_nearest(dec.threshold, valid).ravel()[grid_index(image, work_size)[0]]
     cloud = sky & (b_in < thr)
     if clipped_in.any():
         cloud = _bloom(cloud, clipped_in, sky, image)
@@ -243,36 +224,38 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     return cloud, dec, timings
 
 
-def _filled(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
-    """``values`` with every invalid pixel set to its nearest valid one's."""
-    from scipy import ndimage
+def grid_majority(back: np.ndarray, flags: np.ndarray, size: int) -> np.ndarray:
+    """(S, S) bool: more than half of the input pixels that land on each working pixel (``back``, -1 for
+    none) are ``flags``."""
+    hit = back >= 0
+    total = np.bincount(back[hit], minlength=size * size)
+    flagged = np.bincount(back[hit], weights=flags[hit].astype(np.float64), minlength=size * size)
+    return (flagged > 0.5 * np.maximum(total, 1)).reshape(size, size)
 
+
+def fill_nearest(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """``values`` with every invalid pixel set to its nearest valid one's."""
     if valid.all() or not valid.any():
         return values
     _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
     return values[iy, ix]
 
 
-def work_index(image: SkyImage, size: int) -> np.ndarray:
-    """(H, W) flat working-grid index of every input pixel's direction."""
-    from skytool.photo.image import WorkGrid
-
-    bx, by, _ = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
-    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
-    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
-    return iy * size + ix
+def _masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = None) -> np.ndarray:
+    """The 3x3 mean of ``values`` over the ``mask`` pixels; elsewhere ``outside`` (None: the value)."""
+    m = mask.astype(np.float32)
+    num = ndimage.uniform_filter(np.where(mask, values, 0.0).astype(np.float32), 3, mode="constant")
+    den = ndimage.uniform_filter(m, 3, mode="constant")
+    rest = values if outside is None else np.float32(outside)
+    return np.where(den > 1e-6, num / np.maximum(den, 1e-6), rest).astype(np.float32)
 
 
 def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage) -> np.ndarray:
     """Clipped regions that lie wholly within ``BLOOM_MAX_DEG`` of the sun are its bloom: each takes the
     majority decision of the unclipped sky in a ring around it; the rest keep their own decision."""
-    from scipy import ndimage
-
     out = cloud.copy()
     if image.sun is None:
         return out
-    from skytool.photo.image import angle_to_sun
-
     regions, n = ndimage.label(clipped)
     if n == 0:
         return out

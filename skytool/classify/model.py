@@ -126,17 +126,7 @@ class Classifier:
         near = near_sun(rows, self.config, stage.zone_deg)
         if near is None:
             return classes
-        idx = np.flatnonzero(near & (classes != CLEAR))
-        if idx.size == 0:
-            return classes
-        ice, water = stage.decide((rows[idx] - self.mean) / self.scale)
-        classes[idx[ice]] = CIRRUS
-        # Water by the stage but cirrus by the nearest centre: the nearest water centre's type.
-        water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
-        flip = idx[water & (classes[idx] == CIRRUS)]
-        if flip.size and water_centres.size:
-            classes[flip] = self.classes[self.nearest(rows[flip], among=water_centres)]
-        return classes
+        return self._sun_stage(rows, classes, np.flatnonzero(near & (classes != CLEAR)), stage)
 
     def predict_cloud_type(self, rows: np.ndarray) -> np.ndarray:
         """The cloud type of every (N, F) row, for pixels already decided to be cloud: the nearest
@@ -147,11 +137,17 @@ class Classifier:
         classes = self.classes[self.nearest(rows, among=cloud_centres)]
         stage = self.sun_stage
         near = near_sun(rows, self.config, stage.zone_deg) if stage is not None else None
-        if stage is None or near is None or not near.any():
+        if stage is None or near is None:
             return classes
-        idx = np.flatnonzero(near)
+        return self._sun_stage(rows, classes, np.flatnonzero(near), stage)
+
+    def _sun_stage(self, rows: np.ndarray, classes: np.ndarray, idx: np.ndarray, stage: SunStage) -> np.ndarray:
+        """``classes`` with the cloud rows ``idx`` (near the sun) decided ice or water by ``stage``."""
+        if idx.size == 0:
+            return classes
         ice, water = stage.decide((rows[idx] - self.mean) / self.scale)
         classes[idx[ice]] = CIRRUS
+        # Water by the stage but cirrus by the nearest centre: the nearest water centre's type.
         water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
         flip = idx[water & (classes[idx] == CIRRUS)]
         if flip.size and water_centres.size:

@@ -28,6 +28,7 @@ from skytool.geometry import Fisheye
 from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
+from skytool.io.preview import srgb_encode
 
 MASKED = 255
 
@@ -145,7 +146,7 @@ def shoot(
     dark = np.array([0.03, 0.035, 0.025], dtype=np.float32) * np.float32(camera.exposure)
     rgb[obstructed] = dark + rng.normal(0.0, 0.01, (int(obstructed.sum()), 3)).astype(np.float32) * dark
     out_labels[obstructed] = MASKED
-    srgb = _encode(np.clip(rgb, 0.0, 1.0))
+    srgb = srgb_encode(rgb)
     return _jpeg(srgb, camera.jpeg_quality), out_labels
 
 
@@ -174,12 +175,6 @@ def _obstruction(
         across = np.abs(-px * uy + py * ux)
         out |= inside & (along > 0.55 * camera.radius) & (across < 0.03 * camera.radius)
     return out
-
-
-def _encode(linear: np.ndarray) -> np.ndarray:
-    a = 0.055
-    v = np.where(linear <= 0.0031308, 12.92 * linear, (1 + a) * np.power(linear, 1 / 2.4) - a)
-    return np.clip(np.round(v * 255.0), 0, 255).astype(np.uint8)
 
 
 def _jpeg(img: np.ndarray, quality: int) -> np.ndarray:

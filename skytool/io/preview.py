@@ -52,7 +52,12 @@ def tonemap(pixels: np.ndarray, exposure_ev: float) -> np.ndarray:
     rgb = np.maximum(rgb, 0.0) * np.float32(2.0**exposure_ev)
     lum = np.tensordot(rgb, _LUMA, axes=([-1], [0]))[..., None]
     rgb = rgb / (1.0 + lum)
-    rgb = np.clip(rgb, 0.0, 1.0)
+    return srgb_encode(rgb)
+
+
+def srgb_encode(linear: np.ndarray) -> np.ndarray:
+    """Linear values (clipped to 0-1) through the sRGB transfer function, to contiguous uint8."""
+    rgb = np.clip(linear, 0.0, 1.0)
     srgb = np.where(rgb <= 0.0031308, 12.92 * rgb, 1.055 * np.power(rgb, 1 / 2.4) - 0.055)
     return np.ascontiguousarray(np.round(srgb * 255.0).astype(np.uint8))
 

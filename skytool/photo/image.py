@@ -455,12 +455,18 @@ def to_work(image: SkyImage, size: int, use: tuple[str, ...] = ()) -> WorkImage:
     valid = winside & np.asarray(inside) & (wsum > 0.5)
     with np.errstate(invalid="ignore", divide="ignore"):
         out = np.where(valid[..., None], out / np.maximum(wsum, 1e-6)[..., None], 0.0).astype(np.float32)
-    bx, by, binside = grid.fisheye.pixel_of(image.theta, image.phi)
-    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
-    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
-    back = np.where(np.asarray(binside) & keep, iy * size + ix, -1)
+    index, binside = grid_index(image, size)
+    back = np.where(binside & keep, index, -1)
     assert back.shape == (h, w)
     return WorkImage(out, valid, wt, wp, back)
+
+
+def grid_index(image: SkyImage, size: int) -> tuple[np.ndarray, np.ndarray]:
+    """(H, W) flat working-grid index of every input pixel's direction, and whether it lies on the grid."""
+    bx, by, inside = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
+    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
+    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
+    return iy * size + ix, np.asarray(inside)
 
 
 def labels_to_work(labels: np.ndarray, image: SkyImage, size: int, masked: int = 255) -> np.ndarray:
