@@ -28,7 +28,7 @@ def test_reproduces_the_reference_table(reference):
         np.testing.assert_allclose(yxy[:, 1], reference["x"][m], rtol=1e-5)
         np.testing.assert_allclose(yxy[:, 2], reference["y"][m], rtol=1e-5)
         np.testing.assert_allclose(sky.xyz(ct, cg), reference["XYZ_kcd_m2"][m], rtol=1e-5)
-        np.testing.assert_allclose(sky.radiance(ct, cg), reference["rgb_srgb_linear_kcd_m2"][m], rtol=1e-5)
+        np.testing.assert_allclose(sky.radiance(ct, cg) * 0.683, reference["rgb_srgb_linear_kcd_m2"][m], rtol=1e-5)
         np.testing.assert_allclose(
             perez_coefficients(t), [reference[k][m][0] for k in ("perez_Y", "perez_x", "perez_y")]
         )

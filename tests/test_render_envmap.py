@@ -63,7 +63,7 @@ def test_cli_hosek_matches_the_model_at_the_prescribed_pixel_centres(runner, tmp
     assert meta["model"] == "hosek" and meta["projection"] == "latlong"
     assert meta["sun_azimuth_deg"] == azimuth and meta["sun_elevation_deg"] == 35.0
     assert meta["model_params"]["turbidity"] == 4.0 and "render-envmap" in meta["command"]
-    assert "W m-2 sr-1 nm-1" in meta["units"]
+    assert meta["units"].startswith("W m-2 sr-1 (tristimulus")
 
 
 @pytest.mark.parametrize("azimuth", [45.0, 200.0])

@@ -69,8 +69,10 @@ class NeuralSky:
         self.units = str(header.get("units", "unknown"))
         self.turbidity = float(turbidity)
         self.albedo = float(albedo)
-        analytic_model = source.get("model")
-        self.solar_scale = None if self.captured else (KM / 1000.0 if analytic_model == "preetham" else 1.0)
+        # A model of an analytic sky has its disc: in the common quantity, or for a Preetham model fitted
+        # before the units were unified (its pixels in kcd m-2), converted to those.
+        legacy_kcd = self.units.startswith("kcd")
+        self.solar_scale = None if self.captured else (KM / 1000.0 if legacy_kcd else 1.0)
         values = {"sun_elevation_deg": sun_elevation_deg, "sun_azimuth_deg": sun_azimuth_deg}
         if not self.captured:
             values.update(turbidity=turbidity, albedo=albedo)

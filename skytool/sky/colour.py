@@ -22,6 +22,17 @@ LUMA = np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
 #: Luminous efficacy [lm W-1] that turns the radiometric CIE Y integral into luminance.
 KM = 683.0
 
+#: The one radiometric quantity of every skytool sky, cloud and ground pixel (docs/how-it-works.md,
+#: "Units"): the CIE 1931 tristimulus integrals of spectral radiance, X = integral of L(lambda)
+#: xbar(lambda) d lambda (and Y, Z), in linear sRGB primaries. They are in W m-2 sr-1, not per nm:
+#: the per-nm spectrum is integrated against the observer. Y = LUMA . rgb, and luminance = KM Y.
+RADIANCE_UNITS = "W m-2 sr-1 (tristimulus radiance: CIE 1931 X,Y,Z integrals of L_lambda, linear sRGB); cd m-2 = 683 Y"
+#: The same pixels times KM (``--units photometric``): Y is luminance.
+PHOTOMETRIC_UNITS = "cd m-2 (photometric: 683 x tristimulus radiance, linear sRGB); Y = LUMA . rgb is luminance"
+#: Scale of each unit system over RADIANCE_UNITS.
+UNIT_SCALES = {"radiometric": 1.0, "photometric": KM}
+UNIT_LABELS = {"radiometric": RADIANCE_UNITS, "photometric": PHOTOMETRIC_UNITS}
+
 
 @functools.cache
 def cie1931_cmf() -> tuple[np.ndarray, np.ndarray]:

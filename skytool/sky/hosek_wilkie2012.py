@@ -7,8 +7,10 @@ doi:10.1145/2185520.2185591. L. Hosek, A. Wilkie, "Adding a Solar-Radiance Funct
 Skylight Model", IEEE CG&A 33(3), 2013, doi:10.1109/MCG.2013.18. Coefficients: the 1.4a sample
 implementation (see ``skytool/sky/data/PROVENANCE.md``).
 
-Domain: turbidity [1, 10], ground albedo [0, 1], solar elevation [0, 90] deg. Output: linear sRGB
-(or CIE XYZ, or 11 spectral bands 320..720 nm) radiance in W m-2 sr-1 nm-1.
+Domain: turbidity [1, 10], ground albedo [0, 1], solar elevation [0, 90] deg. Output: the 11-band
+spectral radiance (320..720 nm) in W m-2 sr-1 nm-1, or its CIE 1931 tristimulus integrals (XYZ, or
+linear sRGB of them) in W m-2 sr-1: the RGB and XYZ datasets were fitted to the spectral model
+integrated against the observer, so their Y times 683 is luminance in cd m-2 (tested to 1 %).
 """
 
 from __future__ import annotations
@@ -20,14 +22,13 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import check_range
-from skytool.sky.colour import band_to_xyz_matrix, xyz_to_srgb
+from skytool.sky.colour import RADIANCE_UNITS, band_to_xyz_matrix, xyz_to_srgb
 
 TURBIDITY_RANGE = (1.0, 10.0)
 ALBEDO_RANGE = (0.0, 1.0)
 ELEVATION_RANGE_DEG = (0.0, 90.0)
 SOLAR_RADIUS_RAD = np.radians(0.255)
 WAVELENGTHS_NM = np.arange(320.0, 721.0, 40.0)
-UNITS = "W m-2 sr-1 nm-1 (Hosek-Wilkie radiometric scale), linear sRGB primaries"
 _BERNSTEIN5 = np.array([1.0, 5.0, 10.0, 10.0, 5.0, 1.0])
 
 
@@ -94,8 +95,13 @@ class HosekWilkie2012:
     """
 
     name = "hosek"
-    units = UNITS
     solar_scale = 1.0  # model units per Hosek radiometric unit
+
+    @property
+    def units(self) -> str:
+        if self.channels == "spectral":
+            return "W m-2 sr-1 nm-1 (spectral radiance, 11 bands 320..720 nm)"
+        return RADIANCE_UNITS.replace("linear sRGB", "CIE XYZ") if self.channels == "xyz" else RADIANCE_UNITS
 
     def __init__(self, turbidity: float, albedo: float, sun_elevation_deg: float, channels: str = "rgb") -> None:
         self.turbidity = check_range("turbidity", turbidity, *TURBIDITY_RANGE, model="hosek")

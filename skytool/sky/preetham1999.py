@@ -6,8 +6,10 @@ A. J. Preetham, P. Shirley, B. Smits, "A Practical Analytic Model for Daylight",
 Appendix A.2, doi:10.1145/311535.311545.
 
 Domain: turbidity [2, 10] (the fitted range; at lower turbidity the zenith luminance formula turns
-negative for a high sun), solar elevation [0, 90] deg. Output: linear sRGB of luminance-scaled XYZ in
-kcd m-2 (Y is luminance in kcd m-2).
+negative for a high sun), solar elevation [0, 90] deg. The model's own output (``yxy``, ``xyz``) is
+luminance-scaled XYZ in kcd m-2 (Y is luminance). ``radiance`` converts it to skytool's one quantity,
+tristimulus radiance in W m-2 sr-1 (:data:`skytool.sky.colour.RADIANCE_UNITS`): XYZ x 1000 / 683, in
+linear sRGB. That is a change of units, not a rescaling to match another model.
 """
 
 from __future__ import annotations
@@ -17,11 +19,13 @@ from typing import Any
 import numpy as np
 
 from skytool.errors import check_range
-from skytool.sky.colour import KM, xyz_to_srgb
+from skytool.sky.colour import KM, RADIANCE_UNITS, xyz_to_srgb
 
 TURBIDITY_RANGE = (2.0, 10.0)
 ELEVATION_RANGE_DEG = (0.0, 90.0)
-UNITS = "kcd m-2 (luminance-scaled CIE XYZ), linear sRGB primaries"
+UNITS = RADIANCE_UNITS
+#: Tristimulus radiance [W m-2 sr-1] per kcd m-2 of the model's luminance-scaled XYZ.
+KCD_TO_RADIANCE = 1000.0 / KM
 
 # Perez coefficients A..E as slope * T + intercept, per channel Y, x, y (paper Appendix A.2).
 _PEREZ_SLOPE = np.array(
@@ -79,7 +83,8 @@ def _perez(
 
 
 class Preetham1999:
-    """One Preetham sky state: ``radiance`` returns linear sRGB [kcd m-2], ``yxy`` the model's own output.
+    """One Preetham sky state: ``radiance`` returns linear sRGB tristimulus radiance [W m-2 sr-1],
+    ``yxy`` and ``xyz`` the model's own output [kcd m-2].
 
     Parameters
     ----------
@@ -93,7 +98,7 @@ class Preetham1999:
 
     name = "preetham"
     units = UNITS
-    solar_scale = KM / 1000.0  # Hosek radiometric XYZ -> kcd m-2
+    solar_scale = 1.0  # the solar disc is Hosek-Wilkie's, already in the common quantity
 
     def __init__(self, turbidity: float, sun_elevation_deg: float, albedo: float = 0.0) -> None:
         self.turbidity = check_range("turbidity", turbidity, *TURBIDITY_RANGE, model="preetham")
@@ -129,5 +134,5 @@ class Preetham1999:
         return np.stack([x / y * big_y, big_y, (1.0 - x - y) / y * big_y], axis=-1)
 
     def radiance(self, cos_theta: np.ndarray | float, cos_gamma: np.ndarray | float) -> np.ndarray:
-        """Linear sRGB [kcd m-2] as (..., 3)."""
-        return xyz_to_srgb(self.xyz(cos_theta, cos_gamma))
+        """Linear sRGB tristimulus radiance [W m-2 sr-1] as (..., 3)."""
+        return xyz_to_srgb(self.xyz(cos_theta, cos_gamma)) * KCD_TO_RADIANCE
