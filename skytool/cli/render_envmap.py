@@ -15,9 +15,9 @@ from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
 from skytool.io.limits import MAX_WIDTH, check_limit, check_render_size
 from skytool.io.preview import check_exposure
-from skytool.render.frames import RenderRequest, render_frames
+from skytool.render.frames import RenderRequest, render_frames, table_path, write_irradiance_table
 from skytool.render.scene import merge_scene
-from skytool.sky import analytic_sky_source, model_kind
+from skytool.sky import analytic_sky_source, check_scales, model_kind, scaled_sky
 
 COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 CHANNELS = ("label", "transmittance", "distance")
@@ -54,11 +54,41 @@ def _exposure(text: str | None) -> float | str | None:
 )
 @click.option("--fisheye-rotation", type=FINITE, default=0.0, help="Image angle of north, clockwise from up [deg].")
 @click.option(
+    "--rotation",
+    type=FINITE,
+    default=0.0,
+    help="Lat-long maps: the azimuth at the left edge [deg clockwise from north]; 0 puts north there.",
+)
+@click.option(
     "--fisheye-flip/--no-fisheye-flip",
     default=False,
     help="East on the right (map view) instead of the left (sky view).",
 )
 @click.option("--sun-disk/--no-sun-disk", default=True, show_default=True, help="Draw the solar disc.")
+@click.option(
+    "--units",
+    type=click.Choice(["radiometric", "photometric"]),
+    default="radiometric",
+    show_default=True,
+    help="Pixels in W m-2 sr-1 (tristimulus radiance), or in cd m-2 (683 x; Y is luminance).",
+)
+@click.option("--sky-scale", type=FINITE, default=1.0, show_default=True, help="Multiply the sky dome's radiance.")
+@click.option(
+    "--sun-scale", type=FINITE, default=1.0, show_default=True, help="Multiply the sun (disc, and its light)."
+)
+@click.option(
+    "--sun-size",
+    type=FINITE,
+    default=None,
+    help="Draw the solar disc this wide [deg, angular diameter; the sun is 0.51] with the same irradiance.",
+)
+@click.option(
+    "--table",
+    "table",
+    default=None,
+    help="CSV of the frames' time, sun and irradiance (GHI, DNI, DHI, lx). Default for a --time series: "
+    "the output pattern without its # run, plus _irradiance.csv.",
+)
 @click.option("--ground", type=click.Choice(["black", "lambert"]), default="black", show_default=True)
 @click.option(
     "--spp",
@@ -131,6 +161,12 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
         sky_for = neural_sky_source(p["model"], p["turbidity"], p["albedo"], p["allow_extrapolation"])
     else:
         sky_for = analytic_sky_source(p["model"], p["turbidity"], p["albedo"])
+    if p["sky_scale"] != 1.0 or p["sun_scale"] != 1.0 or p["sun_size"] is not None:
+        base_for = sky_for
+        check_scales(p["sky_scale"], p["sun_scale"], p["sun_size"])
+
+        def sky_for(sun: Any) -> Any:
+            return scaled_sky(base_for(sun), p["sky_scale"], p["sun_scale"], p["sun_size"])
 
     def written(frame: Any, result: Any) -> None:
         click.echo(frame.output)
@@ -139,10 +175,22 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
             sun = frame.sun
             click.echo(f"{frame.output}: sun {sun.elevation_deg:.2f}/{sun.azimuth_deg:.2f} deg; {stages}", err=True)
 
+    night: list[Any] = []
+
     def skipped(sun: Any, output: str) -> None:
+        night.append(sun)
         click.echo(f"skip {output}: sun below the horizon ({sun.elevation_deg:.2f} deg) at {sun.time}", err=True)
 
-    render_frames(request, suns, sky_for, on_frame=written, on_skip=skipped)
+    table = p["table"]
+    if table is None and p["time_"] is not None and len(suns) > 1:
+        table = table_path(p["output"])
+    if table is not None:
+        check_suffix(table, ".csv", "table")
+        refuse_overwrite({"table": table}, {"clouds": list(p["clouds"]), "model": p["model"]})
+    frames = render_frames(request, suns, sky_for, on_frame=written, on_skip=skipped)
+    if table is not None:
+        write_irradiance_table(table, frames, night)
+        click.echo(table)
 
 
 class TraceProgress:
@@ -202,8 +250,10 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
             raise ParameterError("channels", f"must be among {', '.join(CHANNELS)}, got {c!r}")
     width = p["width"]
     check_limit("width", width, MAX_WIDTH, "a width of", p["allow_large"])
+    if p["rotation"] and p["projection"] != "latlong":
+        raise click.UsageError("--rotation turns a lat-long map; a fisheye takes --fisheye-rotation")
     projection = (
-        LatLong(width)
+        LatLong(width, rotation_deg=p["rotation"])
         if p["projection"] == "latlong"
         else Fisheye(
             width,
@@ -236,6 +286,7 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
         compression=p["compression"],
         from_time=from_time,
         progress=TraceProgress() if p["progress"] and volumes else None,
+        units=p["units"],
     )
 
 

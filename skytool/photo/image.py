@@ -85,7 +85,7 @@ def projection_from_metadata(meta: dict[str, Any], width: int, height: int) -> P
     """The projection a skytool envmap records, or None for a foreign image."""
     name = meta.get("projection")
     if name == "latlong":
-        return LatLong(width)
+        return LatLong(width, rotation_deg=float(meta.get("latlong_rotation_deg", 0.0)))
     if name == "fisheye":
         return Fisheye(
             width,

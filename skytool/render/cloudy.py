@@ -18,7 +18,8 @@ from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
-from skytool.render.envmap import EnvmapResult, disc_for, render_sky
+from skytool.render import irradiance
+from skytool.render.envmap import EnvmapResult, disc_for, render_sky, sun_radius
 from skytool.render.volume.render import SKY_TABLE_WIDTH, pixel_rays, render_clouds
 from skytool.sky import Sky
 from skytool.sky.sun_disc import disc_samples
@@ -54,8 +55,12 @@ def render_cloudy(
     live = [v for v in volumes if not v.is_empty()]
     solar_scale = getattr(sky, "solar_scale", None)
     disc = None
-    if live and sun_disk and solar_scale is not None:
-        disc = disc_for(projection, sun, sky.turbidity, solar_scale)
+    if live and solar_scale is not None and sun.elevation_deg > 0.0:
+        # Traced through the clouds, drawn only with the disc on: its transmittance dims the DNI.
+        radius = sun_radius(sky)
+        disc = disc_for(projection, sun, sky.turbidity, solar_scale, radius) if sun_disk else None
+        if disc is None:
+            disc = disc_samples(sun.direction, sky.turbidity, solar_scale, n_rings=16, radius_rad=radius)
     result = render_sky(sky, projection, sun, samples=samples, sun_disk=sun_disk and disc is None, ground=ground)
     result.metadata["clouds"] = [
         {"file": n, "empty": v.is_empty(), "height_range_m": list(v.height_range)}
@@ -79,14 +84,17 @@ def render_cloudy(
     clouds = render_clouds(
         result.pixels, projection, live, table, sun, dni, sky.turbidity,
         sky.albedo if ground == "lambert" else 0.0, settings, live_names, disc=disc, progress=progress,
+        splat_disc=sun_disk,
     )  # fmt: skip
+    _shadow(result, clouds, projection, sky, sun, disc, sun_disk, ground)
     result.pixels = clouds.pixels.astype(np.float32)
     result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})
     effects = result.metadata["effects"].split(",")
     if disc is not None:
-        effects.insert(1, "sun_disk")
+        if sun_disk:
+            effects.insert(1, "sun_disk")
         result.metadata.update(
-            sun_disk=True,
+            sun_disk=bool(sun_disk),
             sun_dni_rgb=[float(v) for v in disc.irradiance],
             sun_disk_transmittance=clouds.disc_transmittance,
         )
@@ -110,6 +118,39 @@ def render_cloudy(
             result.extra["distance"] = clouds.distance
     assert result.pixels.shape == (h, w, 3)
     return result
+
+
+def _shadow(
+    result: EnvmapResult,
+    clouds: Any,
+    projection: Projection,
+    sky: Sky,
+    sun: SunPosition,
+    disc: Any,
+    sun_disk: bool,
+    ground: str,
+) -> None:
+    """The irradiance of the sky as rendered, clouds included, into the metadata, and the Lambertian
+    ground lit by it: the clouds' change of the diffuse light is the image's (the clear render's model
+    integral plus the traced difference), and the direct light passes the clouds' transmittance."""
+    clear_h = irradiance.image_horizontal(result.pixels, projection)
+    cloudy_h = irradiance.image_horizontal(clouds.pixels, projection)
+    trans = 1.0 if clouds.disc_transmittance is None else float(clouds.disc_transmittance)
+    drawn = disc.horizontal_irradiance() * trans if (disc is not None and sun_disk) else np.zeros(3)
+    e_sky = np.asarray(result.metadata["sky_horizontal_irradiance_rgb"], dtype=np.float64)
+    diffuse = np.maximum(e_sky + (cloudy_h - drawn - clear_h), 0.0)
+    dni = disc.irradiance if disc is not None else None
+    if dni is None and result.metadata.get("sun_dni_rgb") is not None:
+        dni = np.asarray(result.metadata["sun_dni_rgb"], dtype=np.float64)
+    result.metadata.update(irradiance.record(sky, sun.elevation_deg, dni, diffuse, trans))
+    result.metadata["sky_horizontal_irradiance_rgb"] = [float(v) for v in diffuse]
+    result.metadata["clear_sky_horizontal_irradiance_rgb"] = [float(v) for v in e_sky]
+    if ground == "lambert":
+        direct_h = disc.horizontal_irradiance() * trans if disc is not None else np.zeros(3)
+        ground_rgb = sky.albedo / np.pi * (diffuse + direct_h)
+        below = irradiance.below_horizon(projection)
+        clouds.pixels[below] = ground_rgb.astype(clouds.pixels.dtype)
+        result.metadata["ground_radiance_rgb"] = [float(v) for v in ground_rgb]
 
 
 def _clear_channels(projection: Projection, channels: tuple[str, ...]) -> dict[str, np.ndarray]:

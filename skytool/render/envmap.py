@@ -19,6 +19,7 @@ from skytool.io.checks import check_envmap
 from skytool.io.exr import write_exr
 from skytool.io.metadata import provenance
 from skytool.io.preview import auto_exposure, tonemap, write_png
+from skytool.render import irradiance
 from skytool.sky import Sky, SkyModel
 from skytool.sky.sun_disc import DiscSamples, disc_samples, rings_for_pixel
 
@@ -237,14 +238,16 @@ def render_sky(
     solar_scale = getattr(sky, "solar_scale", None)
     if solar_scale is None:
         sun_disk = False  # a sky fitted to captures has no known solar radiance
-    need_disc = solar_scale is not None and (sun_disk or ground == "lambert")
     disc = None
-    if need_disc and solar_scale is not None:
-        disc = disc_for(projection, sun, sky.turbidity, solar_scale)
+    if solar_scale is not None:  # drawn, or only measured for the recorded DNI and the ground
+        disc = (
+            disc_for(projection, sun, sky.turbidity, solar_scale, sun_radius(sky))
+            if sun_disk
+            else _measure_disc(sun, sky)
+        )
     ground_rgb = np.zeros(3)
-    e_sky = None
+    e_sky = horizontal_sky_irradiance(sky, sun_dir)
     if ground == "lambert":
-        e_sky = horizontal_sky_irradiance(sky, sun_dir)
         e_sun = disc.horizontal_irradiance() if disc is not None else 0.0
         ground_rgb = sky.albedo / np.pi * (e_sky + e_sun)
     timings["setup"] = time.perf_counter() - t0
@@ -274,16 +277,30 @@ def render_sky(
     if disc is not None:
         meta["sun_dni_rgb"] = [float(v) for v in disc.irradiance]
         meta["sun_disk_irradiance_in_image_rgb"] = [float(v) for v in disc_kept]
-    if e_sky is not None:
-        meta["sky_horizontal_irradiance_rgb"] = [float(v) for v in e_sky]
+    meta["sky_horizontal_irradiance_rgb"] = [float(v) for v in e_sky]
+    if ground == "lambert":
         meta["ground_radiance_rgb"] = [float(v) for v in ground_rgb]
+    meta.update(irradiance.record(sky, sun.elevation_deg, disc.irradiance if disc is not None else None, e_sky))
     return EnvmapResult(image.astype(np.float32, copy=False), meta, timings)
 
 
-def disc_for(projection: Projection, sun: SunPosition, turbidity: float, solar_scale: float) -> DiscSamples:
+def _measure_disc(sun: SunPosition, sky: Sky) -> DiscSamples:
+    """The disc finely enough for its irradiance (not for drawing it)."""
+    return disc_samples(sun.direction, sky.turbidity, cast(float, sky.solar_scale), n_rings=16,
+                        radius_rad=sun_radius(sky))  # fmt: skip
+
+
+def sun_radius(sky: Sky) -> float | None:
+    """The angular radius [rad] of the sky's drawn solar disc (``--sun-size``); None for the true sun."""
+    return getattr(sky, "sun_radius_rad", None)
+
+
+def disc_for(
+    projection: Projection, sun: SunPosition, turbidity: float, solar_scale: float, radius_rad: float | None = None
+) -> DiscSamples:
     """The solar disc sampled finely enough for the pixels of ``projection`` around the sun."""
-    rings = rings_for_pixel(_pixel_solid_angle_at(projection, sun))
-    return disc_samples(sun.direction, turbidity, solar_scale, n_rings=rings)
+    rings = rings_for_pixel(_pixel_solid_angle_at(projection, sun), radius_rad=radius_rad)
+    return disc_samples(sun.direction, turbidity, solar_scale, n_rings=rings, radius_rad=radius_rad)
 
 
 def _pixel_solid_angle_at(projection: Projection, sun: SunPosition) -> float:

@@ -13,6 +13,8 @@ from collections.abc import Callable, Sequence
 from dataclasses import dataclass, field
 from typing import TYPE_CHECKING, Any
 
+import numpy as np
+
 from skytool.errors import ParameterError, SkytoolError
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
@@ -20,6 +22,7 @@ from skytool.io.atomic import check_output_folder
 from skytool.io.preview import auto_exposure
 from skytool.render.envmap import EnvmapResult, render_sky, write_envmap
 from skytool.sky import Sky
+from skytool.sky.colour import RADIANCE_UNITS, UNIT_LABELS, UNIT_SCALES
 
 if TYPE_CHECKING:  # the cloud code (numba: 1.7 s to load) is imported only where clouds are rendered
     from skytool.clouds.volume import CloudVolume
@@ -47,6 +50,7 @@ class RenderRequest:
     from_time: bool = False  # the suns come from --time (a range is a series)
     #: ``progress(frame output, done, total)`` as a frame's cloud pixels are traced.
     progress: Callable[[str, int, int], None] | None = None
+    units: str = "radiometric"  # or "photometric" (cd m-2): see skytool.sky.colour.UNIT_LABELS
 
 
 @dataclass
@@ -55,6 +59,55 @@ class Frame:
     sun: SunPosition
     output: str
     preview: str | None
+    metadata: dict[str, Any] = field(default_factory=dict)  # the written frame's, once it is rendered
+
+
+#: The columns of the irradiance table of a series (``irradiance_table``), in order.
+TABLE_COLUMNS = (
+    "time", "file", "sun_elevation_deg", "sun_azimuth_deg", "sun_zenith_deg", "ghi_w_m2", "dni_w_m2", "dhi_w_m2",
+    "global_horizontal_illuminance_lx", "direct_normal_illuminance_lx", "diffuse_horizontal_illuminance_lx",
+    "sun_transmittance",
+)  # fmt: skip
+
+
+def table_path(pattern: str) -> str:
+    """The default irradiance table of a series of frames: the output pattern without its # run and
+    its .exr, plus ``_irradiance.csv`` (``day/sky_##.exr`` -> ``day/sky_irradiance.csv``)."""
+    stem = pattern[:-4] if pattern.lower().endswith(".exr") else pattern
+    start = stem.find("#")
+    if start >= 0:
+        end = start
+        while end < len(stem) and stem[end] == "#":
+            end += 1
+        stem = (stem[:start].rstrip("_-. ") + stem[end:].lstrip("_-. ")) or "frames"
+    return f"{stem}_irradiance.csv"
+
+
+def write_irradiance_table(path: str, frames: Sequence[Frame], night: Sequence[SunPosition] = ()) -> None:
+    """One CSV row per time, in time order: the written frames with their file, sun position and
+    recorded irradiance, and the skipped ones (``night``: sun below the horizon) with no file and zero
+    irradiance. Times are ISO 8601 with their UTC offset: pandas reads the table with
+    ``index_col="time", parse_dates=True``, and pvlib takes that index as it is."""
+    import csv
+    import io
+
+    from skytool.io.atomic import atomic_path
+
+    buf = io.StringIO()
+    writer = csv.writer(buf, lineterminator="\n")
+    writer.writerow(TABLE_COLUMNS)
+    dark = dict.fromkeys(TABLE_COLUMNS[5:-1], 0.0)
+    entries = [(f.sun, f.output, f.metadata) for f in frames] + [(sun, "", dark) for sun in night]
+    entries.sort(key=lambda e: (e[0].time is None, e[0].time.timestamp() if e[0].time is not None else 0.0))
+    for sun, output, meta in entries:
+        row: list[Any] = [sun.time.isoformat() if sun.time is not None else "", output]
+        row += [f"{sun.elevation_deg:.6f}", f"{sun.azimuth_deg:.6f}", f"{90.0 - sun.elevation_deg:.6f}"]
+        for key in TABLE_COLUMNS[5:]:
+            value = meta.get(key)
+            row.append("" if value is None else f"{float(value):.6g}")
+        writer.writerow(row)
+    with atomic_path(path) as tmp:
+        tmp.write_text(buf.getvalue())
 
 
 def frame_path(pattern: str, index: int, count: int, option: str) -> str:
@@ -90,7 +143,30 @@ def plan_frames(request: RenderRequest, suns: Sequence[SunPosition]) -> list[Fra
 
 
 def render_frame(request: RenderRequest, sky: Sky, sun: SunPosition, name: str = "") -> EnvmapResult:
-    """One envmap: the clear sky, with the clouds path-traced over it where there are any."""
+    """One envmap: the clear sky, with the clouds path-traced over it where there are any, in the
+    request's units."""
+    return in_units(_render_frame(request, sky, sun, name), request.units)
+
+
+def in_units(result: EnvmapResult, units: str) -> EnvmapResult:
+    """The result's pixels in ``units`` (radiometric or photometric); a sky in relative units (fitted
+    to captures) keeps them. The recorded irradiances stay W m-2 and lx whatever the pixels' unit."""
+    if units not in UNIT_SCALES:
+        raise ParameterError("units", f"must be one of {', '.join(UNIT_SCALES)}, got {units!r}")
+    physical = result.metadata.get("units") == RADIANCE_UNITS
+    if units != "radiometric":
+        if not physical:
+            raise ParameterError(
+                "units", f"{units} needs a sky in physical units; this one is {result.metadata.get('units')}"
+            )
+        result.pixels *= np.float32(UNIT_SCALES[units])
+        result.metadata["units"] = UNIT_LABELS[units]
+    if physical:
+        result.metadata["rgb_metadata_units"] = RADIANCE_UNITS.split(" (")[0] + " (tristimulus, per channel)"
+    return result
+
+
+def _render_frame(request: RenderRequest, sky: Sky, sun: SunPosition, name: str = "") -> EnvmapResult:
     if request.volumes or request.channels:
         # Here, not above: a clear sky loads none of the cloud code.
         from skytool.render.cloudy import render_cloudy
@@ -143,6 +219,7 @@ def render_frames(
         exposure = auto_exposure(rendered[key.index].pixels)
     for frame in frames:
         result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun, frame.output)
+        frame.metadata = result.metadata
         write_envmap(
             result,
             frame.output,

@@ -132,6 +132,7 @@ def render_clouds(
     only: np.ndarray | None = None,
     disc: Any = None,
     progress: Callable[[int, int], None] | None = None,
+    splat_disc: bool = True,
 ) -> CloudRender:
     """Composite the clouds over the clear render ``clear`` (H, W, 3).
 
@@ -192,7 +193,7 @@ def render_clouds(
     disc_t = None
     if disc is not None:
         t2 = time.perf_counter()
-        disc_t = _dimmed_disc(out, projection, disc, packed.medium if live else None, camera, settings)
+        disc_t = _dimmed_disc(out, projection, disc, packed.medium if live else None, camera, settings, splat_disc)
         timings["sun_disk"] = time.perf_counter() - t2
     return CloudRender(
         pixels=out.reshape(h, w, 3),
@@ -233,16 +234,24 @@ DISC_SEED = 0x5D15C
 
 
 def _dimmed_disc(
-    out: np.ndarray, projection: Projection, disc: Any, medium: Any, camera: np.ndarray, settings: CloudSettings
+    out: np.ndarray,
+    projection: Projection,
+    disc: Any,
+    medium: Any,
+    camera: np.ndarray,
+    settings: CloudSettings,
+    splat: bool = True,
 ) -> float:
     """Splat the solar disc into ``out`` (H*W, 3), each sample dimmed by the clouds along its own ray
-    (none where ``medium`` is None); return the share of the disc's luminous power that passes."""
+    (none where ``medium`` is None); return the share of the disc's luminous power that passes. With
+    ``splat`` False the disc is not drawn (``--no-sun-disk``): only its transmittance is measured."""
     through = np.ones(disc.directions.shape[0])
     if medium is not None:
         ray_transmittances(medium, camera, np.ascontiguousarray(disc.directions, dtype=np.float64),
                            max(4, settings.spp), settings.seed + DISC_SEED, through)  # fmt: skip
-    dimmed = DiscSamples(disc.directions, disc.solid_angles, disc.radiance * through[:, None])
-    rows, cols, radiance = disc_pixels(projection, dimmed)
-    np.add.at(out, rows * projection.width + cols, radiance.astype(np.float32))
+    if splat:
+        dimmed = DiscSamples(disc.directions, disc.solid_angles, disc.radiance * through[:, None])
+        rows, cols, radiance = disc_pixels(projection, dimmed)
+        np.add.at(out, rows * projection.width + cols, radiance.astype(np.float32))
     power = disc.radiance @ LUMA * disc.solid_angles
     return float(np.sum(power * through) / np.sum(power)) if np.sum(power) > 0 else 1.0
