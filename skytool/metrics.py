@@ -115,8 +115,10 @@ def horizontal_irradiance(image: np.ndarray, projection: Projection, mask: np.nd
     return np.tensordot(w * cos_theta, np.asarray(image, dtype=np.float64), axes=([0, 1], [0, 1]))
 
 
-def irradiance_error(pred: np.ndarray, ref: np.ndarray, projection: Projection) -> np.ndarray:
-    """|E_p - E_r| / E_r per channel."""
-    e_p = horizontal_irradiance(pred, projection)
-    e_r = horizontal_irradiance(ref, projection)
+def irradiance_error(
+    pred: np.ndarray, ref: np.ndarray, projection: Projection, mask: np.ndarray | None = None
+) -> np.ndarray:
+    """|E_p - E_r| / E_r per channel (over ``mask`` where it is given)."""
+    e_p = horizontal_irradiance(pred, projection, mask)
+    e_r = horizontal_irradiance(ref, projection, mask)
     return np.abs(e_p - e_r) / np.abs(e_r)

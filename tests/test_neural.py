@@ -378,18 +378,123 @@ def test_nan_negative_and_inf_pixels_are_masked_and_counted(tmp_path):
         capture_samples(_captures(tmp_path / "b", [20, 40], extra=ruin), None, None, None, 512, 0)
 
 
-def test_foreign_capture_needs_a_manifest(tmp_path):
+def test_foreign_capture_sun_is_found_or_needs_a_manifest(tmp_path):
     from conftest import REPO
 
     hdr = str(REPO / "data_samples" / "kloofendal_48d_partly_cloudy_puresky_1k.hdr")
-    with pytest.raises(ParameterError, match="manifest"):
-        capture_samples([hdr, hdr], None, None, None, 512, 0)
+    with pytest.raises(ParameterError, match="same sun position"):
+        capture_samples([hdr, hdr], None, None, None, 512, 0)  # the sun is found: one state twice
     manifest = tmp_path / "m.csv"
     manifest.write_text(
         "file,time,lat,lon\nkloofendal_48d_partly_cloudy_puresky_1k.hdr,2024-06-21T12:00+02:00,-26.0,28.0\n"
     )
     with pytest.raises(ParameterError, match="same sun position"):
         capture_samples([hdr, hdr], str(manifest), None, None, 512, 0)
+    # An overcast capture with no metadata: nothing stands out, so a manifest row is asked for.
+    grey = tmp_path / "grey.hdr"
+    px = np.full((32, 64, 3), 0.5, np.float32)
+    px[16:] = 0.1
+    _write_foreign(grey, px)
+    with pytest.raises(ParameterError, match="manifest row"):
+        capture_samples([str(grey), hdr], None, None, None, 512, 0)
+
+
+def _write_foreign(path, px):
+    """An image with no skytool metadata (a foreign capture)."""
+    import OpenImageIO as oiio
+
+    out = oiio.ImageOutput.create(str(path))
+    assert out.open(str(path), oiio.ImageSpec(px.shape[1], px.shape[0], 3, "float"))
+    assert out.write_image(np.ascontiguousarray(px))
+    out.close()
+
+
+def test_the_sun_found_in_a_real_capture_matches_its_name():
+    """Poly Haven's Kloofendal capture is named for its 48 deg sun."""
+    from conftest import REPO
+
+    from skytool.io.exr import read_image
+    from skytool.neural.capture_sun import find_sun
+    from skytool.neural.data import _upper
+
+    img = read_image(REPO / "data_samples" / "kloofendal_48d_partly_cloudy_puresky_1k.hdr", allow_nonfinite=True)
+    sun = find_sun(*_upper(img))
+    assert sun is not None and abs(sun.elevation_deg - 48.0) < 1.5
+
+
+def test_the_disc_and_its_glow_are_left_out_of_the_samples(tmp_path):
+    """Renders with the disc on: a cone around each sun is left out, holding the disc's pixels, and no
+    training sample lies in it; a render without the disc leaves nothing out."""
+    from skytool.geometry.sun import sun_from_angles
+
+    files = _captures_with_disc(tmp_path, [10, 35, 60])
+    samples = capture_samples(files, None, None, None, 4096, 0)
+    for k, st in enumerate(samples.states):
+        assert 1.5 <= st["sun_excluded_deg"] < 10.0 and st["sun_excluded_pixels"] >= 1
+        assert st["exposures"] == [1.0]  # skytool units: the exposure is known
+        sun = sun_from_angles(st["sun_elevation_deg"], st["sun_azimuth_deg"]).direction
+        gamma = np.degrees(np.arccos(np.clip(samples.view[samples.state == k] @ sun, -1, 1)))
+        assert gamma.min() > st["sun_excluded_deg"] - 1e-6
+    clear = capture_samples(_captures(tmp_path / "b", [20, 40]), None, None, None, 512, 0)
+    assert all(st["sun_excluded_deg"] == 0.0 for st in clear.states)
+
+
+def test_unknown_exposures_are_solved(tmp_path):
+    """One sky written at two exposures 8x apart, with no units on the files: the solved exposures are
+    8x apart too (the clear-sky fit sees the same sky), and the targets agree after dividing."""
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    files = []
+    for k, (e, gain) in enumerate([(30.0, 1.0), (30.0, 0.125), (50.0, 0.5)]):
+        sky = make_sky("hosek", turbidity=3, albedo=0.3, sun_elevation_deg=e)
+        px = render_sky(sky, LatLong(128), sun_from_angles(e, 120.0), sun_disk=False).pixels * gain
+        path = tmp_path / f"c{k}.hdr"
+        _write_foreign(path, px)
+        files.append(str(path))
+    manifest = tmp_path / "m.csv"
+    manifest.write_text("file,sun_elevation,sun_azimuth\nc0.hdr,30,120\nc1.hdr,30,120\nc2.hdr,50,120\n")
+    samples = capture_samples(files, str(manifest), None, None, 512, 0)
+    g = samples.states[0]["exposures"]
+    assert g[0] / g[1] == pytest.approx(8.0, rel=0.02)
+    assert samples.states[1]["exposures"][0] / g[0] == pytest.approx(0.5, rel=0.1)
+    assert "relative" in samples.units
+    fixed = capture_samples(files, str(manifest), None, None, 512, 0, exposure="fixed")
+    assert fixed.states[0]["exposures"] == [1.0, 1.0]
+
+
+def test_fit_on_renders_with_the_disc_is_accurate_off_the_disc(tmp_path, runner):
+    """The must-show: skytool renders with the solar disc on, fitted as captures, score under 5 %
+    relative RMSE on the pixels not left out (the same frames failed at 7,083 % with the disc in)."""
+    files = _captures_with_disc(tmp_path, [12, 30, 48, 66], width=96)
+    out = tmp_path / "m.npz"
+    res = invoke(runner, ["fit-sky", "--source", "envmaps", *files, "--epochs", "150", "--patience", "40",
+                          "--hidden", "32,32", "--views", "4096", "--no-progress", "-o", str(out), "--json",
+                          str(tmp_path / "m.json")])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    report = json.loads((tmp_path / "m.json").read_text())
+    assert report["metrics"]["rel_rmse_max"] < 0.05
+    assert all(row["sun_excluded_deg"] > 0 for row in report["metrics"]["left_out"])
+    assert "left out" in res.output
+
+
+def _captures_with_disc(folder, elevations, width=64):
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    folder.mkdir(parents=True, exist_ok=True)
+    files = []
+    for i, e in enumerate(elevations):
+        sky = make_sky("hosek", turbidity=3, albedo=0.3, sun_elevation_deg=e)
+        result = render_sky(sky, LatLong(width), sun_from_angles(e, 90 + 40 * i), sun_disk=True)
+        path = folder / f"disc{i}.exr"
+        write_exr(
+            path, result.pixels, provenance("envmap", **{k: v for k, v in result.metadata.items() if k != "kind"})
+        )
+        files.append(str(path))
+    return files
 
 
 @pytest.mark.slow

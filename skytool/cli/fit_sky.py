@@ -104,9 +104,16 @@ def _hidden(text: str) -> tuple[int, ...]:
 @click.option(
     "--max-time",
     type=Finite(min=1),
-    default=540.0,
+    default=None,
+    help="Stop training after this many seconds [s] (default: no limit). A fit stopped so says so.",
+)
+@click.option(
+    "--exposure",
+    type=click.Choice(["auto", "solve", "fixed"]),
+    default="auto",
     show_default=True,
-    help="Stop training after this many seconds [s], whatever --epochs says.",
+    help="Captures' exposure: solve it per capture (a clear-sky fit), keep it (fixed), or auto: solve "
+    "unless the file is in skytool's physical units.",
 )
 @click.option("--seed", type=SEED, default=0, show_default=True)
 @click.option("--quick", is_flag=True, help="A fast preset for tests and demos (under a minute).")
@@ -135,7 +142,8 @@ def fit_sky(
     lr: float,
     patience: int,
     bright_weight: float,
-    max_time: float,
+    max_time: float | None,
+    exposure: str,
     seed: int,
     quick: bool,
     cv: int,
@@ -179,7 +187,7 @@ def fit_sky(
             "--source envmaps needs the capture FILES" if not files else f"FILES are for --source envmaps, not {source}"
         )
     samples, encoding = training_samples(
-        source, list(files), turbidity, albedo, sun_elevation, manifest, lat, lon, states, views, seed
+        source, list(files), turbidity, albedo, sun_elevation, manifest, lat, lon, states, views, seed, exposure
     )
 
     def keep(model: Any, result: dict[str, Any]) -> None:
@@ -188,11 +196,18 @@ def fit_sky(
             write_json(json_path, result)
 
     model, result = run_fit(samples, encoding, config, cv=cv, echo=lambda m: click.echo(m, err=True), keep=keep)
-    summary = {"output": output, "parameters": model.n_parameters, **result["metrics"]}
+    training = result["training"]
+    summary = {"output": output, "parameters": model.n_parameters, **result["metrics"],
+               "stop_reason": training["stop_reason"], "stopped_early": training["stopped_early"]}  # fmt: skip
     if "cv" in result:
         summary["cv"] = {k: v for k, v in result["cv"].items() if k != "folds"}
     emit_json(summary, None)
-    training = result["training"]
+    if training["stopped_early"] and not training.get("interrupted"):
+        click.echo(
+            f"stopped early by --max-time after {training['epochs_run']} of {config.epochs} epochs: the model "
+            "(best epoch kept) may not have converged",
+            err=True,
+        )
     if training.get("interrupted"):
         click.echo(f"interrupted: kept the best model (epoch {training['best_epoch']}) in {output}", err=True)
         raise click.exceptions.Exit(130)

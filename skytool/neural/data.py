@@ -13,7 +13,7 @@ import numpy as np
 
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry import LatLong
-from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.sun import SunPosition, parse_time, sun_from_angles, sun_from_times
 from skytool.io.exr import read_image
 from skytool.neural.encoding import sky_row
@@ -191,7 +191,8 @@ def read_manifest(path: str | os.PathLike[str]) -> dict[str, dict[str, str]]:
 
 def _capture_sun(
     path: Path, meta: dict[str, Any], manifest: dict[str, dict[str, str]] | None, lat: float | None, lon: float | None
-) -> SunPosition:
+) -> SunPosition | None:
+    """The sun of a capture from its manifest row or its skytool metadata; None when neither has it."""
     row = (manifest or {}).get(path.name)
     if row is not None:
         if "sun_elevation" in row or "sun_elevation_deg" in row:
@@ -207,11 +208,7 @@ def _capture_sun(
         raise ParameterError("manifest", f"{path.name}: the row gives neither sun angles nor a time")
     if "sun_elevation_deg" in meta and "sun_azimuth_deg" in meta:
         return sun_from_angles(float(meta["sun_elevation_deg"]), float(meta["sun_azimuth_deg"]))
-    raise ParameterError(
-        "manifest",
-        f"{path}: no sun position; it has no skytool metadata, so give a manifest row "
-        "(file,sun_elevation,sun_azimuth or file,time,lat,lon)",
-    )
+    return None
 
 
 def _read_capture(path: Path, shape: tuple[int, ...] | None) -> Any:
@@ -219,6 +216,8 @@ def _read_capture(path: Path, shape: tuple[int, ...] | None) -> Any:
     img = read_image(path, allow_nonfinite=True)
     if img.metadata.get("projection", "latlong") != "latlong" or img.width != 2 * img.height:
         raise ArtefactError(f"{path}: captures must be lat-long images with width = 2 x height")
+    if float(img.metadata.get("latlong_rotation_deg", 0.0)):
+        raise ArtefactError(f"{path}: a rotated lat-long map (--rotation); captures must have north at the left edge")
     if img.pixels.shape[2] < 3:
         raise ArtefactError(f"{path}: expected RGB, got {img.pixels.shape[2]} channel(s)")
     if shape is not None and shape != img.pixels.shape[:2]:
@@ -226,22 +225,47 @@ def _read_capture(path: Path, shape: tuple[int, ...] | None) -> Any:
     return img
 
 
-def _sample_capture(
-    path: Path, img: Any, sun: Any, n_views: int, rng: np.random.Generator, max_masked_fraction: float
-) -> tuple[np.ndarray, np.ndarray, int]:
-    """``n_views`` sky pixels of a capture, drawn by :func:`capture_pixel_weights` among the good ones:
-    their directions (float32), their radiance (float32), and the number of NaN, Inf or negative ones."""
+def _upper(img: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    """A capture's sky half: RGB (H/2, W, 3), its good pixels (finite, not negative), theta and phi."""
     proj = LatLong(img.width)
-    px = img.pixels[: img.height // 2, :, :3].reshape(-1, 3)
+    rgb = np.asarray(img.pixels[: img.height // 2, :, :3], dtype=np.float64)
     theta, phi, _ = proj.angles()
     theta, phi = np.broadcast_arrays(theta[: img.height // 2], phi)
-    bad = ~np.all(np.isfinite(px) & (px >= 0), axis=1)
+    good = np.all(np.isfinite(rgb) & (rgb >= 0), axis=2)
+    return np.where(good[..., None], rgb, 0.0), good, theta, phi
+
+
+def _sample_capture(
+    path: Path,
+    upper: tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray],
+    sun: Any,
+    n_views: int,
+    rng: np.random.Generator,
+    max_masked_fraction: float,
+    keep: np.ndarray,
+    exposure: float,
+) -> tuple[np.ndarray, np.ndarray, int]:
+    """``n_views`` sky pixels of a capture, drawn by :func:`capture_pixel_weights` among the good ones
+    outside the sun's cone (``keep``): their directions (float32), their radiance over ``exposure``
+    (float32), and the number of NaN, Inf or negative ones."""
+    rgb, good, theta, phi = upper
+    px = rgb.reshape(-1, 3)
+    bad = ~good.reshape(-1)
     if bad.mean() > max_masked_fraction:
         raise ArtefactError(f"{path}: {bad.mean():.0%} of the sky pixels are NaN, Inf or negative")
     all_views = direction_from_angles(theta, phi).reshape(-1, 3)
-    weight = capture_pixel_weights(all_views, sun.direction) * ~bad
-    pick = rng.choice(px.shape[0], size=min(n_views, int((~bad).sum())), replace=False, p=weight / weight.sum())
-    return all_views[pick].astype(np.float32), px[pick].astype(np.float32), int(bad.sum())
+    usable = ~bad & keep.reshape(-1)
+    weight = capture_pixel_weights(all_views, sun.direction) * usable
+    pick = rng.choice(px.shape[0], size=min(n_views, int(usable.sum())), replace=False, p=weight / weight.sum())
+    return all_views[pick].astype(np.float32), (px[pick] / exposure).astype(np.float32), int(bad.sum())
+
+
+#: The quantity of a model fitted to captures whose exposures were solved (not in skytool's units).
+SOLVED_UNITS = (
+    "tristimulus radiance on Hosek-Wilkie's scale, about W m-2 sr-1: each capture divided by the exposure "
+    "of a clear-sky fit (relative, not calibrated)"
+)
+EXPOSURES = ("auto", "solve", "fixed")
 
 
 def capture_samples(
@@ -252,12 +276,22 @@ def capture_samples(
     n_views: int,
     seed: int,
     max_masked_fraction: float = 0.5,
+    exposure: str = "auto",
 ) -> SkySamples:
     """Samples of lat-long captures: pixel-centre directions above the horizon and their radiance.
 
     NaN, Inf and negative pixels are masked (left out) and counted; a capture with more than half of
-    its sky masked is refused. Captures with the same sun position are one sky state.
+    its sky masked is refused. Captures with the same sun position are one sky state. The sun comes
+    from a manifest row, the file's skytool metadata, or else is found in the image; its disc and
+    circumsolar glow are left out (:mod:`skytool.neural.capture_sun`). ``exposure``: ``solve`` divides
+    each capture by the exposure of a clear-sky fit, ``fixed`` takes the pixels as they are, and
+    ``auto`` solves unless the file says it is in skytool's physical units.
     """
+    from skytool.neural.capture_sun import find_sun, solve_exposure, sun_exclusion
+    from skytool.sky.colour import RADIANCE_UNITS
+
+    if exposure not in EXPOSURES:
+        raise ParameterError("exposure", f"must be one of {', '.join(EXPOSURES)}, got {exposure!r}")
     if len(files) < 2:
         raise ParameterError(
             "source",
@@ -274,23 +308,51 @@ def capture_samples(
     masked: dict[str, int] = {}
     positions: list[tuple[float, float]] = []
     shape: tuple[int, ...] | None = None
-    units = None
+    unit_labels: set[str] = set()
+    solved = False
     for path_text in files:
         path = Path(path_text)
         img = _read_capture(path, shape)
         shape = img.pixels.shape[:2]
-        units = units or img.metadata.get("units")
+        upper = _upper(img)
         sun = _capture_sun(path, img.metadata, rows, lat, lon)
+        sun_source = "given"
+        if sun is None:
+            sun, sun_source = find_sun(*upper), "found in the image"
+        if sun is None:
+            raise ParameterError(
+                "manifest",
+                f"{path}: no sun position: no skytool metadata, no manifest row, and no sun stands out in "
+                "the image; give a manifest row (file,sun_elevation,sun_azimuth or file,time,lat,lon)",
+            )
+        cut = sun_exclusion(*upper, sun)
+        gamma = np.broadcast_to(np.degrees(np.arccos(np.clip(cos_angle_to(upper[2], upper[3], sun.direction),
+                                                              -1.0, 1.0))), upper[1].shape)  # fmt: skip
+        keep = gamma > cut.radius_deg if cut.radius_deg > 0 else np.ones(upper[1].shape, dtype=bool)
+        physical = img.metadata.get("units") == RADIANCE_UNITS
+        gain, fit_info = 1.0, dict[str, Any]()
+        if exposure == "solve" or (exposure == "auto" and not physical):
+            gain, fit_info = solve_exposure(*upper, sun, keep)
+            solved = True
+        unit_labels.add(str(img.metadata.get("units") or "as captured (relative radiance)"))
         key = (round(sun.elevation_deg, 6), round(sun.azimuth_deg % 360.0, 6))
         state = positions.index(key) if key in positions else len(positions)
         if state == len(positions):
             positions.append(key)
             time_text = sun.time.isoformat() if sun.time else None
             states.append({"sun_elevation_deg": sun.elevation_deg, "sun_azimuth_deg": sun.azimuth_deg,
-                           "files": [str(path)], "time": time_text})  # fmt: skip
-        else:
-            states[state]["files"].append(str(path))
-        view, target, masked[str(path)] = _sample_capture(path, img, sun, n_views, rng, max_masked_fraction)
+                           "files": [], "exposures": [], "time": time_text, "sun_source": sun_source,
+                           "sun_excluded_deg": 0.0, "sun_excluded_pixels": 0})  # fmt: skip
+        st = states[state]
+        st["files"].append(str(path))
+        st["exposures"].append(gain)
+        st["sun_excluded_deg"] = max(st["sun_excluded_deg"], cut.radius_deg)
+        st["sun_excluded_pixels"] += cut.pixels
+        if fit_info:
+            st.setdefault("exposure_fits", []).append(fit_info["exposure_fit"])
+        view, target, masked[str(path)] = _sample_capture(
+            path, upper, sun, n_views, rng, max_masked_fraction, keep, gain
+        )
         views.append(view)
         skies.append(np.repeat(sky_row(sun.direction), view.shape[0], axis=0))
         targets.append(target)
@@ -312,7 +374,16 @@ def capture_samples(
         "n_views": n_views,
         "seed": seed,
         "manifest": manifest,
+        "exposure": exposure,
     }
+    if solved:
+        units = SOLVED_UNITS
+    elif len(unit_labels) == 1:
+        units = unit_labels.pop()
+    else:
+        raise ArtefactError(
+            f"the captures are in different units ({'; '.join(sorted(unit_labels))}); use --exposure solve"
+        )
     return SkySamples(
         np.concatenate(views),
         np.concatenate(skies),
@@ -320,7 +391,7 @@ def capture_samples(
         np.concatenate(ids),
         states,
         source,
-        str(units or "as captured (relative radiance)"),
+        units,
         ranges,
         masked,
     )

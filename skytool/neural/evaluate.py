@@ -8,7 +8,7 @@ from typing import Any
 import numpy as np
 
 from skytool.geometry import LatLong
-from skytool.geometry.frames import direction_from_angles
+from skytool.geometry.frames import cos_angle_to, direction_from_angles
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.metrics import irradiance_error, relative_rmse
@@ -42,17 +42,32 @@ def analytic_envmap(model: str, state: dict[str, Any], width: int) -> np.ndarray
 
 
 def capture_envmap(state: dict[str, Any]) -> np.ndarray:
-    """The mean of a state's captures (NaN/Inf/negative pixels set to 0)."""
-    images = [read_image(f, allow_nonfinite=True).pixels[..., :3].astype(np.float64) for f in state["files"]]
-    img = np.mean(images, axis=0)
-    return np.where(np.isfinite(img) & (img >= 0), img, 0.0)
+    """The mean of a state's captures, each over its solved exposure (NaN/Inf/negative pixels set to 0)."""
+    gains = state.get("exposures") or [1.0] * len(state["files"])
+    images = []
+    for f, gain in zip(state["files"], gains, strict=True):
+        px = read_image(f, allow_nonfinite=True).pixels[..., :3].astype(np.float64)
+        images.append(np.where(np.isfinite(px) & (px >= 0), px, 0.0) / gain)
+    return np.mean(images, axis=0)
 
 
-def score(pred: np.ndarray, ref: np.ndarray) -> dict[str, float]:
+def sun_mask(state: dict[str, Any], width: int) -> np.ndarray | None:
+    """(H, W) bool: the pixels outside the cone around the sun that the fit left out (None: no cone)."""
+    radius = float(state.get("sun_excluded_deg") or 0.0)
+    if radius <= 0.0:
+        return None
+    proj = LatLong(width)
+    theta, phi, _ = proj.angles()
+    sun = sun_from_angles(state["sun_elevation_deg"], state["sun_azimuth_deg"]).direction
+    cos_gamma = np.broadcast_to(cos_angle_to(theta, phi, sun), (proj.height, width))
+    return cos_gamma < np.cos(np.radians(radius))
+
+
+def score(pred: np.ndarray, ref: np.ndarray, mask: np.ndarray | None = None) -> dict[str, float]:
     proj = LatLong(ref.shape[1])
     return {
-        "rel_rmse": relative_rmse(pred, ref, proj),
-        "irradiance_error": float(np.max(irradiance_error(pred, ref, proj))),
+        "rel_rmse": relative_rmse(pred, ref, proj, mask=mask),
+        "irradiance_error": float(np.max(irradiance_error(pred, ref, proj, mask=mask))),
     }
 
 
@@ -65,6 +80,8 @@ def evaluate_states(
         if source.get("type") == "captures":
             ref = capture_envmap(state)
             pred = network_envmap(evaluate, state, ref.shape[1])
+            rows.append(score(pred, ref, sun_mask(state, ref.shape[1])))
+            continue
         else:
             ref = analytic_envmap(source["model"], state, width)
             pred = network_envmap(evaluate, state, width)

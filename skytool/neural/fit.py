@@ -194,6 +194,8 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
     log = {
         "stop_reason": stop_reason,
         "interrupted": stop_reason.startswith("interrupted"),
+        # Cut short by --max-time or Ctrl-C, not by convergence (early stop) or the epoch budget.
+        "stopped_early": stop_reason.startswith(("interrupted", "time limit")),
         "epochs_run": len(history),
         "best_epoch": best_epoch,
         "best_val_loss": best_val,

@@ -5,6 +5,7 @@ from __future__ import annotations
 import math
 import time
 from collections.abc import Callable
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -130,8 +131,17 @@ def _score(
         scores: dict[str, Any] = dict(summarise(evaluate_states(model.forward, test.states, src)))
         scores["scored_on"] = f"{scores['n_states']} fresh sun states (seed {src['seed'] + 1})"
     else:
-        scores = dict(summarise(evaluate_states(model.forward, samples.states, samples.source)))
-        scores["scored_on"] = "the captures themselves (fit error)"
+        rows = evaluate_states(model.forward, samples.states, samples.source)
+        scores = dict(summarise(rows))
+        scores["scored_on"] = "the captures themselves (fit error), outside the cone left out around each sun"
+        scores["left_out"] = left_out(samples.states)
+        for row, state_score in zip(scores["left_out"], rows, strict=True):
+            row.update(state_score)
+            echo(
+                f"{row['files']}: sun at {row['sun_elevation_deg']:.1f}/{row['sun_azimuth_deg']:.1f} deg "
+                f"({row['sun_source']}); left out {row['sun_excluded_pixels']} pixels within "
+                f"{row['sun_excluded_deg']:.1f} deg of it; exposure {row['exposure']}; rel. RMSE {row['rel_rmse']:.2%}"
+            )
     report["metrics"] = scores
     report["training"] = log
     check_fit(scores, log)
@@ -152,6 +162,23 @@ def _score(
     return report
 
 
+def left_out(states: list[dict[str, Any]]) -> list[dict[str, Any]]:
+    """Per capture state: where its sun is, how it was known, and what was left out around it."""
+    rows = []
+    for st in states:
+        gains = st.get("exposures") or []
+        rows.append({
+            "files": ", ".join(Path(f).name for f in st["files"]),
+            "sun_elevation_deg": st["sun_elevation_deg"],
+            "sun_azimuth_deg": st["sun_azimuth_deg"],
+            "sun_source": st.get("sun_source", "given"),
+            "sun_excluded_deg": st.get("sun_excluded_deg", 0.0),
+            "sun_excluded_pixels": st.get("sun_excluded_pixels", 0),
+            "exposure": ", ".join(f"{g:.4g}" for g in gains) or "as captured",
+        })  # fmt: skip
+    return rows
+
+
 def training_samples(
     source: str,
     files: list[str],
@@ -164,11 +191,13 @@ def training_samples(
     states: int,
     views: int,
     seed: int,
+    exposure: str = "auto",
 ) -> tuple[Any, str]:
     """The training samples of ``fit-sky`` and their encoding: captured envmaps (``files``, their suns
     from metadata or ``manifest``), or an analytic model over the ranges ``LO:HI`` of its sky state."""
     if source == "envmaps":
-        return capture_samples(files, manifest, lat, lon, n_views=max(views, 4096), seed=seed), "capture"
+        samples = capture_samples(files, manifest, lat, lon, n_views=max(views, 4096), seed=seed, exposure=exposure)
+        return samples, "capture"
     t_low = 1.0 if source == "hosek" else 2.0
     ranges = (
         parse_range(turbidity, "turbidity", t_low, 10.0),
