@@ -19,7 +19,7 @@ from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.render.envmap import render_sky
 from skytool.sky import make_sky, scaled_sky
-from skytool.sky.broadband import _table
+from skytool.sky.broadband import atmosphere
 from skytool.sky.colour import RADIANCE_UNITS, cie1931_cmf
 from skytool.sky.hosek_wilkie2012 import HosekWilkie2012
 
@@ -151,13 +151,12 @@ def test_clear_sky_irradiance_against_pvlib_ineichen(lat, lon, tz):
     Hosek-Wilkie's extraterrestrial sun is about 95 klx, against the 133.8 klx solar illuminance
     constant, so its beam is low by construction (docs/how-it-works.md, "Units")."""
     pos = _pvlib_day(lat, lon, tz)
-    table = _table()
     t = 3.0
-    aod500 = float(np.interp(t, table["turbidity"], table["aod500"]))
-    alpha = float(np.interp(t, table["turbidity"], table["alpha"]))
+    air = atmosphere(t)
+    aod500, alpha = air["aod500"], air["alpha"]
     aod380 = aod500 * (0.38 / 0.5) ** -alpha
     am = pvlib.atmosphere.get_absolute_airmass(pvlib.atmosphere.get_relative_airmass(pos.apparent_zenith))
-    linke = pvlib.atmosphere.kasten96_lt(am, float(table["precipitable_water_cm"]),
+    linke = pvlib.atmosphere.kasten96_lt(am, air["precipitable_water_cm"],
                                          pvlib.atmosphere.bird_hulstrom80_aod_bb(aod380, aod500))  # fmt: skip
     ref = pvlib.clearsky.ineichen(
         pos.apparent_zenith, am, linke, dni_extra=pvlib.irradiance.get_extra_radiation(pos.index)

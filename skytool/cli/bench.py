@@ -28,6 +28,15 @@ def bench_envmap(repeats: int, width: int) -> None:
     run(repeats=repeats, width=width)
 
 
+@bench.command("units")
+@click.option("--turbidity", type=Finite(min=1), default=3.0, show_default=True)
+def bench_units(turbidity: float) -> None:
+    """The models' absolute scale: Hosek against Preetham, and clear-sky GHI/DNI against pvlib."""
+    from skytool.bench.units import run
+
+    run(turbidity=turbidity)
+
+
 @bench.command("sky")
 @click.option(
     "--budget",

@@ -39,6 +39,21 @@ def _interpolate(values: np.ndarray, turbidity: float, zenith_deg: float) -> flo
     return float(np.exp(np.interp(t, d["turbidity"], by_zenith)))
 
 
+def atmosphere(turbidity: float) -> dict[str, float]:
+    """The clear atmosphere of the broadband table at ``turbidity``: SPECTRL2's aerosol optical depth at
+    500 nm and Angstrom exponent that match Hosek-Wilkie's beam, its water vapour [cm], ozone [atm-cm]
+    and pressure [Pa]: what a pvlib user needs to build the same atmosphere."""
+    d = _table()
+    t = float(np.clip(turbidity, d["turbidity"][0], d["turbidity"][-1]))
+    return {
+        "aod500": float(np.interp(t, d["turbidity"], d["aod500"])),
+        "alpha": float(np.interp(t, d["turbidity"], d["alpha"])),
+        "precipitable_water_cm": float(d["precipitable_water_cm"]),
+        "ozone_atm_cm": float(d["ozone_atm_cm"]),
+        "pressure_pa": float(d["pressure_pa"]),
+    }
+
+
 def broadband_factors(sun_elevation_deg: float, turbidity: float) -> tuple[float, float]:
     """(direct, diffuse) ratios of broadband irradiance to Y irradiance for the sun and turbidity."""
     zenith = 90.0 - float(sun_elevation_deg)
