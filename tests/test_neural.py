@@ -510,3 +510,19 @@ def test_captured_day_interpolates_between_captures_better_than_a_time_blend():
     assert len(result["rows"]) == 8
     assert result["network_rel_rmse_max"] < 0.05
     assert result["network_rel_rmse_mean"] < result["blend_rel_rmse_mean"]
+
+
+def test_a_fit_cut_short_by_max_time_says_so(tmp_path, runner):
+    """--max-time has no default; given, a fit it stops reports stopped_early in its summary, its JSON
+    and the model's header, and says so on stderr."""
+    out, report = tmp_path / "m.npz", tmp_path / "m.json"
+    res = invoke(runner, ["fit-sky", "--source", "hosek", "--states", "8", "--views", "512", "--epochs", "100000",
+                          "--patience", "100000", "--hidden", "16", "--max-time", "3", "--no-progress", "-o", str(out),
+                          "--json", str(report)])  # fmt: skip
+    assert res.exit_code == 0, res.output
+    assert "stopped early by --max-time" in res.output
+    assert json.loads(report.read_text())["training"]["stopped_early"] is True
+    assert load_model(str(out)).header["training"]["stop_reason"].startswith("time limit")
+    from skytool.cli.fit_sky import fit_sky
+
+    assert next(p for p in fit_sky.params if p.name == "max_time").default is None

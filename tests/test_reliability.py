@@ -354,8 +354,8 @@ def test_ctrl_c_in_fit_sky_keeps_the_best_model_and_exits_130(tmp_path, second):
     log = tmp_path / "err.txt"
     # The progress bar says when the epochs have begun; with --no-progress the fit says nothing until then.
     proc = _start(["fit-sky", "--quick", "--epochs", "100000", "--max-time", "600", "-o", "m.npz"], tmp_path, log)
-    assert _wait_for(log, "epoch", 120.0), log.read_text()
-    time.sleep(1.0)
+    assert _wait_for(log, "1/1000", 120.0), log.read_text()  # an epoch has ended: there is a model to keep
+    time.sleep(0.5)
     proc.send_signal(signal.SIGINT)
     if second:
         time.sleep(0.1)
@@ -364,6 +364,18 @@ def test_ctrl_c_in_fit_sky_keeps_the_best_model_and_exits_130(tmp_path, second):
     model = load_model(tmp_path / "m.npz")
     assert model.header["training"]["interrupted"]
     assert not [p for p in tmp_path.iterdir() if ".tmp" in p.name]
+
+
+@pytest.mark.slow
+def test_ctrl_c_before_the_first_epoch_exits_130_and_writes_nothing(tmp_path):
+    import signal
+
+    log = tmp_path / "err.txt"
+    proc = _start(["fit-sky", "--quick", "--batch", "64", "--epochs", "100000", "-o", "m.npz"], tmp_path, log)
+    assert _wait_for(log, "0/1000", 120.0), log.read_text()
+    proc.send_signal(signal.SIGINT)
+    assert proc.wait(120) == 130, log.read_text()
+    assert "interrupted" in log.read_text() and not (tmp_path / "m.npz").exists()
 
 
 def test_ctrl_c_after_the_solve_keeps_the_volume(tmp_path, runner, monkeypatch):

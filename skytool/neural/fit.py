@@ -188,6 +188,8 @@ def fit_model(samples: SkySamples, encoding: str, config: FitConfig) -> tuple[Ne
         if bar is not None:
             bar.close()
     if best_state is None:
+        if stop_reason.startswith("interrupted"):
+            raise KeyboardInterrupt  # before the first epoch ended: nothing to keep (exit 130, no file)
         raise SkytoolError(f"training {stop_reason}; no usable model (try a lower --lr)")
     net.load_state_dict(best_state)
     model = _to_model(net, encoding, config, mean, std, eps)
