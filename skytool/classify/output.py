@@ -39,8 +39,9 @@ def legend_strip(width: int, height: int = 18) -> np.ndarray:
     return legend(width, LEGEND, height)
 
 
-def write_labels(path: str, sky: Any, result: Any, summary: dict[str, Any]) -> None:
-    """The labels artefact (``kind = labels``) of a classified image."""
+def write_labels(path: str, sky: Any, result: Any, summary: dict[str, Any], **extra: Any) -> None:
+    """The labels artefact (``kind = labels``) of a classified image (``extra``: more header fields,
+    such as an archive run's row and input key)."""
     write_npz(
         path,
         "labels",
@@ -52,6 +53,7 @@ def write_labels(path: str, sky: Any, result: Any, summary: dict[str, Any]) -> N
         shape=list(result.labels.shape),
         **sky.projection.describe(),
         summary=summary,
+        **extra,
     )
 
 

@@ -28,6 +28,16 @@ def bench_envmap(repeats: int, width: int) -> None:
     run(repeats=repeats, width=width)
 
 
+@bench.command("archive")
+@click.option("--images", type=click.IntRange(min=2), default=200, show_default=True)
+@click.option("--keep", help="Make the frames and tables in this folder (default: a temporary one).")
+def bench_archive(images: int, keep: str | None) -> None:
+    """An archive in one classify command against one process per image, and 1 against 2 workers."""
+    from skytool.bench.archive import run
+
+    run(images=images, keep=keep)
+
+
 @bench.command("units")
 @click.option("--turbidity", type=Finite(min=1), default=3.0, show_default=True)
 def bench_units(turbidity: float) -> None:

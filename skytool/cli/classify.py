@@ -2,6 +2,7 @@
 
 from __future__ import annotations
 
+from pathlib import Path
 from typing import Any
 
 import click
@@ -13,7 +14,13 @@ from skytool.classify.fitting import collector, fit_new, fit_sun_stage_only, nam
 from skytool.classify.model import load_classifier
 from skytool.classify.output import write_label_preview, write_labels
 from skytool.classify.train import confusion_table, evaluate
-from skytool.cli.image_input import image_loader, image_options, image_sun_options
+from skytool.cli.image_input import (
+    image_load_options,
+    image_loader,
+    image_options,
+    image_sun_options,
+    refuse_place_without_time,
+)
 from skytool.cli.options import (
     SEED,
     check_suffix,
@@ -68,7 +75,7 @@ def classify() -> None:
 
 
 @classify.command("apply")
-@click.argument("image", type=click.Path(dir_okay=False))
+@click.argument("images", nargs=-1, required=True)
 @click.option(
     "-c", "--classifier", "classifier_path", required=True, type=click.Path(dir_okay=False), help="classifier.npz."
 )
@@ -79,7 +86,90 @@ def classify() -> None:
 @method_option
 @image_options
 @image_sun_options
+@click.option(
+    "--table",
+    help="Many images (files, globs or folders): the table of results, one row per image (.csv or .parquet).",
+)
+@click.option("--labels-dir", help="Many images: where each image's labels.npz goes (default: beside the table).")
+@click.option("--no-labels", is_flag=True, help="Many images: write the table only, no labels files.")
+@click.option(
+    "--time-from",
+    default="auto",
+    show_default=True,
+    help="Many images: each image's time from auto (metadata, then EXIF), metadata, exif, none, or the "
+    "file name, name:PATTERN (strptime, e.g. name:%Y%m%d_%H%M%S). With --lat/--lon it places the sun.",
+)
+@click.option("--timezone", help="Many images: the zone of times that carry none (UTC, +02:00, Africa/Cairo).")
+@click.option("--camera", help="Many images: the table's camera column (default: each image's folder name).")
+@click.option("--workers", type=click.IntRange(min=1), help="Many images: local Dask workers (default: one per core).")
+@click.option("--scheduler", help="Many images: a Dask scheduler's address (tcp://host:8786) to run on instead.")
+@click.option("--chunk", type=click.IntRange(min=1), help="Many images: images per Dask task (default: automatic).")
+@click.option("--retry-failed", is_flag=True, help="Many images: classify again the images that failed before.")
+@progress_option
 def apply(
+    images: tuple[str, ...],
+    classifier_path: str,
+    output: str | None,
+    preview: str | None,
+    json_path: str | None,
+    no_filter: bool,
+    method: str,
+    sun: SunPosition | None,
+    table: str | None,
+    labels_dir: str | None,
+    no_labels: bool,
+    time_from: str,
+    timezone: str | None,
+    camera: str | None,
+    workers: int | None,
+    scheduler: str | None,
+    chunk: int | None,
+    retry_failed: bool,
+    progress: bool,
+    **opts: Any,
+) -> None:
+    """Classify the pixels of IMAGES (fisheye or lat-long EXR/HDR, or 8-bit JPEG/PNG).
+
+    One image: prints a JSON summary (coverage per type, the dominant type, masked pixels by reason,
+    the sun and the fitted clear sky). The sun comes from the options, the metadata, or the brightest
+    spot. Many images (several files, globs or folders, with --table): one row per image in the
+    table, on a local Dask cluster or --scheduler; a re-run skips the images already done.
+    """
+    batch_options = {"--labels-dir": labels_dir, "--no-labels": no_labels or None, "--workers": workers,
+                     "--scheduler": scheduler, "--chunk": chunk, "--camera": camera, "--timezone": timezone,
+                     "--retry-failed": retry_failed or None}  # fmt: skip
+    single = len(images) == 1 and not Path(images[0]).is_dir() and table is None
+    if single:
+        given = [k for k, v in batch_options.items() if v is not None]
+        if given:
+            raise click.UsageError(f"{given[0]} is for many images: give --table too")
+        _apply_one(images[0], classifier_path, output, preview, json_path, no_filter, method, sun, opts)
+        return
+    if table is None:
+        raise click.UsageError("many images need --table OUT.csv (or .parquet) for their results")
+    for name, value in (("-o", output), ("--preview", preview)):
+        if value is not None:
+            raise click.UsageError(f"{name} is for one image; many images write --table and --labels-dir")
+    if sun is not None:
+        raise click.UsageError(
+            "many images take their suns from their own metadata or times (--time-from, --lat, --lon)"
+        )
+    from skytool.archive.classify import classify_archive
+
+    summary = classify_archive(
+        list(images), classifier_path, table, method=method, filtering=not no_filter,
+        image_options=image_load_options(opts), lat=opts.get("lat"), lon=opts.get("lon"), time_from=time_from,
+        timezone=timezone, camera=camera, labels_dir=None if no_labels else (labels_dir or ""),
+        workers=workers, scheduler=scheduler, chunk=chunk, progress=progress, retry_failed=retry_failed,
+    )  # fmt: skip
+    emit_json(summary, json_path)
+    if summary["failed"]:
+        failed = f"{summary['failed']} of {summary['images']} images failed"
+        click.echo(f"{failed}: see the status and error columns of {table}", err=True)
+        raise click.exceptions.Exit(1)
+
+
+def _apply_one(
     image: str,
     classifier_path: str,
     output: str | None,
@@ -88,13 +178,12 @@ def apply(
     no_filter: bool,
     method: str,
     sun: SunPosition | None,
-    **opts: Any,
+    opts: dict[str, Any],
 ) -> None:
-    """Classify the pixels of IMAGE (fisheye or lat-long EXR/HDR, or 8-bit JPEG/PNG).
-
-    Prints a JSON summary: coverage per type, the dominant type, masked pixels by reason, the sun and
-    the fitted clear sky. The sun comes from the options, the metadata, or the brightest spot.
-    """
+    """The single-image command, as it always was."""
+    refuse_place_without_time(opts)
+    if Path(image).is_dir():
+        raise click.BadParameter(f"{image} is a folder: give --table for many images", param_hint="'IMAGES'")
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")

@@ -25,7 +25,13 @@ def image_sun_options(f: F) -> F:
 
     @functools.wraps(f)
     def wrapper(*args: Any, **kwargs: Any) -> Any:
-        kwargs["sun"] = optional_sun(*(kwargs.pop(k) for k in SUN_KEYS))
+        values = [kwargs.pop(k) for k in SUN_KEYS]
+        if values[2] is None and values[0] is None and values[1] is None:
+            # No sun of its own: --lat/--lon stay for a command that places each image's sun by its time.
+            kwargs["lat"], kwargs["lon"] = values[3], values[4]
+            kwargs["sun"] = None
+        else:
+            kwargs["sun"] = optional_sun(*values)
         return f(*args, **kwargs)
 
     return apply_decorators(
@@ -90,12 +96,25 @@ def image_options(f: F) -> F:
     )
 
 
+def refuse_place_without_time(opts: dict[str, Any]) -> None:
+    """--lat/--lon place one image's sun only with --time; given alone they would do nothing."""
+    if opts.get("lat") is not None or opts.get("lon") is not None:
+        raise click.UsageError("--lat/--lon place the image's sun with --time; give --time too")
+
+
+def image_load_options(opts: dict[str, Any]) -> dict[str, Any]:
+    """The keyword arguments of :func:`skytool.photo.image.load_sky_image` that ``opts`` give."""
+    out: dict[str, Any] = {k: opts[k] for k in PROJECTION_KEYS if opts.get(k) is not None}
+    if opts.get("saturation") is not None:
+        out["saturation"] = opts["saturation"]
+    return out
+
+
 def image_loader(opts: dict[str, Any], sun: SunPosition | None = None) -> Callable[[str], Any]:
     """A function that loads a sky image as the :func:`image_options` in ``opts`` say."""
-    projection: dict[str, Any] = {k: opts[k] for k in PROJECTION_KEYS if opts.get(k) is not None}
-    saturation = opts.get("saturation")
+    options = image_load_options(opts)
 
     def load(path: str) -> Any:
-        return load_sky_image(path, sun=sun, saturation=saturation, **projection)
+        return load_sky_image(path, sun=sun, **options)
 
     return load

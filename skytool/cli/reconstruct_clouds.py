@@ -7,7 +7,7 @@ from typing import Any
 import click
 
 from skytool.classify.apply import read_label_map
-from skytool.cli.image_input import image_loader, image_options, image_sun_options
+from skytool.cli.image_input import image_loader, image_options, image_sun_options, refuse_place_without_time
 from skytool.cli.options import (
     SEED,
     check_suffix,
@@ -26,9 +26,15 @@ from skytool.reconstruct.quality import QUALITIES
 
 
 @click.command("reconstruct-clouds")
-@click.argument("image", type=click.Path(dir_okay=False))
-@click.option("--labels", "labels_path", required=True, help="Cloud labels of IMAGE (labels.npz from classify).")
-@click.option("-o", "--output", required=True, help="Write the volume as clouds.npz (render-envmap --clouds).")
+@click.argument("images", nargs=-1, required=True)
+@click.option("--labels", "labels_path", help="Cloud labels of IMAGE (labels.npz from classify).")
+@click.option("-o", "--output", help="Write the volume as clouds.npz (render-envmap --clouds).")
+@click.option("--table", help="Many images (files, globs or folders): the table of results (.csv or .parquet).")
+@click.option("--labels-dir", help="Many images: the folder of their labels (classify IMAGES --table writes one).")
+@click.option("--out-dir", help="Many images: where each STEM_clouds.npz goes (default: beside the table).")
+@click.option("--workers", type=click.IntRange(min=1), help="Many images: local Dask workers (default: one per core).")
+@click.option("--scheduler", help="Many images: a Dask scheduler's address to run on instead.")
+@click.option("--retry-failed", is_flag=True, help="Many images: reconstruct again the images that failed before.")
 @click.option(
     "--quality",
     type=click.Choice(list(QUALITIES)),
@@ -43,9 +49,15 @@ from skytool.reconstruct.quality import QUALITIES
 @image_options
 @image_sun_options
 def reconstruct_clouds(
-    image: str,
-    labels_path: str,
-    output: str,
+    images: tuple[str, ...],
+    labels_path: str | None,
+    output: str | None,
+    table: str | None,
+    labels_dir: str | None,
+    out_dir: str | None,
+    workers: int | None,
+    scheduler: str | None,
+    retry_failed: bool,
     quality: str,
     seed: int,
     preview: str | None,
@@ -65,11 +77,27 @@ def reconstruct_clouds(
       skytool classify sky.hdr -c classifier.npz -o labels.npz
       skytool reconstruct-clouds sky.hdr --labels labels.npz -o clouds.npz --preview rec.png
       skytool render-envmap --clouds clouds.npz --sun-elevation 15 --sun-azimuth 250 -o relit.exr
+
+    Many images: reconstruct-clouds FOLDER --labels-dir LABELS --table clouds.csv (on Dask; resumable).
     """
+    from pathlib import Path
+
+    if len(images) > 1 or Path(images[0]).is_dir() or table is not None:
+        _many(images, table, labels_dir, out_dir, output, labels_path, preview, quality, seed, workers, scheduler,
+              retry_failed, progress, json_path, sun, opts)  # fmt: skip
+        return
+    image = images[0]
+    for name, value in (("--labels-dir", labels_dir), ("--out-dir", out_dir), ("--workers", workers),
+                        ("--scheduler", scheduler), ("--retry-failed", retry_failed or None)):  # fmt: skip
+        if value is not None:
+            raise click.UsageError(f"{name} is for many images: give --table too")
+    if labels_path is None or output is None:
+        raise click.UsageError("one image needs --labels LABELS.npz and -o CLOUDS.npz")
     check_suffix(output, ".npz", "output")
     check_suffix(preview, ".png", "preview")
     check_suffix(json_path, ".json", "json")
     refuse_overwrite({"output": output, "preview": preview, "json": json_path}, {"IMAGE": image, "labels": labels_path})
+    refuse_place_without_time(opts)
     sky = image_loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]
@@ -92,3 +120,44 @@ def reconstruct_clouds(
     if result.interrupted:
         click.echo(f"interrupted: wrote the best volume after {len(result.history)} renders to {output}", err=True)
         raise click.exceptions.Exit(130)
+
+
+def _many(
+    images: tuple[str, ...],
+    table: str | None,
+    labels_dir: str | None,
+    out_dir: str | None,
+    output: str | None,
+    labels_path: str | None,
+    preview: str | None,
+    quality: str,
+    seed: int,
+    workers: int | None,
+    scheduler: str | None,
+    retry_failed: bool,
+    progress: bool,
+    json_path: str | None,
+    sun: SunPosition | None,
+    opts: dict[str, Any],
+) -> None:
+    """Many images, on Dask: one volume each, one table row each."""
+    from skytool.archive.reconstruct import reconstruct_archive
+    from skytool.cli.image_input import image_load_options
+
+    if table is None or labels_dir is None:
+        raise click.UsageError("many images need --table OUT.csv and --labels-dir (their labels from classify)")
+    for name, value in (("-o", output), ("--labels", labels_path), ("--preview", preview)):
+        if value is not None:
+            raise click.UsageError(f"{name} is for one image; many images write --out-dir and --table")
+    if sun is not None:
+        raise click.UsageError("many images take their suns from their own metadata or the images")
+    refuse_place_without_time(opts)
+    summary = reconstruct_archive(list(images), labels_dir, table, quality=quality, seed=seed, out_dir=out_dir,
+                                  image_options=image_load_options(opts), workers=workers, scheduler=scheduler,
+                                  progress=progress, retry_failed=retry_failed)  # fmt: skip
+    emit_json(summary, json_path)
+    if summary["failed"]:
+        click.echo(
+            f"{summary['failed']} of {summary['images']} images failed: see the error column of {table}", err=True
+        )
+        raise click.exceptions.Exit(1)

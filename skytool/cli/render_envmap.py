@@ -9,15 +9,16 @@ from typing import Any
 
 import click
 
+from skytool.archive.render import frame_keyer, make_sky_source, render_distributed
 from skytool.cli.options import FINITE, SEED, check_suffix, comma_list, refuse_overwrite, resolve_suns, sun_options
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
 from skytool.io.limits import MAX_WIDTH, check_limit, check_render_size
 from skytool.io.preview import check_exposure
-from skytool.render.frames import RenderRequest, render_frames, table_path, write_irradiance_table
+from skytool.render.frames import RenderRequest, existing_frame, render_frames, table_path, write_irradiance_table
 from skytool.render.scene import merge_scene
-from skytool.sky import analytic_sky_source, check_scales, model_kind, scaled_sky
+from skytool.sky import model_kind
 
 COMPRESSIONS = ("zip", "zips", "piz", "rle", "none", "dwaa", "dwab", "b44")
 CHANNELS = ("label", "transmittance", "distance")
@@ -138,6 +139,14 @@ def _exposure(text: str | None) -> float | str | None:
     show_default=True,
     help="A progress bar with an ETA on stderr while clouds are traced (once a frame has taken 2 s).",
 )
+@click.option(
+    "--resume",
+    is_flag=True,
+    help="Keep the frames whose EXR (and preview) exist and were rendered with the same settings; render the rest.",
+)
+@click.option("--workers", type=click.IntRange(min=1), help="Render the frames on this many local Dask workers.")
+@click.option("--scheduler", help="Render the frames on the Dask cluster at this address (tcp://host:8786).")
+@click.option("--chunk", type=click.IntRange(min=1), help="With --workers/--scheduler: frames per task (default 1).")
 @click.option("-v", "--verbose", is_flag=True, help="Print the time spent per stage on stderr.")
 @click.pass_context
 def render_envmap(ctx: click.Context, **params: Any) -> None:
@@ -154,23 +163,18 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
     p = _merged(ctx, params)
     suns = resolve_suns(p["sun_elevation"], p["sun_azimuth"], p["time_"], p["lat"], p["lon"], p["allow_large"])
     request = _request(p, from_time=p["time_"] is not None)
-    if model_kind(p["model"]) == "neural":
-        # The neural stack (onnxruntime, the ONNX export) loads only for a neural model.
-        from skytool.neural.runtime import neural_sky_source
-
-        sky_for = neural_sky_source(p["model"], p["turbidity"], p["albedo"], p["allow_extrapolation"])
-    else:
-        sky_for = analytic_sky_source(p["model"], p["turbidity"], p["albedo"])
-    if p["sky_scale"] != 1.0 or p["sun_scale"] != 1.0 or p["sun_size"] is not None:
-        base_for = sky_for
-        check_scales(p["sky_scale"], p["sun_scale"], p["sun_size"])
-
-        def sky_for(sun: Any) -> Any:
-            return scaled_sky(base_for(sun), p["sky_scale"], p["sun_scale"], p["sun_size"])
+    spec = {
+        k: p[k] for k in ("model", "turbidity", "albedo", "allow_extrapolation", "sky_scale", "sun_scale", "sun_size")
+    }
+    model_kind(p["model"])  # a misspelt model is refused before any work
+    sky_for = make_sky_source(spec)
+    request.frame_key = frame_keyer(p)
+    keyed = request.frame_key
+    done = (lambda frame: existing_frame(frame, keyed(frame))) if p["resume"] else None
 
     def written(frame: Any, result: Any) -> None:
         click.echo(frame.output)
-        if p["verbose"]:
+        if p["verbose"] and result is not None:
             stages = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in result.timings.items())
             sun = frame.sun
             click.echo(f"{frame.output}: sun {sun.elevation_deg:.2f}/{sun.azimuth_deg:.2f} deg; {stages}", err=True)
@@ -187,7 +191,12 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
     if table is not None:
         check_suffix(table, ".csv", "table")
         refuse_overwrite({"table": table}, {"clouds": list(p["clouds"]), "model": p["model"]})
-    frames = render_frames(request, suns, sky_for, on_frame=written, on_skip=skipped)
+    if p["workers"] is not None or p["scheduler"] is not None:
+        frames = render_distributed(request, suns, spec, workers=p["workers"], scheduler=p["scheduler"],
+                                    chunk=p["chunk"], done=done, on_frame=written, on_skip=skipped,
+                                    progress=p["progress"])  # fmt: skip
+    else:
+        frames = render_frames(request, suns, sky_for, on_frame=written, on_skip=skipped, done=done)
     if table is not None:
         write_irradiance_table(table, frames, night)
         click.echo(table)

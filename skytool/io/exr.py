@@ -184,17 +184,7 @@ def read_image(
         pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
         if pixels is None:
             raise ArtefactError(f"{p}: truncated or corrupt image data ({_oiio_error(inp)})")
-        metadata = {
-            a.name[len(PREFIX) :]: _decode(a.value)
-            for a in spec.extra_attribs
-            if a.name.startswith(PREFIX) and a.name != JSON_ATTRIBUTE
-        }
-        exact = spec.getattribute(JSON_ATTRIBUTE)
-        if isinstance(exact, str):
-            try:
-                metadata.update(json.loads(exact))
-            except json.JSONDecodeError:
-                raise ArtefactError(f"{p}: malformed {JSON_ATTRIBUTE} metadata") from None
+        metadata = _metadata(spec, p)
         basetype = spec.format.basetype
     except (UnicodeDecodeError, ValueError, TypeError, RuntimeError) as exc:  # corrupt attributes
         raise ArtefactError(f"{p}: corrupt image metadata ({_one_line(str(exc))[:160]})") from None
@@ -225,6 +215,36 @@ def read_image(
     return image
 
 
+def _metadata(spec: Any, p: Path) -> dict[str, Any]:
+    """The skytool fields of an image header."""
+    metadata = {
+        a.name[len(PREFIX) :]: _decode(a.value)
+        for a in spec.extra_attribs
+        if a.name.startswith(PREFIX) and a.name != JSON_ATTRIBUTE
+    }
+    exact = spec.getattribute(JSON_ATTRIBUTE)
+    if isinstance(exact, str):
+        try:
+            metadata.update(json.loads(exact))
+        except json.JSONDecodeError:
+            raise ArtefactError(f"{p}: malformed {JSON_ATTRIBUTE} metadata") from None
+    return metadata
+
+
+def read_metadata(path: str | os.PathLike[str]) -> dict[str, Any]:
+    """An image's skytool metadata, from its header alone (the pixels are not read)."""
+    p = Path(path)
+    inp = oiio.ImageInput.open(str(p)) if p.is_file() else None
+    if inp is None:
+        raise ArtefactError(f"{p}: not a readable image ({_oiio_error()})" if p.is_file() else f"{p}: no such file")
+    try:
+        return _metadata(inp.spec(), p)
+    except (UnicodeDecodeError, ValueError, TypeError, RuntimeError) as exc:
+        raise ArtefactError(f"{p}: corrupt image metadata ({_one_line(str(exc))[:160]})") from None
+    finally:
+        inp.close()
+
+
 def _oiio_error(source: Any = None) -> str:
     """OpenImageIO's last error as one line; its text can itself be undecodable bytes of a corrupt file."""
     try:
@@ -236,3 +256,15 @@ def _oiio_error(source: Any = None) -> str:
 def _one_line(text: str) -> str:
     text = " ".join(str(text).split())
     return text or "unknown error"
+
+
+def read_attribute(path: str | os.PathLike[str], name: str) -> Any:
+    """One attribute of an image's header (an EXIF tag such as ``Exif:DateTimeOriginal``), or None;
+    the pixels are not read."""
+    inp = oiio.ImageInput.open(str(path))
+    if inp is None:
+        return None
+    try:
+        return inp.spec().getattribute(name)
+    finally:
+        inp.close()

@@ -51,6 +51,8 @@ class RenderRequest:
     #: ``progress(frame output, done, total)`` as a frame's cloud pixels are traced.
     progress: Callable[[str, int, int], None] | None = None
     units: str = "radiometric"  # or "photometric" (cd m-2): see skytool.sky.colour.UNIT_LABELS
+    #: ``frame_key(frame)``: the identity of a frame's settings, recorded in its EXR (``--resume``).
+    frame_key: Callable[[Frame], str] | None = None
 
 
 @dataclass
@@ -194,10 +196,44 @@ def render_frames(
     request: RenderRequest,
     suns: Sequence[SunPosition],
     sky_for: Callable[[SunPosition], Sky],
-    on_frame: Callable[[Frame, EnvmapResult], None] | None = None,
+    on_frame: Callable[[Frame, EnvmapResult | None], None] | None = None,
     on_skip: Callable[[SunPosition, str], None] | None = None,
+    done: Callable[[Frame], dict[str, Any] | None] | None = None,
 ) -> list[Frame]:
-    """Render and write one envmap per sun; return the frames written."""
+    """Render and write one envmap per sun; return the frames (each with its metadata).
+
+    ``done(frame)`` (``--resume``) returns the metadata of a frame already rendered with the same
+    settings, which is then kept, not rendered again (``on_frame`` gets None for its result)."""
+    frames = series_frames(request, suns, on_skip)
+    kept = {f.index: meta for f in frames if done is not None and (meta := done(f)) is not None}
+    rendered: dict[int, EnvmapResult] = {}
+    exposure: Any = request.exposure
+    if exposure == "series":
+        key = key_frame(request, frames)
+        if key.index in kept and "preview_exposure_ev" in kept[key.index]:
+            exposure = float(kept[key.index]["preview_exposure_ev"])
+        else:
+            kept.pop(key.index, None)
+            rendered[key.index] = render_frame(request, sky_for(key.sun), key.sun, key.output)
+            exposure = auto_exposure(rendered[key.index].pixels)
+    for frame in frames:
+        if frame.index in kept:
+            frame.metadata = kept[frame.index]
+            if on_frame is not None:
+                on_frame(frame, None)
+            continue
+        result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun, frame.output)
+        write_frame(request, frame, result, exposure)
+        if on_frame is not None:
+            on_frame(frame, result)
+    return frames
+
+
+def series_frames(
+    request: RenderRequest, suns: Sequence[SunPosition], on_skip: Callable[[SunPosition, str], None] | None = None
+) -> list[Frame]:
+    """The frames of a series, checked (a lone sun below the horizon is an error), the night ones
+    reported to ``on_skip``."""
     if request.from_time and len(suns) == 1 and suns[0].elevation_deg < 0.0:
         raise ParameterError(
             "time",
@@ -209,26 +245,42 @@ def render_frames(
         for index, sun in enumerate(suns):
             if index not in kept:
                 on_skip(sun, frame_path(request.output, index, len(suns), "output"))
-    rendered: dict[int, EnvmapResult] = {}
-    exposure: Any = request.exposure
-    if exposure == "series":
-        if request.preview is None:
-            raise ParameterError("exposure", "series sets the previews' exposure: give --preview too")
-        key = max(frames, key=lambda f: f.sun.elevation_deg)
-        rendered[key.index] = render_frame(request, sky_for(key.sun), key.sun, key.output)
-        exposure = auto_exposure(rendered[key.index].pixels)
-    for frame in frames:
-        result = rendered.pop(frame.index, None) or render_frame(request, sky_for(frame.sun), frame.sun, frame.output)
-        frame.metadata = result.metadata
-        write_envmap(
-            result,
-            frame.output,
-            half=request.half,
-            clamp_half=request.clamp_half,
-            compression=request.compression,
-            preview=frame.preview,
-            exposure=exposure,
-        )
-        if on_frame is not None:
-            on_frame(frame, result)
     return frames
+
+
+def key_frame(request: RenderRequest, frames: Sequence[Frame]) -> Frame:
+    """The frame whose automatic exposure all previews of ``--exposure series`` share: the highest sun."""
+    if request.preview is None:
+        raise ParameterError("exposure", "series sets the previews' exposure: give --preview too")
+    return max(frames, key=lambda f: f.sun.elevation_deg)
+
+
+def write_frame(request: RenderRequest, frame: Frame, result: EnvmapResult, exposure: Any) -> None:
+    """Write one rendered frame (and its preview) with its key, and keep its metadata on ``frame``."""
+    if request.frame_key is not None:
+        result.metadata["frame_key"] = request.frame_key(frame)
+    header = write_envmap(
+        result,
+        frame.output,
+        half=request.half,
+        clamp_half=request.clamp_half,
+        compression=request.compression,
+        preview=frame.preview,
+        exposure=None if exposure in (None, "series") else float(exposure),
+    )
+    frame.metadata = header
+
+
+def existing_frame(frame: Frame, key: str) -> dict[str, Any] | None:
+    """The metadata of ``frame``'s EXR (and preview) when they exist and were made with ``key``."""
+    from pathlib import Path
+
+    from skytool.io.exr import read_metadata
+
+    if not Path(frame.output).is_file() or (frame.preview and not Path(frame.preview).is_file()):
+        return None
+    try:
+        meta = read_metadata(frame.output)
+    except SkytoolError:
+        return None
+    return meta if meta.get("kind") == "envmap" and meta.get("frame_key") == key else None
