@@ -665,3 +665,117 @@ def test_progress_in_chunks_gives_the_same_image():
     done = [d for d, _ in reports]
     total = reports[-1][1]
     assert len(reports) > 1 and done == sorted(done) and done[-1] == total == told.metadata["cloud_traced_pixels"]
+
+
+# -- rendering to a target error ------------------------------------------------------------------
+
+
+def _cloudy_cli(tmp_path, *extra):
+    from click.testing import CliRunner
+    from conftest import invoke
+
+    from skytool.clouds.procedural import make_clouds
+    from skytool.clouds.volume import save_volumes
+
+    vol = tmp_path / "cu.npz"
+    if not vol.exists():
+        save_volumes(vol, [make_clouds("cumulus", coverage=0.4, extent=6000.0, voxel=200.0, seed=2)])
+    out = tmp_path / "t.exr"
+    out.unlink(missing_ok=True)
+    res = invoke(CliRunner(), ["render-envmap", "--clouds", str(vol), "--sun-elevation", "35", "--width", "48",
+                               "--no-progress", "-o", str(out), *extra])  # fmt: skip
+    return res, out
+
+
+def test_an_unreachable_target_stops_at_max_spp_with_a_warning(tmp_path):
+    from skytool.io.exr import read_image
+
+    res, out = _cloudy_cli(tmp_path, "--target-error", "1e-6", "--max-spp", "16")
+    assert res.exit_code == 0, res.output
+    assert "Warning" in res.output and "not reached" in res.output
+    m = read_image(out).metadata
+    assert m["cloud_target_met"] is False and m["cloud_stop_reason"] == "max spp 16"
+    assert m["cloud_spp_max"] <= 16 and m["cloud_estimated_error"] > 1e-6
+    res, out = _cloudy_cli(tmp_path, "--target-error", "0.5")
+    m = read_image(out).metadata
+    assert res.exit_code == 0 and m["cloud_target_met"] is True and m["cloud_estimated_error"] <= 0.5
+    assert "Warning" not in res.output
+
+
+def test_target_error_options_are_checked(tmp_path):
+    res, _ = _cloudy_cli(tmp_path, "--max-spp", "64")
+    assert res.exit_code == 2 and "--target-error" in res.output
+    res, _ = _cloudy_cli(tmp_path, "--target-error", "0.05", "--spp", "8")
+    assert res.exit_code == 2 and "one of them" in res.output
+    res, _ = _cloudy_cli(tmp_path, "--target-error", "-1")
+    assert res.exit_code == 2
+
+
+def test_the_adaptive_estimate_falls_as_samples_grow(tmp_path):
+    """Two targets: the tighter one spends more samples and reaches a lower estimate; pixels that no
+    ray of which meets a cloud are the clear sky exactly."""
+    from skytool.clouds.procedural import make_clouds
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.envmap import render_sky
+    from skytool.sky import make_sky
+
+    v = make_clouds("cumulus", coverage=0.4, extent=6000.0, voxel=200.0, seed=2)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=35.0)
+    sun = sun_from_angles(35.0, 90.0)
+    loose = render_cloudy(sky, LatLong(48), sun, [v], CloudSettings(target_error=0.2, max_spp=256), sun_disk=False)
+    tight = render_cloudy(sky, LatLong(48), sun, [v], CloudSettings(target_error=0.05, max_spp=256), sun_disk=False)
+    assert tight.metadata["cloud_spp_mean"] > loose.metadata["cloud_spp_mean"]
+    assert tight.metadata["cloud_estimated_error"] < loose.metadata["cloud_estimated_error"]
+    clear = render_sky(sky, LatLong(48), sun, sun_disk=False).pixels
+    untouched = tight.metadata["cloud_traced_pixels"] < 48 * 24
+    assert untouched and np.any(tight.pixels == clear)
+
+
+@pytest.mark.slow
+def test_the_target_error_estimate_is_honest_over_five_scenes():
+    """--target-error 0.05 at 64 px on five scenes (cumulus, cirrus, stratocumulus; the sun from 12 to 60
+    deg): the error reached, against two independent 1024-spp references (their own noise taken out),
+    is within 20 % of the estimate that the render records."""
+    from skytool.clouds.procedural import make_clouds
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.metrics import upper_weights
+    from skytool.render.cloudy import render_cloudy
+    from skytool.sky import make_sky
+
+    scenes = [("cumulus", 0.35, 30, 1), ("cirrus", 0.5, 40, 2), ("stratocumulus", 0.5, 20, 3),
+              ("cumulus", 0.5, 60, 4), ("cirrus", 0.6, 12, 5)]  # fmt: skip
+    w, _ = upper_weights(LatLong(64))
+    wc = w[..., None] * np.ones(3)
+    ratios = []
+    for kind, coverage, elevation, seed in scenes:
+        v = make_clouds(kind, coverage=coverage, seed=seed)
+        sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=elevation)
+        sun = sun_from_angles(elevation, 120.0)
+        r = render_cloudy(sky, LatLong(64), sun, [v], CloudSettings(target_error=0.05, max_spp=1024, seed=seed),
+                          sun_disk=False)  # fmt: skip
+        refs = [render_cloudy(sky, LatLong(64), sun, [v], CloudSettings(spp=1024, seed=100 + seed + k),
+                              sun_disk=False).pixels.astype(np.float64) for k in range(2)]  # fmt: skip
+        mean, noise = 0.5 * (refs[0] + refs[1]), 0.25 * (refs[0] - refs[1]) ** 2
+        square = (np.sum(wc * (r.pixels - mean) ** 2) - np.sum(wc * noise)) / wc.sum()
+        reached = np.sqrt(max(square, 0.0)) / (np.sum(wc * mean) / wc.sum())
+        ratios.append(reached / r.metadata["cloud_estimated_error"])
+    assert np.all(np.abs(np.array(ratios) - 1.0) < 0.2), ratios
+
+
+def test_max_time_bounds_the_adaptive_render(tmp_path):
+    """A target out of reach with --max-time 1: the trace ends near the limit, not a pass later, and
+    the EXR says the time limit stopped it."""
+    import time as _time
+
+    from skytool.io.exr import read_image
+
+    t0 = _time.perf_counter()
+    res, out = _cloudy_cli(tmp_path, "--target-error", "1e-4", "--max-time", "1", "--width", "96")
+    elapsed = _time.perf_counter() - t0
+    assert res.exit_code == 0, res.output
+    m = read_image(out).metadata
+    assert m["cloud_stop_reason"] == "time limit 1 s" and m["cloud_target_met"] is False
+    assert elapsed < 10.0  # unbounded, 1e-4 at up to 1024 spp would take minutes

@@ -10,7 +10,16 @@ from typing import Any
 import click
 
 from skytool.archive.render import frame_keyer, make_sky_source, render_distributed
-from skytool.cli.options import FINITE, SEED, check_suffix, comma_list, refuse_overwrite, resolve_suns, sun_options
+from skytool.cli.options import (
+    FINITE,
+    SEED,
+    Finite,
+    check_suffix,
+    comma_list,
+    refuse_overwrite,
+    resolve_suns,
+    sun_options,
+)
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
 from skytool.geometry import Fisheye, LatLong
@@ -123,6 +132,23 @@ def _exposure(text: str | None) -> float | str | None:
     "--max-bounces", type=click.IntRange(min=1), default=1024, show_default=True, help="Scattering events per path."
 )
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the cloud path tracer.")
+@click.option(
+    "--target-error",
+    type=Finite(min=0, min_open=True),
+    default=None,
+    help="Clouds: render in passes, samples where the noise is, until the estimated relative error of the "
+    "image is at most this (e.g. 0.05), or --max-spp / --max-time is reached (said, and recorded).",
+)
+@click.option(
+    "--max-spp",
+    type=click.IntRange(min=2),
+    default=1024,
+    show_default=True,
+    help="With --target-error: the most samples per pixel.",
+)
+@click.option(
+    "--max-time", type=Finite(min=0, min_open=True), default=None, help="With --target-error: stop after [s]."
+)
 @click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
 @click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
 @click.option(
@@ -174,6 +200,8 @@ def render_envmap(ctx: click.Context, **params: Any) -> None:
 
     def written(frame: Any, result: Any) -> None:
         click.echo(frame.output)
+        for line in result.warnings if result is not None else ():
+            click.echo(f"Warning: {frame.output}: {line}", err=True)
         if p["verbose"] and result is not None:
             stages = ", ".join(f"{k} {v * 1e3:.1f} ms" for k, v in result.timings.items())
             sun = frame.sun
@@ -241,7 +269,10 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
     given = {k for k in params if ctx.get_parameter_source(k) == source}
     if "samples" in given:
         given.add("spp")
-    return merge_scene(params, given, params["scene"], allow_outside=params["allow_outside_paths"])
+    merged = merge_scene(params, given, params["scene"], allow_outside=params["allow_outside_paths"])
+    if params["target_error"] is not None and "spp" not in given:
+        merged["spp"] = None  # the command line's --target-error overrides the scene's fixed spp
+    return merged
 
 
 def _request(p: dict[str, Any], from_time: bool) -> Any:
@@ -320,7 +351,14 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     for f, parts in zip(p["clouds"], per_file, strict=True):
         if all(v.is_empty() for v in parts):
             click.echo(f"{Path(f)}: the cloud volume is empty; nothing to trace", err=True)
+    if p["target_error"] is None and (p["max_time"] is not None or p["max_spp"] != 1024):
+        raise click.UsageError("--max-spp and --max-time bound --target-error; give --target-error too")
+    if p["target_error"] is not None and p["spp"] is not None:
+        raise click.UsageError("--spp is a fixed budget and --target-error an adaptive one: give one of them")
     settings = CloudSettings(
+        target_error=p["target_error"],
+        max_spp=p["max_spp"],
+        max_time=p["max_time"],
         spp=DEFAULT_CLOUD_SPP,
         max_bounces=p["max_bounces"],
         seed=p["seed"],

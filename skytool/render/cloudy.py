@@ -81,11 +81,16 @@ def render_cloudy(
     live_names = [
         n for n, v in zip(names or [str(i) for i in range(len(volumes))], volumes, strict=True) if not v.is_empty()
     ]
-    clouds = render_clouds(
-        result.pixels, projection, live, table, sun, dni, sky.turbidity,
-        sky.albedo if ground == "lambert" else 0.0, settings, live_names, disc=disc, progress=progress,
-        splat_disc=sun_disk,
-    )  # fmt: skip
+    albedo = sky.albedo if ground == "lambert" else 0.0
+    adaptive = None
+    if settings.target_error is None:
+        clouds = render_clouds(
+            result.pixels, projection, live, table, sun, dni, sky.turbidity, albedo, settings, live_names,
+            disc=disc, progress=progress, splat_disc=sun_disk,
+        )  # fmt: skip
+    else:
+        clouds, adaptive = _to_target(result.pixels, projection, live, table, sun, dni, sky.turbidity, albedo,
+                                      settings, live_names, disc, sun_disk)  # fmt: skip
     _shadow(result, clouds, projection, sky, sun, disc, sun_disk, ground)
     result.pixels = clouds.pixels.astype(np.float32)
     result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})
@@ -99,9 +104,15 @@ def render_cloudy(
             sun_disk_transmittance=clouds.disc_transmittance,
         )
     effects += clouds.effects
+    if adaptive is not None:
+        result.metadata.update(adaptive.describe(settings.target_error, settings.max_spp))
+        result.warnings = [] if adaptive.target_met else [
+            f"the target error {settings.target_error:g} was not reached: estimated {adaptive.estimated_error:.3g} "
+            f"({adaptive.stop_reason})"
+        ]  # fmt: skip
     result.metadata.update(
         effects=",".join(effects),
-        cloud_spp=settings.spp,
+        cloud_spp="adaptive" if adaptive is not None else settings.spp,
         cloud_max_bounces=settings.max_bounces,
         cloud_seed=settings.seed,
         cloud_curved_earth=settings.curved,
@@ -118,6 +129,31 @@ def render_cloudy(
             result.extra["distance"] = clouds.distance
     assert result.pixels.shape == (h, w, 3)
     return result
+
+
+def _to_target(
+    clear: np.ndarray, projection: Projection, live: list[CloudVolume], table: np.ndarray, sun: SunPosition,
+    dni: Any, turbidity: float, albedo: float, settings: Any, names: list[str], disc: Any, sun_disk: bool,
+) -> tuple[Any, Any]:  # fmt: skip
+    """The clouds rendered in passes to ``settings.target_error`` (:mod:`skytool.render.volume.adaptive`),
+    then the disc dimmed along its rays over the result; labels and channels of the first pass."""
+    from dataclasses import replace
+
+    from skytool.render.volume.adaptive import render_to_target
+
+    def trace(only: Any, st: Any) -> Any:
+        return render_clouds(clear, projection, live, table, sun, dni, turbidity, albedo, st, names, only=only)
+
+    adaptive = render_to_target(trace, clear, projection, settings, settings.target_error, settings.max_spp,
+                                settings.max_time)  # fmt: skip
+    h, w = projection.height, projection.width
+    mean = adaptive.pixels.reshape(h, w, 3)
+    final = render_clouds(mean, projection, live, table, sun, dni, turbidity, albedo, settings, names,
+                          only=np.zeros((h, w), dtype=bool), disc=disc, splat_disc=sun_disk)  # fmt: skip
+    first = adaptive.first
+    clouds = replace(first, pixels=final.pixels, disc_transmittance=final.disc_transmittance,
+                     timings={**first.timings, "adaptive": adaptive.seconds})  # fmt: skip
+    return clouds, adaptive
 
 
 def _shadow(

@@ -35,6 +35,8 @@ class EnvmapResult:
     timings: dict[str, float] = field(default_factory=dict)
     #: Extra single-channel outputs (H, W), written after R, G, B under their names.
     extra: dict[str, np.ndarray] = field(default_factory=dict)
+    #: What the command should warn of (a target error not reached), one line each.
+    warnings: list[str] = field(default_factory=list)
 
 
 def strata(samples: int) -> list[tuple[float, float]]:

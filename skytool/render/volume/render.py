@@ -52,6 +52,10 @@ class CloudSettings:
     solid_ground: bool = True  # False: no ground at all (furnace tests), paths escape downwards too
     forward_peak: str = "delta"  # water clouds' diffraction peak as unscattered light, or "exact"
     allow_large: bool = False  # more than MAX_SPP samples per pixel
+    #: Render in passes until the estimated relative error of the image is at most this (None: ``spp``).
+    target_error: float | None = None
+    max_spp: int = 1024  # with target_error: the most samples per pixel any tile gets
+    max_time: float | None = None  # with target_error: stop after this many seconds [s] (None: no limit)
 
     def __post_init__(self) -> None:
         if self.spp < 1:
@@ -60,6 +64,12 @@ class CloudSettings:
             raise ParameterError("max_bounces", f"must be at least 1, got {self.max_bounces}")
         if not 0 <= self.seed <= 2**62:
             raise ParameterError("seed", f"must be a whole number from 0 to 2**62, got {self.seed}")
+        if self.target_error is not None and not (math.isfinite(self.target_error) and self.target_error > 0):
+            raise ParameterError("target_error", f"must be a relative error > 0, such as 0.05, got {self.target_error}")
+        if self.max_spp < 2:
+            raise ParameterError("max_spp", f"must be at least 2 (two independent streams), got {self.max_spp}")
+        if self.max_spp > MAX_SPP and not self.allow_large:
+            raise ParameterError("max_spp", f"{self.max_spp} is above {MAX_SPP}; give --allow-large for more")
         if self.spp > MAX_SPP and not self.allow_large:
             raise ParameterError("spp", f"{self.spp} samples per pixel is above {MAX_SPP}; give --allow-large for more")
         if self.forward_peak not in ("delta", "exact"):
@@ -116,6 +126,8 @@ class CloudRender:
     effects: list[str]
     #: The share of the solar disc's light (luminance) that passes the clouds, where a disc was given.
     disc_transmittance: float | None = None
+    #: (H, W) bool: the pixels that were path-traced (the others are the clear render's).
+    traced_mask: np.ndarray | None = None
 
 
 def render_clouds(
@@ -155,6 +167,7 @@ def render_clouds(
     out = np.array(clear, dtype=np.float32, copy=True).reshape(-1, 3)
     effects: list[str] = []
     traced = 0
+    traced_mask = np.zeros(h * w, dtype=bool)
     if live:
         packed = pack(live, settings.curved, names, settings.forward_peak)
         wanted = above & rays_meet_boxes(centre, du, dv, camera, packed.boxes)
@@ -170,6 +183,7 @@ def render_clouds(
         ground = ground_row(ground_albedo, bounce, settings.curved, settings.solid_ground)
         timings["pack"] = time.perf_counter() - t0
         traced = int(todo.size)
+        traced_mask[todo] = True
         if traced:
             t1 = time.perf_counter()
             n_labels = max(LABEL_NAMES) + 1
@@ -204,6 +218,7 @@ def render_clouds(
         timings=timings,
         effects=effects,
         disc_transmittance=disc_t,
+        traced_mask=traced_mask.reshape(h, w),
     )
 
 
