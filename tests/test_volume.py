@@ -779,3 +779,44 @@ def test_max_time_bounds_the_adaptive_render(tmp_path):
     m = read_image(out).metadata
     assert m["cloud_stop_reason"] == "time limit 1 s" and m["cloud_target_met"] is False
     assert elapsed < 10.0  # unbounded, 1e-4 at up to 1024 spp would take minutes
+
+
+def test_denoise_keeps_the_unbiased_image_and_the_light(tmp_path):
+    """--denoise at 4 spp: the unbiased image is in the EXR's unbiased.R/G/B (the same as a render
+    without --denoise), the denoised one is less noisy between two seeds, the irradiance moves by under
+    1 %, and pixels that no ray of which meets a cloud are the clear sky's, unchanged."""
+    from skytool.geometry import LatLong
+    from skytool.io.exr import read_image
+    from skytool.metrics import relative_rmse
+
+    images = {}
+    for seed in ("1", "2"):
+        res, out = _cloudy_cli(tmp_path, "--spp", "4", "--denoise", "--seed", seed, "--width", "96")
+        assert res.exit_code == 0, res.output
+        images[seed] = read_image(out)
+    res, out = _cloudy_cli(tmp_path, "--spp", "4", "--seed", "1", "--width", "96")
+    plain = read_image(out)
+    img = images["1"]
+    m = img.metadata
+    assert m["cloud_denoised"] is True and "Open Image Denoise" in m["cloud_denoiser"] and "denoised" in m["effects"]
+    assert abs(m["cloud_denoise_irradiance_change"]) < 0.01
+    ch = img.channels
+    unbiased = img.pixels[..., [ch.index(f"unbiased.{c}") for c in "RGB"]]
+    np.testing.assert_array_equal(unbiased, plain.pixels[..., :3])
+    proj = LatLong(96)
+    noisy = relative_rmse(plain.pixels[..., :3], images["2"].pixels[..., [ch.index(f"unbiased.{c}") for c in "RGB"]],
+                          proj)  # fmt: skip
+    clean = relative_rmse(img.pixels[..., :3], images["2"].pixels[..., :3], proj)
+    assert clean < 0.7 * noisy
+    same = np.all(plain.pixels[..., :3] == unbiased, axis=2) & np.all(img.pixels[..., :3] == unbiased, axis=2)
+    assert same.mean() > 0.5  # the clear sky and the ground, untouched
+
+
+def test_denoise_and_target_error_need_clouds(tmp_path):
+    from click.testing import CliRunner
+    from conftest import invoke
+
+    for flag in (["--denoise"], ["--target-error", "0.05"]):
+        res = invoke(CliRunner(), ["render-envmap", "--sun-elevation", "30", "--width", "32", "-o",
+                                   str(tmp_path / "x.exr"), *flag])  # fmt: skip
+        assert res.exit_code == 2 and "--clouds" in res.output

@@ -149,6 +149,12 @@ def _exposure(text: str | None) -> float | str | None:
 @click.option(
     "--max-time", type=Finite(min=0, min_open=True), default=None, help="With --target-error: stop after [s]."
 )
+@click.option(
+    "--denoise",
+    is_flag=True,
+    help="Clouds: denoise the traced pixels with Intel Open Image Denoise; the unbiased image is kept as the "
+    "EXR channels unbiased.R/G/B, and the irradiance change recorded.",
+)
 @click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
 @click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
 @click.option(
@@ -333,6 +339,9 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
 def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     """The cloud volumes of ``--clouds`` (each file's parts), their names, and the tracer's settings."""
     if not p["clouds"]:
+        given = [n for n, v in (("--denoise", p["denoise"]), ("--target-error", p["target_error"])) if v]
+        if given:
+            raise click.UsageError(f"{given[0]} works on clouds: give --clouds (or a scene with clouds)")
         return [], [], None
     # Here, not above: the cloud tracer (numba, 1.7 s to load) loads only when there are clouds.
     from skytool.render.volume.render import CloudSettings
@@ -356,6 +365,7 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     if p["target_error"] is not None and p["spp"] is not None:
         raise click.UsageError("--spp is a fixed budget and --target-error an adaptive one: give one of them")
     settings = CloudSettings(
+        denoise=p["denoise"],
         target_error=p["target_error"],
         max_spp=p["max_spp"],
         max_time=p["max_time"],

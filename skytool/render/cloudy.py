@@ -83,14 +83,15 @@ def render_cloudy(
     ]
     albedo = sky.albedo if ground == "lambert" else 0.0
     adaptive = None
-    if settings.target_error is None:
+    denoised: dict[str, Any] = {}
+    if settings.target_error is None and not settings.denoise:
         clouds = render_clouds(
             result.pixels, projection, live, table, sun, dni, sky.turbidity, albedo, settings, live_names,
             disc=disc, progress=progress, splat_disc=sun_disk,
         )  # fmt: skip
     else:
-        clouds, adaptive = _to_target(result.pixels, projection, live, table, sun, dni, sky.turbidity, albedo,
-                                      settings, live_names, disc, sun_disk)  # fmt: skip
+        clouds, adaptive, denoised = _passes(result.pixels, projection, live, table, sun, dni, sky.turbidity,
+                                             albedo, settings, live_names, disc, sun_disk, progress)  # fmt: skip
     _shadow(result, clouds, projection, sky, sun, disc, sun_disk, ground)
     result.pixels = clouds.pixels.astype(np.float32)
     result.timings.update({f"clouds_{k}": v for k, v in clouds.timings.items()})
@@ -104,6 +105,12 @@ def render_cloudy(
             sun_disk_transmittance=clouds.disc_transmittance,
         )
     effects += clouds.effects
+    if denoised:
+        unbiased = denoised.pop("unbiased")
+        result.metadata.update(denoised)
+        for c, name in enumerate("RGB"):
+            result.extra[f"unbiased.{name}"] = np.ascontiguousarray(unbiased[..., c], dtype=np.float32)
+        effects.append("denoised")
     if adaptive is not None:
         result.metadata.update(adaptive.describe(settings.target_error, settings.max_spp))
         result.warnings = [] if adaptive.target_met else [
@@ -131,29 +138,53 @@ def render_cloudy(
     return result
 
 
-def _to_target(
+def _passes(
     clear: np.ndarray, projection: Projection, live: list[CloudVolume], table: np.ndarray, sun: SunPosition,
     dni: Any, turbidity: float, albedo: float, settings: Any, names: list[str], disc: Any, sun_disk: bool,
-) -> tuple[Any, Any]:  # fmt: skip
-    """The clouds rendered in passes to ``settings.target_error`` (:mod:`skytool.render.volume.adaptive`),
-    then the disc dimmed along its rays over the result; labels and channels of the first pass."""
+    progress: Any,
+) -> tuple[Any, Any, dict[str, Any]]:  # fmt: skip
+    """The clouds without the disc, in one pass (``spp``) or to ``settings.target_error``
+    (:mod:`skytool.render.volume.adaptive`), denoised if asked (:mod:`skytool.render.volume.denoise`),
+    then the disc dimmed along its rays over the result; labels and channels of the first pass. With
+    the denoiser, the unbiased image (disc included) is returned as ``extra`` channels ``unbiased.R/G/B``."""
     from dataclasses import replace
 
-    from skytool.render.volume.adaptive import render_to_target
-
-    def trace(only: Any, st: Any) -> Any:
-        return render_clouds(clear, projection, live, table, sun, dni, turbidity, albedo, st, names, only=only)
-
-    adaptive = render_to_target(trace, clear, projection, settings, settings.target_error, settings.max_spp,
-                                settings.max_time)  # fmt: skip
     h, w = projection.height, projection.width
-    mean = adaptive.pixels.reshape(h, w, 3)
-    final = render_clouds(mean, projection, live, table, sun, dni, turbidity, albedo, settings, names,
-                          only=np.zeros((h, w), dtype=bool), disc=disc, splat_disc=sun_disk)  # fmt: skip
-    first = adaptive.first
-    clouds = replace(first, pixels=final.pixels, disc_transmittance=final.disc_transmittance,
-                     timings={**first.timings, "adaptive": adaptive.seconds})  # fmt: skip
-    return clouds, adaptive
+    adaptive = None
+    if settings.target_error is None:
+        first = render_clouds(clear, projection, live, table, sun, dni, turbidity, albedo, settings, names,
+                              progress=progress)  # fmt: skip
+        pixels = first.pixels
+    else:
+        from skytool.render.volume.adaptive import render_to_target
+
+        def trace(only: Any, st: Any) -> Any:
+            return render_clouds(clear, projection, live, table, sun, dni, turbidity, albedo, st, names, only=only)
+
+        adaptive = render_to_target(trace, clear, projection, settings, settings.target_error, settings.max_spp,
+                                    settings.max_time)  # fmt: skip
+        first, pixels = adaptive.first, adaptive.pixels.reshape(h, w, 3)
+    timings = dict(first.timings)
+    info: dict[str, Any] = {}
+
+    def with_disc(image: np.ndarray) -> Any:
+        return render_clouds(image, projection, live, table, sun, dni, turbidity, albedo, settings, names,
+                             only=np.zeros((h, w), dtype=bool), disc=disc, splat_disc=sun_disk)  # fmt: skip
+
+    if settings.denoise:
+        from skytool.render.volume.denoise import denoise_clouds
+
+        t0 = time.perf_counter()
+        traced = first.traced_mask if first.traced_mask is not None else np.ones((h, w), dtype=bool)
+        clean, info = denoise_clouds(pixels, first.transmittance, traced, projection)
+        timings["denoise"] = time.perf_counter() - t0
+        info["unbiased"] = with_disc(pixels).pixels
+        pixels = clean
+    if adaptive is not None:
+        timings["adaptive"] = adaptive.seconds
+    final = with_disc(pixels)
+    clouds = replace(first, pixels=final.pixels, disc_transmittance=final.disc_transmittance, timings=timings)
+    return clouds, adaptive, info
 
 
 def _shadow(

@@ -162,6 +162,8 @@ def in_units(result: EnvmapResult, units: str) -> EnvmapResult:
                 "units", f"{units} needs a sky in physical units; this one is {result.metadata.get('units')}"
             )
         result.pixels *= np.float32(UNIT_SCALES[units])
+        for name in [n for n in result.extra if n.startswith("unbiased.")]:  # radiance, as the pixels
+            result.extra[name] = result.extra[name] * np.float32(UNIT_SCALES[units])
         result.metadata["units"] = UNIT_LABELS[units]
     if physical:
         result.metadata["rgb_metadata_units"] = RADIANCE_UNITS.split(" (")[0] + " (tristimulus, per channel)"

@@ -56,6 +56,7 @@ class CloudSettings:
     target_error: float | None = None
     max_spp: int = 1024  # with target_error: the most samples per pixel any tile gets
     max_time: float | None = None  # with target_error: stop after this many seconds [s] (None: no limit)
+    denoise: bool = False  # denoise the traced pixels with Intel Open Image Denoise (the unbiased image kept)
 
     def __post_init__(self) -> None:
         if self.spp < 1:
