@@ -10,15 +10,22 @@ previous table's rows play that part. A bad image becomes a row with its one-lin
 
 from __future__ import annotations
 
-import hashlib
-import json
 import os
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from skytool.archive.run import Item, identity_key, result_paths, run_archive
+from skytool.archive.run import (
+    Item,
+    camera_of,
+    digest,
+    error_text,
+    file_identity,
+    identity_key,
+    result_paths,
+    run_archive,
+)
 from skytool.clouds.types import LABEL_NAMES
 from skytool.errors import ParameterError
 
@@ -47,10 +54,9 @@ class Settings:
     camera: str | None = None
 
     def key(self) -> str:
-        st = os.stat(self.classifier)
         fields = {k: v for k, v in vars(self).items() if k != "camera"}
-        fields["classifier"] = [os.path.realpath(self.classifier), st.st_size, st.st_mtime_ns]
-        return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        fields["classifier"] = file_identity(self.classifier)
+        return digest(fields)
 
 
 _CLASSIFIERS: dict[tuple[str, int], Any] = {}
@@ -69,10 +75,6 @@ def _classifier(path: str) -> Any:
     return _CLASSIFIERS[key]
 
 
-def camera_of(path: str, settings: Settings) -> str:
-    return settings.camera if settings.camera is not None else Path(path).resolve().parent.name
-
-
 def row_from_summary(path: str, summary: dict[str, Any], settings: Settings, when: Any, labels: str | None,
                      key: str) -> dict[str, Any]:  # fmt: skip
     """One table row of a classified image, from its summary."""
@@ -84,7 +86,7 @@ def row_from_summary(path: str, summary: dict[str, Any], settings: Settings, whe
     fit = summary.get("sky_fit") or {}
     row: dict[str, Any] = {
         "time": when.isoformat() if when is not None else "",
-        "camera": camera_of(path, settings),
+        "camera": camera_of(path, settings.camera),
         "file": path,
         "status": 0,
         "error": "",
@@ -108,7 +110,7 @@ def row_from_summary(path: str, summary: dict[str, Any], settings: Settings, whe
 
 def failed_row(path: str, settings: Settings, when: Any, error: str, key: str) -> dict[str, Any]:
     row: dict[str, Any] = dict.fromkeys(COLUMNS, "")
-    row.update(time=when.isoformat() if when is not None else "", camera=camera_of(path, settings), file=path,
+    row.update(time=when.isoformat() if when is not None else "", camera=camera_of(path, settings.camera), file=path,
                status=1, error=error, input_key=key)  # fmt: skip
     return row
 
@@ -118,7 +120,6 @@ def classify_chunk(items: list[Item], settings: Settings) -> list[dict[str, Any]
     from skytool.archive.inputs import image_time, timezone_of
     from skytool.classify.apply import classify_image
     from skytool.classify.output import write_labels
-    from skytool.errors import SkytoolError
     from skytool.geometry.sun import sun_from_times
     from skytool.photo.image import load_sky_image
 
@@ -149,11 +150,8 @@ def classify_chunk(items: list[Item], settings: Settings) -> list[dict[str, Any]
                 write_labels(item.output, sky, result, {**summary, "classifier": settings.classifier},
                              archive_row=row)  # fmt: skip
             rows.append(row)
-        except SkytoolError as exc:
-            rows.append(failed_row(item.path, settings, when, " ".join(str(exc).split()), key))
         except Exception as exc:  # a bad image must not stop the batch
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            rows.append(failed_row(item.path, settings, when, f"{type(exc).__name__}: {text}", key))
+            rows.append(failed_row(item.path, settings, when, error_text(exc), key))
     return rows
 
 
@@ -186,10 +184,8 @@ def classify_archive(
     from skytool.archive.inputs import expand_inputs, parse_time_from, timezone_of
     from skytool.archive.table import check_table_path
     from skytool.classify.model import load_classifier
-    from skytool.io.atomic import check_output_folder
 
     check_table_path(table)
-    check_output_folder(table, "table")
     if not Path(classifier).is_file():
         raise ParameterError("classifier", f"{classifier}: no such file")
     load_classifier(classifier)  # a wrong file is refused here, once, not in every task

@@ -3,14 +3,12 @@
 
 from __future__ import annotations
 
-import hashlib
-import json
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
 from typing import Any
 
-from skytool.archive.run import Item, identity_key, result_paths, run_archive
+from skytool.archive.run import Item, camera_of, digest, error_text, identity_key, result_paths, run_archive
 from skytool.errors import ParameterError
 
 COLUMNS = (
@@ -29,8 +27,7 @@ class Settings:
     camera: str | None = None
 
     def key(self) -> str:
-        fields = {k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")}
-        return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        return digest({k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")})
 
 
 def labels_for(path: str, labels_dir: str) -> str:
@@ -55,9 +52,8 @@ def reconstruct_chunk(items: list[Item], settings: Settings) -> list[dict[str, A
     for item in items:
         labels = labels_for(item.path, settings.labels_dir)
         base: dict[str, Any] = dict.fromkeys(COLUMNS, "")
-        camera = settings.camera if settings.camera is not None else Path(item.path).resolve().parent.name
         base.update(file=item.path, labels=labels, input_key=item.key, quality=settings.quality, seed=settings.seed,
-                    camera=camera)  # fmt: skip
+                    camera=camera_of(item.path, settings.camera))  # fmt: skip
         t0 = time.perf_counter()
         try:
             sky = load_sky_image(item.path, **settings.image_options)
@@ -80,11 +76,7 @@ def reconstruct_chunk(items: list[Item], settings: Settings) -> list[dict[str, A
                          source_image=item.path, archive_row=row)  # fmt: skip
             rows.append(row)
         except Exception as exc:  # a bad image must not stop the batch
-            text = " ".join(str(exc).split()) or type(exc).__name__
-            from skytool.errors import SkytoolError
-
-            rows.append({**base, "status": 1, "error": text if isinstance(exc, SkytoolError) else
-                         f"{type(exc).__name__}: {text}"})  # fmt: skip
+            rows.append({**base, "status": 1, "error": error_text(exc)})
     return rows
 
 
@@ -107,11 +99,9 @@ def reconstruct_archive(
     """Reconstruct every image of ``inputs`` (its labels in ``labels_dir``) into ``out_dir``."""
     from skytool.archive.inputs import expand_inputs
     from skytool.archive.table import check_table_path
-    from skytool.io.atomic import check_output_folder
     from skytool.reconstruct.quality import QUALITIES
 
     check_table_path(table)
-    check_output_folder(table, "table")
     if quality not in QUALITIES:
         raise ParameterError("quality", f"must be one of {', '.join(QUALITIES)}, got {quality!r}")
     if not Path(labels_dir).is_dir():

@@ -9,35 +9,26 @@ once per chunk from the same specification as the command.
 
 from __future__ import annotations
 
-import hashlib
-import json
-import os
 from collections.abc import Callable, Sequence
 from dataclasses import replace
 from pathlib import Path
 from typing import Any
+
+from skytool.archive.run import digest, file_identity
 
 #: Options that do not change a frame's pixels (outputs, reporting, scheduling).
 NOT_IN_KEY = frozenset({"output", "preview", "table", "verbose", "progress", "resume", "workers", "scheduler",
                         "chunk", "exposure", "allow_outside_paths", "scene"})  # fmt: skip
 
 
-def _file_identity(path: str) -> list[Any]:
-    try:
-        st = os.stat(path)
-        return [os.path.realpath(path), st.st_size, st.st_mtime_ns]
-    except OSError:
-        return [path, -1, -1]
-
-
 def settings_key(params: dict[str, Any]) -> str:
     """The hash of a render's settings (its merged options, and its model and cloud files' identity)."""
     fields = {k: v for k, v in params.items() if k not in NOT_IN_KEY}
-    fields["clouds"] = [_file_identity(f) for f in params.get("clouds") or ()]
+    fields["clouds"] = [file_identity(f) for f in params.get("clouds") or ()]
     model = str(params.get("model", ""))
     if Path(model).is_file():
-        fields["model"] = _file_identity(model)
-    return hashlib.sha256(json.dumps(fields, sort_keys=True, default=str).encode()).hexdigest()[:16]
+        fields["model"] = file_identity(model)
+    return digest(fields)
 
 
 def frame_keyer(params: dict[str, Any]) -> Callable[[Any], str]:
@@ -47,7 +38,7 @@ def frame_keyer(params: dict[str, Any]) -> Callable[[Any], str]:
         sun = frame.sun
         ident = [base, frame.index, round(sun.elevation_deg, 9), round(sun.azimuth_deg, 9),
                  sun.time.isoformat() if sun.time else None]  # fmt: skip
-        return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:16]
+        return digest(ident)
 
     return key
 

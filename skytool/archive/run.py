@@ -27,16 +27,36 @@ class Item:
     key: str = ""
 
 
+def digest(value: Any) -> str:
+    """A short hash of a JSON-able value (the keys of inputs, settings and frames)."""
+    return hashlib.sha256(json.dumps(value, sort_keys=True, default=str).encode()).hexdigest()[:16]
+
+
+def file_identity(path: str) -> list[Any]:
+    """A file as a key sees it: its real path, size and modification time (-1, -1 when it is missing)."""
+    try:
+        st = os.stat(path)
+        return [os.path.realpath(path), st.st_size, st.st_mtime_ns]
+    except OSError:
+        return [os.path.realpath(path), -1, -1]
+
+
 def identity_key(paths: Sequence[str], settings_key: str) -> str:
     """A hash of files (real path, size, modification time) and of the settings."""
-    ident: list[Any] = [settings_key]
-    for path in paths:
-        try:
-            st = os.stat(path)
-            ident.append([os.path.realpath(path), st.st_size, st.st_mtime_ns])
-        except OSError:
-            ident.append([os.path.realpath(path), -1, -1])
-    return hashlib.sha256(json.dumps(ident).encode()).hexdigest()[:16]
+    return digest([settings_key, *(file_identity(p) for p in paths)])
+
+
+def camera_of(path: str, camera: str | None) -> str:
+    """The table's camera of an image: as given, else the name of its folder."""
+    return camera if camera is not None else Path(path).resolve().parent.name
+
+
+def error_text(exc: BaseException) -> str:
+    """An input's error as one line for its row: skytool's own message, or the exception's type and text."""
+    from skytool.errors import SkytoolError
+
+    text = " ".join(str(exc).split()) or type(exc).__name__
+    return text if isinstance(exc, SkytoolError) else f"{type(exc).__name__}: {text}"
 
 
 def stored_row(item: Item) -> dict[str, Any] | None:

@@ -4,18 +4,20 @@ or Parquet, written whole to a temporary file and renamed, one row per input in 
 from __future__ import annotations
 
 import csv
-import io
 from collections.abc import Sequence
 from pathlib import Path
 from typing import Any
 
 from skytool.errors import ArtefactError, ParameterError
-from skytool.io.atomic import atomic_path
+from skytool.io.atomic import atomic_path, check_output_folder
+from skytool.io.csvout import write_csv
 
 FORMATS = (".csv", ".parquet")
 
 
 def check_table_path(path: str) -> str:
+    """The table's suffix, once its name and folder are checked (before any work)."""
+    check_output_folder(path, "table")
     suffix = Path(path).suffix.lower()
     if suffix not in FORMATS:
         raise ParameterError("table", f"{path}: must end in .csv or .parquet")
@@ -44,13 +46,7 @@ def sort_rows(rows: list[dict[str, Any]]) -> list[dict[str, Any]]:
 def write_table(path: str, rows: Sequence[dict[str, Any]], columns: Sequence[str]) -> None:
     suffix = check_table_path(path)
     if suffix == ".csv":
-        buf = io.StringIO()
-        writer = csv.DictWriter(buf, fieldnames=list(columns), lineterminator="\n", extrasaction="ignore")
-        writer.writeheader()
-        for row in rows:
-            writer.writerow({k: _cell(row.get(k, "")) for k in columns})
-        with atomic_path(path) as tmp:
-            tmp.write_text(buf.getvalue())
+        write_csv(path, columns, ([_cell(row.get(k, "")) for k in columns] for row in rows))
         return
     import pandas as pd
 

@@ -34,11 +34,12 @@ MARGIN_DEG, MIN_EXCLUSION_DEG, MAX_SEARCH_DEG = 1.0, 1.5, 20.0
 class SunExclusion:
     radius_deg: float  # the cone around the sun left out, 0 when nothing stands out
     pixels: int  # sky pixels inside it
-    sun_pixels: int  # pixels that stood out (the disc, bloom and strong aureole)
+    gamma_deg: np.ndarray  # (H, W) every pixel's angle from the sun [deg]
 
-    def describe(self) -> dict[str, Any]:
-        return {"sun_excluded_deg": self.radius_deg, "sun_excluded_pixels": self.pixels,
-                "sun_bright_pixels": self.sun_pixels}  # fmt: skip
+    @property
+    def keep(self) -> np.ndarray:
+        """(H, W) bool: the pixels outside the cone."""
+        return self.gamma_deg > self.radius_deg if self.radius_deg > 0 else np.ones(self.gamma_deg.shape, bool)
 
 
 def find_sun(rgb: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> SunPosition | None:
@@ -58,12 +59,12 @@ def sun_exclusion(
     lum = rgb @ LUMA
     ring = good & (gamma > 10.0) & (gamma < 20.0)
     if not ring.any():
-        return SunExclusion(0.0, 0, 0)
+        return SunExclusion(0.0, 0, gamma)
     level = float(np.median(lum[ring]))
     near = good & (gamma < MAX_SEARCH_DEG)
     bright = near & (lum > SUN_FACTOR * max(level, 1e-30))
     if not bright.any():
-        return SunExclusion(0.0, 0, 0)
+        return SunExclusion(0.0, 0, gamma)
     # The bright region that holds the sun (or comes closest to it): bright cloud elsewhere is kept.
     parts, n = ndimage.label(bright)
     closest = np.full(n + 1, np.inf)
@@ -71,21 +72,21 @@ def sun_exclusion(
     pick = int(np.argmin(closest[1:]) + 1)
     pixel_deg = 360.0 / good.shape[1]  # a lat-long pixel's width at the horizon
     if closest[pick] > max(3.0, 1.5 * pixel_deg):  # nothing bright at the sun itself
-        return SunExclusion(0.0, 0, 0)
+        return SunExclusion(0.0, 0, gamma)
     sun_px = parts == pick
     radius = max(float(gamma[sun_px].max()) + MARGIN_DEG, MIN_EXCLUSION_DEG)
     inside = good & (gamma <= radius)
-    return SunExclusion(radius, int(inside.sum()), int(sun_px.sum()))
+    return SunExclusion(radius, int(inside.sum()), gamma)
 
 
 def solve_exposure(
-    rgb: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray, sun: SunPosition, keep: np.ndarray
+    rgb: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray, sun: SunPosition, cut: SunExclusion
 ) -> tuple[float, dict[str, Any]]:
     """The capture's exposure: the scale of the Hosek-Wilkie clear sky fitted to its bluest pixels
     away from the sun (:func:`skytool.sky.skyfit.fit_clear_sky`). Dividing by it puts captures taken
     at unknown exposures on one scale, near Hosek-Wilkie's physical one."""
-    gamma = np.radians(np.broadcast_to(gamma_deg(theta, phi, sun), good.shape))
-    candidates = clear_candidates(rgb, good & keep, gamma)
+    keep = cut.keep
+    candidates = clear_candidates(rgb, good & keep, np.radians(cut.gamma_deg))
     t = np.broadcast_to(theta, good.shape)
     p = np.broadcast_to(phi, good.shape)
     fit = fit_clear_sky(rgb, candidates, t, p, sun, valid=good & keep)

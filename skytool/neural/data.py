@@ -13,7 +13,7 @@ import numpy as np
 
 from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry import LatLong
-from skytool.geometry.frames import cos_angle_to, direction_from_angles
+from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import SunPosition, parse_time, sun_from_angles, sun_from_times
 from skytool.io.exr import read_image
 from skytool.neural.encoding import sky_row
@@ -326,13 +326,11 @@ def capture_samples(
                 "the image; give a manifest row (file,sun_elevation,sun_azimuth or file,time,lat,lon)",
             )
         cut = sun_exclusion(*upper, sun)
-        gamma = np.broadcast_to(np.degrees(np.arccos(np.clip(cos_angle_to(upper[2], upper[3], sun.direction),
-                                                              -1.0, 1.0))), upper[1].shape)  # fmt: skip
-        keep = gamma > cut.radius_deg if cut.radius_deg > 0 else np.ones(upper[1].shape, dtype=bool)
+        keep = cut.keep
         physical = img.metadata.get("units") == RADIANCE_UNITS
         gain, fit_info = 1.0, dict[str, Any]()
         if exposure == "solve" or (exposure == "auto" and not physical):
-            gain, fit_info = solve_exposure(*upper, sun, keep)
+            gain, fit_info = solve_exposure(*upper, sun, cut)
             solved = True
         unit_labels.add(str(img.metadata.get("units") or "as captured (relative radiance)"))
         key = (round(sun.elevation_deg, 6), round(sun.azimuth_deg % 360.0, 6))

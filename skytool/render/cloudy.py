@@ -18,6 +18,7 @@ from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
+from skytool.metrics import horizontal_irradiance
 from skytool.render import irradiance
 from skytool.render.envmap import EnvmapResult, disc_for, render_sky, sun_radius
 from skytool.render.volume.render import SKY_TABLE_WIDTH, pixel_rays, render_clouds
@@ -200,8 +201,8 @@ def _shadow(
     """The irradiance of the sky as rendered, clouds included, into the metadata, and the Lambertian
     ground lit by it: the clouds' change of the diffuse light is the image's (the clear render's model
     integral plus the traced difference), and the direct light passes the clouds' transmittance."""
-    clear_h = irradiance.image_horizontal(result.pixels, projection)
-    cloudy_h = irradiance.image_horizontal(clouds.pixels, projection)
+    clear_h = horizontal_irradiance(result.pixels, projection)
+    cloudy_h = horizontal_irradiance(clouds.pixels, projection)
     trans = 1.0 if clouds.disc_transmittance is None else float(clouds.disc_transmittance)
     drawn = disc.horizontal_irradiance() * trans if (disc is not None and sun_disk) else np.zeros(3)
     e_sky = np.asarray(result.metadata["sky_horizontal_irradiance_rgb"], dtype=np.float64)

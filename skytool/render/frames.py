@@ -90,26 +90,20 @@ def write_irradiance_table(path: str, frames: Sequence[Frame], night: Sequence[S
     recorded irradiance, and the skipped ones (``night``: sun below the horizon) with no file and zero
     irradiance. Times are ISO 8601 with their UTC offset: pandas reads the table with
     ``index_col="time", parse_dates=True``, and pvlib takes that index as it is."""
-    import csv
-    import io
+    from skytool.io.csvout import write_csv
 
-    from skytool.io.atomic import atomic_path
-
-    buf = io.StringIO()
-    writer = csv.writer(buf, lineterminator="\n")
-    writer.writerow(TABLE_COLUMNS)
     dark = dict.fromkeys(TABLE_COLUMNS[5:-1], 0.0)
     entries = [(f.sun, f.output, f.metadata) for f in frames] + [(sun, "", dark) for sun in night]
     entries.sort(key=lambda e: (e[0].time is None, e[0].time.timestamp() if e[0].time is not None else 0.0))
+    rows = []
     for sun, output, meta in entries:
         row: list[Any] = [sun.time.isoformat() if sun.time is not None else "", output]
         row += [f"{sun.elevation_deg:.6f}", f"{sun.azimuth_deg:.6f}", f"{90.0 - sun.elevation_deg:.6f}"]
         for key in TABLE_COLUMNS[5:]:
             value = meta.get(key)
             row.append("" if value is None else f"{float(value):.6g}")
-        writer.writerow(row)
-    with atomic_path(path) as tmp:
-        tmp.write_text(buf.getvalue())
+        rows.append(row)
+    write_csv(path, TABLE_COLUMNS, rows)
 
 
 def frame_path(pattern: str, index: int, count: int, option: str) -> str:

@@ -28,17 +28,6 @@ def absolute(sky: Any) -> bool:
     return str(getattr(sky, "units", "")) == RADIANCE_UNITS
 
 
-def image_horizontal(pixels: np.ndarray, projection: Projection) -> np.ndarray:
-    """Sum of L cos(theta) d(omega) over the image's pixels above the horizon, per channel (3,)."""
-    theta, _, valid = projection.angles()
-    h, w = projection.height, projection.width
-    cos_t = np.broadcast_to(np.cos(theta), (h, w))
-    weight = np.broadcast_to(projection.solid_angles(), (h, w)) * np.maximum(cos_t, 0.0)
-    if valid is not None:
-        weight = weight * valid
-    return np.tensordot(weight, np.asarray(pixels[..., :3], dtype=np.float64), axes=([0, 1], [0, 1]))
-
-
 def below_horizon(projection: Projection) -> np.ndarray:
     """(H, W) bool: pixels whose centre looks below the horizon (the ground)."""
     theta, _, valid = projection.angles()
