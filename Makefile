@@ -106,6 +106,7 @@ bench: peer-setup classify-data
 	mkdir -p $(OUT)
 	$(BIN)/skytool bench envmap
 	$(BIN)/skytool bench units
+	$(BIN)/skytool bench archive --keep $(OUT)/bench_archive
 	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
 	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
 	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png
