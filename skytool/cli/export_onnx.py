@@ -15,9 +15,9 @@ from skytool.neural.model import load_model
 @click.option(
     "--tolerance",
     type=FINITE,
-    default=1e-5,
+    default=1e-4,
     show_default=True,
-    help="Largest relative difference onnxruntime vs torch that is accepted.",
+    help="Largest relative difference onnxruntime (float32) vs the float64 model that is accepted.",
 )
 def export_onnx(model: str, output: str, tolerance: float) -> None:
     """Export MODEL (model.npz) to ONNX (opset 18, dynamic batch, no external data).

@@ -309,7 +309,7 @@ def verify(proto_bytes: bytes, model: NeuralSkyModel) -> dict[str, float]:
     return {**worst, "n_inputs": count}
 
 
-def export_onnx(model: NeuralSkyModel, path: str | os.PathLike[str], tolerance: float = 1e-5) -> dict[str, Any]:
+def export_onnx(model: NeuralSkyModel, path: str | os.PathLike[str], tolerance: float = 1e-4) -> dict[str, Any]:
     """Write ``path`` atomically after verifying the export; return the verification figures."""
     data = export_bytes(model)
     report = verify(data, model)

@@ -13,8 +13,6 @@ import numpy as np
 from skytool.errors import ArtefactError, ParameterError
 from skytool.io.metadata import check_header
 from skytool.neural.encoding import sky_row
-from skytool.neural.export import export_bytes
-from skytool.neural.model import NeuralSkyModel, load_model
 from skytool.neural.session import OnnxEvaluator
 from skytool.sky.colour import KM
 
@@ -126,9 +124,13 @@ class NeuralSource:
             self.evaluate: Any = OnnxEvaluator(str(p))
             self.header = read_onnx_header(str(p), self.evaluate)
         elif p.suffix.lower() == ".npz":
+            # the torch model and its export load only for a .npz (an .onnx needs onnxruntime alone)
+            from skytool.neural.export import export_bytes
+            from skytool.neural.model import load_model
+
             model = load_model(p)
             self.header = model.header
-            self.evaluate = OnnxEvaluator(onnx_bytes(model))
+            self.evaluate = OnnxEvaluator(export_bytes(model))
         else:
             raise ArtefactError(f"{p}: a neural sky model is a .onnx or .npz file")
 
@@ -151,11 +153,6 @@ class NeuralSource:
             allow_extrapolation=allow_extrapolation,
             path=self.path,
         )
-
-
-def onnx_bytes(model: NeuralSkyModel) -> bytes:
-    """The model exported to ONNX in memory (torch is imported only by the export itself)."""
-    return export_bytes(model)
 
 
 def neural_sky_source(
