@@ -53,13 +53,13 @@ demo: setup
 	$(BIN)/skytool make-clouds --type cumulus --coverage 0.35 --seed 1 -o $(OUT)/cumulus.npz
 	$(BIN)/skytool make-clouds --type cirrus --coverage 0.5 --seed 1 -o $(OUT)/cirrus.npz
 	# Denoised (Intel Open Image Denoise; the unbiased image stays in the EXR as unbiased.R/G/B).
-	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml --spp 16 --denoise -o $(OUT)/cloudy_scene.exr \
+	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml -o $(OUT)/cloudy_scene.exr \
 		--preview $(OUT)/cloudy_scene.png -v
 	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml --time $(DEMO_CLOUDY_TIMES) --lat $(DEMO_LAT) \
-		--lon $(DEMO_LON) --spp 16 --denoise -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png \
+		--lon $(DEMO_LON) -o $(OUT)/cairo_cloudy_##.exr --preview $(OUT)/cairo_cloudy_##.png \
 		--exposure series -v
 	$(BIN)/skytool render-envmap --scene data_samples/cloudy_scene.toml --projection fisheye --width 512 --spp 8 \
-		--denoise -o $(OUT)/cloudy_fisheye.exr --preview $(OUT)/cloudy_fisheye.png -v
+		-o $(OUT)/cloudy_fisheye.exr --preview $(OUT)/cloudy_fisheye.png -v
 	# Cloud classification with the shipped classifier: two held-out synthetic skies (scored against
 	# their label channels) and a real capture (Poly Haven, CC0).
 	$(BIN)/skytool classify data_samples/sky_fisheye_cumulus.exr -c data_samples/classifier.npz \

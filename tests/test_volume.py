@@ -401,6 +401,37 @@ def test_scene_file_drives_the_render_and_unknown_keys_are_named(tmp_path, runne
         assert res.exit_code == 2 and name in res.output and "--scene" in res.output, res.output
 
 
+def test_a_scene_sets_the_denoiser_and_a_target_error_and_the_command_line_overrides_either(tmp_path, runner, cumulus):
+    import shutil
+
+    from skytool.io.exr import read_image
+
+    shutil.copy(cumulus, tmp_path / "cu.npz")
+    scene = tmp_path / "scene.toml"
+    base = '[sun]\nelevation = 30.0\n[render]\nwidth = 24\n[clouds]\nfiles = ["cu.npz"]\n'
+
+    def render(text: str, *extra: str) -> dict:
+        scene.write_text(base + text)
+        out = tmp_path / "o.exr"
+        out.unlink(missing_ok=True)
+        res = invoke(runner, ["render-envmap", "--scene", str(scene), "--no-progress", "-o", str(out), *extra])
+        assert res.exit_code == 0, res.output
+        return read_image(out).metadata
+
+    m = render("spp = 2\ndenoise = true\n")
+    assert m["cloud_denoised"] is True and m["cloud_spp"] == 2
+    assert not render("spp = 2\ndenoise = true\n", "--no-denoise").get("cloud_denoised", False)
+    m = render("target_error = 0.5\nmax_spp = 64\n")
+    assert m["cloud_spp"] == "adaptive" and m["cloud_target_error"] == 0.5 and m["cloud_max_spp"] == 64
+    # a fixed --spp on the command line replaces the scene's target error, and the other way round
+    assert render("target_error = 0.5\n", "--spp", "3")["cloud_spp"] == 3
+    assert render("spp = 3\n", "--target-error", "0.5")["cloud_spp"] == "adaptive"
+    for text, name in (("target_error = 0.0\n", "clouds.target_error"), ("denoise = 1\n", "clouds.denoise")):
+        scene.write_text(base + text)
+        res = invoke(runner, ["render-envmap", "--scene", str(scene), "-o", str(tmp_path / "u.exr")])
+        assert res.exit_code == 2 and name in res.output, res.output
+
+
 def test_overlapping_volumes_and_foreign_files_are_refused(tmp_path, runner, cumulus):
     base = ["render-envmap", "--width", "16", "--sun-elevation", "30", "-o", str(tmp_path / "x.exr")]
     import shutil

@@ -150,8 +150,9 @@ def _exposure(text: str | None) -> float | str | None:
     "--max-time", type=Finite(min=0, min_open=True), default=None, help="With --target-error: stop after [s]."
 )
 @click.option(
-    "--denoise",
-    is_flag=True,
+    "--denoise/--no-denoise",
+    default=False,
+    show_default=True,
     help="Clouds: denoise the traced pixels with Intel Open Image Denoise; the unbiased image is kept as the "
     "EXR channels unbiased.R/G/B, and the irradiance change recorded.",
 )
@@ -276,8 +277,11 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
     if "samples" in given:
         given.add("spp")
     merged = merge_scene(params, given, params["scene"], allow_outside=params["allow_outside_paths"])
-    if params["target_error"] is not None and "spp" not in given:
-        merged["spp"] = None  # the command line's --target-error overrides the scene's fixed spp
+    # The command line's budget overrides the scene's, of either kind: a fixed --spp or --target-error.
+    if "target_error" in given and "spp" not in given:
+        merged["spp"] = None
+    if "spp" in given and "target_error" not in given:
+        merged["target_error"] = None
     return merged
 
 

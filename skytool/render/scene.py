@@ -20,6 +20,8 @@ Example::
     max_bounces = 32         # 1: single scattering
     seed = 0
     forward_peak = "delta"   # or exact: the water-cloud diffraction peak traced as it is
+    denoise = false          # Intel Open Image Denoise on the traced pixels (the unbiased image kept)
+    # target_error = 0.05    # instead of spp: passes until this relative error (max_spp, max_time bound it)
 
     [ground]
     type = "lambert"         # or black; a Lambertian ground also bounces light up into the clouds
@@ -63,6 +65,10 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
         "max_bounces": ((int,), "max_bounces"),
         "seed": ((int,), "seed"),
         "forward_peak": ((str,), "forward_peak"),
+        "denoise": ((bool,), "denoise"),
+        "target_error": ((int, float), "target_error"),
+        "max_spp": ((int,), "max_spp"),
+        "max_time": ((int, float), "max_time"),
     },
     "ground": {"type": ((str,), "ground")},
     "render": {
@@ -76,6 +82,9 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
         "channels": ((list,), "channels"),
     },
 }
+
+#: Options whose scene values must be above 0.
+POSITIVE = frozenset({"target_error", "max_spp", "max_time", "spp", "width"})
 
 
 def _inside(p: Path, name: str, allow_outside: bool) -> str:
@@ -113,6 +122,8 @@ def load_scene(path: str, allow_outside: bool = False) -> dict[str, Any]:
             if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
                 names = " or ".join(t.__name__ for t in types)
                 raise ParameterError("scene", f"{p}: {table}.{key} must be {names}, got {value!r}")
+            if option in POSITIVE and not value > 0:  # type: ignore[operator]  # a number, checked above
+                raise ParameterError("scene", f"{p}: {table}.{key} must be above 0, got {value!r}")
             values[option] = value
     if "clouds" in values:
         files = values["clouds"]
