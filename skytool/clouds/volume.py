@@ -37,6 +37,8 @@ INTERPOLATIONS = ("trilinear", "nearest")
 MAX_EXTINCTION = 10.0
 #: How far from the observer, and how high, a cloud grid may reach [m] (clouds seen from one place).
 MAX_REACH_M, MAX_HEIGHT_M = 1.0e6, 1.0e5
+#: The smallest voxel edge [m]: a cloud grid finer than a centimetre is no cloud (and its sizes underflow).
+MIN_VOXEL_M = 0.01
 UNITS = "extinction [m-1]; lengths [m]; ENU frame around the observer; heights above the ground"
 
 
@@ -71,8 +73,8 @@ class CloudVolume:
             raise ValueError(f"origin and voxel must be numbers, got {self.origin} and {self.voxel}")
         if not all(math.isfinite(float(v)) for v in (*self.origin, *self.voxel)):
             raise ValueError(f"origin and voxel sizes must be finite, got {self.origin} and {self.voxel}")
-        if min(self.voxel) <= 0:
-            raise ValueError(f"voxel sizes must be positive, got {self.voxel}")
+        if min(self.voxel) < MIN_VOXEL_M:
+            raise ValueError(f"voxel sizes must be at least {MIN_VOXEL_M:g} m, got {self.voxel}")
         lo, hi = self.bounds()
         if max(abs(lo[0]), abs(lo[1]), abs(hi[0]), abs(hi[1])) > MAX_REACH_M or lo[2] < -1000.0 or hi[2] > MAX_HEIGHT_M:
             raise ValueError(
