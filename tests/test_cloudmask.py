@@ -220,3 +220,99 @@ def test_cli_method_option_is_recorded_and_bad_values_exit_2(tmp_path, runner):
     assert json.loads(result.output)["method"] == "threshold"
     bad = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER), "--method", "otsu"])
     assert bad.exit_code == 2 and "--method" in bad.output
+
+
+# -- obstructions ------------------------------------------------------------------------------------
+def test_half_the_circle_obstructed_is_masked_by_a_mask_image_and_the_rest_classified(tmp_path, classifier):
+    """A building fills the eastern half of the frame. Given as a mask (white = obstructed), its pixels
+    are all masked and counted as obstructed, and the open half classifies as well as the same half of
+    the unobstructed frame; left out, the building's dark pixels are read as sky or cloud."""
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(10, 30))
+    cam = Camera(obstruction_deg=0.0, ghost=0.0, arm=False)
+    img, truth = shoot(pix, labels, proj, SUN, cam, seed=1)
+    yy, xx = np.mgrid[0 : cam.height, 0 : cam.width] + 0.5
+    half = (xx > cam.cx) & (np.hypot(xx - cam.cx, yy - cam.cy) < cam.radius * 1.05)
+    clear_path = tmp_path / "open.png"
+    write_png(clear_path, img)
+    blocked = img.copy()
+    blocked[half] = (40, 38, 30)  # a dark wall
+    frame = tmp_path / "wall.png"
+    write_png(frame, blocked)
+    mask = tmp_path / "wall_mask.png"
+    write_png(mask, np.repeat((half * 255).astype(np.uint8)[..., None], 3, axis=2))
+
+    open_half = (truth != MASKED) & ~half
+    plain = classify_image(load_sky_image(str(clear_path)), classifier).labels
+    image = load_sky_image(str(frame), obstruction=str(mask))
+    result = classify_image(image, classifier)
+    sky_half = (truth != MASKED) & half
+    assert np.all(result.labels[sky_half] == MASKED)
+    assert image.mask_counts()["obstructed"] >= 0.95 * np.count_nonzero(sky_half)
+    assert result.summary(image)["masked_pixels"]["obstructed"] == image.mask_counts()["obstructed"]
+    t = np.where(open_half, truth, MASKED)
+    assert _cloud_sky_accuracy(result.labels, t) >= _cloud_sky_accuracy(plain, t) - 0.02
+    # without the mask, the wall is classified: it is not open sky, and it comes out as something
+    unmasked = classify_image(load_sky_image(str(frame)), classifier).labels
+    assert np.count_nonzero(unmasked[sky_half] != MASKED) > 0.5 * np.count_nonzero(sky_half)
+
+
+def test_a_horizon_table_masks_below_its_skyline_round_the_circle(tmp_path, classifier):
+    """30 deg of skyline from azimuth 350 through north to 10 (the table wraps through 360), none
+    elsewhere: exactly the pixels below it are masked, for a lat-long image as for any other."""
+    from skytool.photo.obstruction import obstructed_pixels
+
+    table = tmp_path / "horizon.csv"
+    table.write_text("azimuth_deg,elevation_deg\n10,30\n11,0\n349,0\n350,30\n")
+    pix, _, _ = _latlong_sky()
+    path = tmp_path / "sky.exr"
+    from skytool.io.exr import write_exr
+
+    write_exr(path, pix, {"projection": "latlong"})
+    image = load_sky_image(str(path), obstruction=str(table), sun=SUN)
+    theta, phi = image.theta, image.phi
+    az = np.degrees(phi) % 360.0
+    elev = 90.0 - np.degrees(theta)
+    inside = ((az <= 10) | (az >= 350)) & (elev < 30 - 0.2) & (elev > 0)
+    outside = ~(((az < 11) | (az > 349)) & (elev < 30.2))
+    got = image.masks["obstructed"]
+    assert np.all(got[inside]) and not np.any(got[outside & (elev > 0)])
+    assert np.array_equal(obstructed_pixels(str(table), theta, phi, theta.shape) & (elev > 0), got)
+    summary = classify_image(image, classifier).summary(image)
+    assert summary["masked_pixels"]["obstructed"] == int(got.sum())
+
+
+@pytest.mark.parametrize(
+    ("name", "text", "message"),
+    [
+        ("h.csv", "azimuth,elevation\n0,10\n", "azimuth_deg and elevation_deg"),
+        ("h.csv", "azimuth_deg,elevation_deg\n0,10\n", "at least two rows"),
+        ("h.csv", "azimuth_deg,elevation_deg\n0,10\n400,5\n", "[0, 360]"),
+        ("h.csv", "azimuth_deg,elevation_deg\n0,ten\n90,5\n", "numbers"),
+        ("h.txt", "0 10\n", "image mask or a horizon table"),
+    ],
+)
+def test_bad_obstruction_files_are_one_line_errors_naming_the_file(tmp_path, runner, name, text, message):
+    pix, _, _ = _latlong_sky()
+    from skytool.io.exr import write_exr
+
+    write_exr(tmp_path / "sky.exr", pix, {"projection": "latlong"})
+    bad = tmp_path / name
+    bad.write_text(text)
+    res = invoke(runner, ["classify", str(tmp_path / "sky.exr"), "-c", str(CLASSIFIER), "--obstruction", str(bad)])
+    assert res.exit_code == 1 and message in res.output and name in res.output, res.output
+    assert len(res.output.strip().splitlines()) == 1
+
+
+def test_an_obstruction_mask_of_another_size_or_covering_the_sky_is_refused(tmp_path):
+    pix, _, _ = _latlong_sky()
+    from skytool.io.exr import write_exr
+
+    write_exr(tmp_path / "sky.exr", pix, {"projection": "latlong"})
+    small = tmp_path / "small.png"
+    write_png(small, np.zeros((10, 20, 3), dtype=np.uint8))
+    with pytest.raises(SkytoolError, match=r"20x10, the image 256x128"):
+        load_sky_image(str(tmp_path / "sky.exr"), obstruction=str(small), sun=SUN)
+    white = tmp_path / "white.png"
+    write_png(white, np.full((128, 256, 3), 255, dtype=np.uint8))
+    with pytest.raises(SkytoolError, match="covers the whole sky"):
+        load_sky_image(str(tmp_path / "sky.exr"), obstruction=str(white), sun=SUN)

@@ -92,6 +92,12 @@ def image_options(f: F) -> F:
                 type=Finite(min=0.0, min_open=True),
                 help="Pixel value at which the camera clips (default: 0.985 for 8-bit, else a plateau at the maximum).",
             ),
+            click.option(
+                "--obstruction",
+                type=click.Path(dir_okay=False),
+                help="What blocks the camera's view: a mask image of the frame's size (white = obstructed), or a "
+                "horizon table (.csv: azimuth_deg, elevation_deg). Those pixels are masked.",
+            ),
         ],
     )
 
@@ -105,8 +111,9 @@ def refuse_place_without_time(opts: dict[str, Any]) -> None:
 def image_load_options(opts: dict[str, Any]) -> dict[str, Any]:
     """The keyword arguments of :func:`skytool.photo.image.load_sky_image` that ``opts`` give."""
     out: dict[str, Any] = {k: opts[k] for k in PROJECTION_KEYS if opts.get(k) is not None}
-    if opts.get("saturation") is not None:
-        out["saturation"] = opts["saturation"]
+    for key in ("saturation", "obstruction"):
+        if opts.get(key) is not None:
+            out[key] = opts[key]
     return out
 
 

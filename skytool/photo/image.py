@@ -7,7 +7,7 @@ projection, and its patch sizes mean the same angles everywhere. Labels are carr
 input pixel through its direction.
 
 Masked (label 255) are the pixels outside the fisheye circle or below the horizon, NaN/Inf/negative
-pixels, saturated (clipped) pixels, and the sun's glare.
+pixels, saturated (clipped) pixels, the sun's glare, and what an obstruction file blocks.
 """
 
 from __future__ import annotations
@@ -238,9 +238,11 @@ def load_sky_image(
     sun: SunPosition | None = None,
     saturation: float | None = None,
     detect_sun: bool = True,
+    obstruction: str | None = None,
     **projection_options: Any,
 ) -> SkyImage:
-    """Read ``path`` and work out its projection, sun and masks (see the module docstring)."""
+    """Read ``path`` and work out its projection, sun and masks (see the module docstring); pixels that
+    the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
     if arr.shape[2] >= 3 and img.low_dynamic_range and _all_clipped(arr[..., :3]):
@@ -273,6 +275,16 @@ def load_sky_image(
         "nonfinite": ~finite & sky,
         "negative": negative & sky,
     }
+    if obstruction is not None:
+        from skytool.photo.obstruction import obstructed_pixels
+
+        blocked = obstructed_pixels(obstruction, theta, phi, (h, w)) & sky
+        if sky.any() and blocked.sum() == sky.sum():
+            raise ArtefactError(
+                f"{obstruction}: the obstruction covers the whole sky of {path} (in a mask, white is obstructed)"
+            )
+        masks["obstructed"] = blocked & ~bad
+        bad = bad | blocked
     good = sky & ~bad
     masks["saturated"] = _saturated(rgb, good, img.low_dynamic_range, saturation)
     sun_source = "none"

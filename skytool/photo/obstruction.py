@@ -1,0 +1,92 @@
+"""Obstructions of a sky camera's view: buildings, trees, masts and the camera's own arm.
+
+Two forms, chosen by the file's suffix:
+
+* an image mask (``.png``, ``.jpg``, ``.tif``, ``.exr``) of the frame's own size: white (a value at
+  least half the mask's maximum, in any channel) marks an obstructed pixel, black open sky;
+* a horizon table (``.csv``): columns ``azimuth_deg`` (clockwise from north) and ``elevation_deg``,
+  the elevation of the skyline in that direction. A pixel is obstructed where its elevation is below
+  the skyline, linearly interpolated between the rows and round the circle (360 deg wraps to 0).
+
+A table describes the place and holds for any projection or size; a mask holds for one camera's frames.
+Obstructed pixels are masked (reason ``obstructed``): never cloud, never sky, counted apart.
+"""
+
+from __future__ import annotations
+
+import csv
+import functools
+import os
+from pathlib import Path
+
+import numpy as np
+
+from skytool.errors import ArtefactError
+
+IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr")
+TABLE_SUFFIXES = (".csv",)
+
+
+def obstructed_pixels(path: str, theta: np.ndarray, phi: np.ndarray, shape: tuple[int, int]) -> np.ndarray:
+    """(H, W) bool: the pixels of a frame of ``shape`` (directions ``theta``, ``phi`` [rad]) that the
+    obstruction file ``path`` blocks."""
+    p = Path(path)
+    suffix = p.suffix.lower()
+    if not p.is_file():
+        raise ArtefactError(f"{p}: no such obstruction file")
+    if suffix in TABLE_SUFFIXES:
+        azimuth, elevation = horizon_table(str(p), os.stat(p).st_mtime_ns)
+        skyline = np.interp(np.degrees(phi) % 360.0, azimuth, elevation, period=360.0)
+        return np.asarray(90.0 - np.degrees(theta) < skyline)
+    if suffix in IMAGE_SUFFIXES:
+        mask = _image_mask(str(p), os.stat(p).st_mtime_ns)
+        if mask.shape != shape:
+            raise ArtefactError(
+                f"{p}: the obstruction mask is {mask.shape[1]}x{mask.shape[0]}, the image {shape[1]}x{shape[0]}; "
+                "a mask is drawn on the camera's own frames (or give a horizon table, .csv)"
+            )
+        return mask
+    known = ", ".join((*IMAGE_SUFFIXES, *TABLE_SUFFIXES))
+    raise ArtefactError(f"{p}: an obstruction is an image mask or a horizon table ({known})")
+
+
+@functools.lru_cache(maxsize=8)
+def horizon_table(path: str, _mtime_ns: int) -> tuple[np.ndarray, np.ndarray]:
+    """The skyline of a horizon table: azimuths [deg] in [0, 360) sorted, and their elevations [deg]."""
+    try:
+        with open(path, newline="") as fh:
+            rows = list(csv.DictReader(fh))
+    except (OSError, UnicodeDecodeError, csv.Error) as exc:
+        raise ArtefactError(f"{path}: not a readable CSV horizon table ({exc})") from None
+    if not rows or not {"azimuth_deg", "elevation_deg"} <= set(rows[0]):
+        raise ArtefactError(f"{path}: a horizon table needs the columns azimuth_deg and elevation_deg")
+    try:
+        az = np.array([float(r["azimuth_deg"]) for r in rows])
+        el = np.array([float(r["elevation_deg"]) for r in rows])
+    except (TypeError, ValueError):
+        raise ArtefactError(f"{path}: azimuth_deg and elevation_deg must be numbers in every row") from None
+    if len(rows) < 2:
+        raise ArtefactError(f"{path}: a horizon table needs at least two rows, got {len(rows)}")
+    if not (np.all(np.isfinite(az)) and np.all(np.isfinite(el))):
+        raise ArtefactError(f"{path}: a horizon table holds NaN or Inf")
+    if np.any(az < 0) or np.any(az > 360):
+        raise ArtefactError(f"{path}: azimuth_deg must lie in [0, 360] (clockwise from north)")
+    if np.any(el < -90) or np.any(el > 90):
+        raise ArtefactError(f"{path}: elevation_deg must lie in [-90, 90]")
+    az = az % 360.0
+    order = np.argsort(az, kind="stable")
+    return az[order], el[order]
+
+
+@functools.lru_cache(maxsize=8)
+def _image_mask(path: str, _mtime_ns: int) -> np.ndarray:
+    from skytool.io.exr import read_image
+
+    img = read_image(path, allow_nonfinite=True)
+    values = np.nan_to_num(np.asarray(img.pixels, dtype=np.float64), nan=0.0)
+    top = float(values.max()) if values.size else 0.0
+    if top <= 0:
+        return np.zeros(values.shape[:2], dtype=bool)
+    mask = np.asarray(values.max(axis=2) >= 0.5 * top)
+    mask.setflags(write=False)
+    return mask
