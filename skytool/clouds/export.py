@@ -6,12 +6,19 @@ values with x varying fastest, all little-endian. skytool writes the extinction 
 the observer's ENU frame (+x east, +y north, +z up) with metres as units, so a medium with
 ``scale = 1`` has skytool's extinction. Mitsuba's grids are flat boxes: over a curved Earth the cloud
 base drops by d^2 / 2R at a distance d (8 m at 10 km, 79 m at 32 km), which the export ignores.
+
+Each grid is cropped to the voxels that hold cloud (and one more all round, for trilinear
+interpolation): the same medium, in a smaller file. Mitsuba 3 reads only float32 grids, so there is no
+half-precision export. With a sun, the scene is complete: Mitsuba's ``sunsky`` (the same Hosek-Wilkie
+model in the same Z-up frame, scaled to skytool's units), a Lambertian ground of the sky's albedo, and
+a camera at skytool's camera height looking at the zenith.
 """
 
 from __future__ import annotations
 
 import os
 import struct
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
@@ -19,9 +26,40 @@ import numpy as np
 from skytool.clouds.types import Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
 from skytool.errors import ArtefactError
+from skytool.geometry.sun import SunPosition
 from skytool.io.atomic import atomic_path
 
 VOL_ENCODING_FLOAT32 = 1
+#: Mitsuba 3.9's ``sunsky`` radiance over skytool's Hosek-Wilkie RGB radiance [W m-2 sr-1]: one
+#: constant for every direction, sun, turbidity and albedo (tests/test_peer_mitsuba.py measures it).
+MITSUBA_SUNSKY_SCALE = 0.00936766
+#: The ground disc's radius [m] in the exported scene, and the camera's height [m] above it.
+GROUND_RADIUS_M, CAMERA_HEIGHT_M = 200_000.0, 1.0
+
+
+def cropped(volume: CloudVolume) -> CloudVolume:
+    """``volume`` cut down to the box of its voxels that hold cloud, one voxel more all round (inside
+    the grid): the same medium, since everything cut away is empty. An empty volume keeps one voxel."""
+    occupied = volume.extinction > 0
+    sl: tuple[slice, ...] = (slice(0, 1),) * 3
+    if occupied.any():
+        sl = tuple(
+            slice(max(int(np.min(idx)) - 1, 0), min(int(np.max(idx)) + 2, n))
+            for idx, n in zip(np.nonzero(occupied), volume.extinction.shape, strict=True)
+        )
+    z0, y0, x0 = (s.start for s in sl)
+    dx, dy, dz = volume.voxel
+    ox, oy, oh = volume.origin
+    return CloudVolume(
+        np.ascontiguousarray(volume.extinction[sl]),
+        np.ascontiguousarray(volume.type_index[sl]),
+        (ox + x0 * dx, oy + y0 * dy, oh + z0 * dz),
+        volume.voxel,
+        volume.types,
+        curved=volume.curved,
+        interpolation=volume.interpolation,
+        header=volume.header,
+    )
 
 
 def write_mitsuba_vol(volume: CloudVolume, path: str | os.PathLike[str]) -> Path:
@@ -103,12 +141,67 @@ def _medium_xml(volume: CloudVolume, vol_file: str, ident: str) -> str:
 """
 
 
-def mitsuba_scene_xml(volumes: CloudVolume | list[CloudVolume], vol_files: str | list[str]) -> str:
-    """A minimal Mitsuba 3 scene (Z up, metres) holding each volume as a heterogeneous medium in a box.
+@dataclass(frozen=True)
+class Lighting:
+    """The sun and sky of an exported scene (Mitsuba's ``sunsky``), and the ground's albedo."""
+
+    sun: SunPosition
+    turbidity: float = 3.0
+    albedo: float = 0.3
+    width: int = 512  # the camera's film, square
+
+    def xml(self) -> str:
+        d = ", ".join(f"{float(v):.9g}" for v in self.sun.direction)
+        scale = 1.0 / MITSUBA_SUNSKY_SCALE
+        w, h = self.width, CAMERA_HEIGHT_M
+        el, az = self.sun.elevation_deg, self.sun.azimuth_deg
+        return f"""    <!-- Sun {el:.4g} deg up, {az:.4g} deg from north (clockwise):
+         Mitsuba's sunsky, scaled by {scale:.6g} to skytool's units [W m-2 sr-1]; the sky's scale is measured
+         (tests/test_peer_mitsuba.py), the sun's is taken to be the same. -->
+    <emitter type="sunsky">
+        <vector name="sun_direction" value="{d}"/>
+        <float name="turbidity" value="{self.turbidity:.6g}"/>
+        <float name="albedo" value="{self.albedo:.6g}"/>
+        <float name="sky_scale" value="{scale:.9g}"/>
+        <float name="sun_scale" value="{scale:.9g}"/>
+    </emitter>
+    <!-- The ground: a Lambertian disc of the sky's albedo, {GROUND_RADIUS_M / 1000:g} km across (flat). -->
+    <shape type="disk">
+        <transform name="to_world">
+            <scale value="{GROUND_RADIUS_M:g}"/>
+        </transform>
+        <bsdf type="diffuse">
+            <rgb name="reflectance" value="{self.albedo:.6g}"/>
+        </bsdf>
+    </shape>
+    <!-- A camera {h:g} m up looking at the zenith, north at the top of the frame. -->
+    <sensor type="perspective">
+        <float name="fov" value="120"/>
+        <transform name="to_world">
+            <lookat origin="0, 0, {h:g}" target="0, 0, {h + 1:g}" up="0, 1, 0"/>
+        </transform>
+        <sampler type="independent">
+            <integer name="sample_count" value="64"/>
+        </sampler>
+        <film type="hdrfilm">
+            <integer name="width" value="{w}"/>
+            <integer name="height" value="{w}"/>
+        </film>
+    </sensor>
+    <integrator type="volpath">
+        <integer name="max_depth" value="-1"/>
+    </integrator>
+"""
+
+
+def mitsuba_scene_xml(
+    volumes: CloudVolume | list[CloudVolume], vol_files: str | list[str], lighting: Lighting | None = None
+) -> str:
+    """A Mitsuba 3 scene (Z up, metres) holding each volume as a heterogeneous medium in a box; with
+    ``lighting``, the sun and sky, the ground and a camera too (a scene to render as it is).
 
     Mitsuba has no HG + Draine blend: water clouds get one Henyey-Greenstein lobe of the blend's mean
     cosine. A volume of several types gets the optics of the one that holds most of the extinction.
-    Add a camera, a sun and a sky to render it.
     """
     parts = [volumes] if isinstance(volumes, CloudVolume) else list(volumes)
     files = [vol_files] if isinstance(vol_files, str) else list(vol_files)
@@ -116,11 +209,12 @@ def mitsuba_scene_xml(volumes: CloudVolume | list[CloudVolume], vol_files: str |
         raise ValueError(f"{len(parts)} volumes and {len(files)} grid files")
     ids = ["clouds"] if len(parts) == 1 else [f"clouds_{k}" for k in range(len(parts))]
     media = "".join(_medium_xml(v, f, i) for v, f, i in zip(parts, files, ids, strict=True))
+    rest = lighting.xml() if lighting is not None else ""
     return f"""<?xml version="1.0" encoding="utf-8"?>
 <!-- skytool clouds: ENU frame, Z up, metres. Mitsuba's grids are flat boxes; skytool's heights follow
      the curved Earth. -->
 <scene version="3.0.0">
-{media}</scene>
+{media}{rest}</scene>
 """
 
 
@@ -131,11 +225,18 @@ def part_paths(vol_path: str | os.PathLike[str], count: int) -> list[Path]:
 
 
 def export_mitsuba(
-    volumes: CloudVolume | list[CloudVolume], vol_path: str | os.PathLike[str], scene_path: str | None = None
+    volumes: CloudVolume | list[CloudVolume],
+    vol_path: str | os.PathLike[str],
+    scene_path: str | None = None,
+    lighting: Lighting | None = None,
+    crop: bool = True,
 ) -> list[Path]:
-    """Write the ``.vol`` grid of each volume and, if asked, the scene file next to them; return the
-    files written. Several volumes (the parts of one ``clouds.npz``) go to ``stem_0.vol``, ``stem_1.vol``..."""
+    """Write the ``.vol`` grid of each volume (:func:`cropped` unless ``crop`` is False) and, if asked,
+    the scene file next to them; return the files written. Several volumes (the parts of one
+    ``clouds.npz``) go to ``stem_0.vol``, ``stem_1.vol``..."""
     parts = [volumes] if isinstance(volumes, CloudVolume) else list(volumes)
+    if crop:
+        parts = [cropped(v) for v in parts]
     if Path(vol_path).suffix.lower() != ".vol":
         raise ValueError(f"{vol_path}: a Mitsuba grid file must end in .vol")
     paths = part_paths(vol_path, len(parts))
@@ -148,6 +249,6 @@ def export_mitsuba(
     written = [write_mitsuba_vol(v, p) for v, p in zip(parts, paths, strict=True)]
     if scene_path is not None:
         with atomic_path(target) as tmp:
-            tmp.write_text(mitsuba_scene_xml(parts, [str(p) for p in paths]))
+            tmp.write_text(mitsuba_scene_xml(parts, [str(p) for p in paths], lighting))
         written.append(target)
     return written
