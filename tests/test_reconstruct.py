@@ -483,8 +483,8 @@ def test_interrupt_keeps_the_best_volume(cumulus_scene):
     image, labels, _ = cumulus_scene
     calls = []
 
-    def stop_after_two(i: int, n: int, err: float) -> None:
-        calls.append(err)
+    def stop_after_two(i: int, n: int, status: str) -> None:
+        calls.append(status)
         if len(calls) == 2:
             raise KeyboardInterrupt
 
@@ -492,6 +492,24 @@ def test_interrupt_keeps_the_best_volume(cumulus_scene):
     assert result.interrupted and len(result.history) == 2
     assert not all(v.is_empty() for v in result.volumes)
     assert result.summary["interrupted"] is True
+
+
+def test_progress_counts_every_render_and_ends_on_the_summarys_error(cumulus_scene):
+    """The bar's total is every render (the solve's, the sunlight colour's and the final two), it is not
+    full before the final renders are done, and its last words are the error the summary reports."""
+    from skytool.reconstruct.pipeline import total_renders
+
+    image, labels, _ = cumulus_scene
+    calls = []
+    result = reconstruct(image, labels, TINY, progress=lambda i, n, status: calls.append((i, n, status)))
+    total = total_renders(TINY)
+    assert all(n == total for _, n, _ in calls) and calls[-1][0] == total
+    assert [i for i, _, _ in calls] == sorted(i for i, _, _ in calls)
+    before_final = [i for i, _, status in calls if status == "final renders"]
+    assert before_final and before_final[0] < total
+    err = result.summary["error"]
+    assert calls[-1][2].startswith("final") and f"{err['rel_rmse_cloud']:.3f}" in calls[-1][2]
+    assert f"{err['rel_rmse_cloud_coarse']:.3f}" in calls[-1][2]
 
 
 def test_labels_of_another_size_or_projection_are_refused(tmp_path, runner, cumulus_scene):

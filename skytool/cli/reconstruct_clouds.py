@@ -20,7 +20,7 @@ from skytool.cli.options import (
 from skytool.clouds.volume import save_volumes
 from skytool.geometry.sun import SunPosition
 from skytool.io.atomic import deferred_interrupts
-from skytool.reconstruct.pipeline import notes, reconstruct
+from skytool.reconstruct.pipeline import notes, reconstruct, total_renders
 from skytool.reconstruct.preview import write_reconstruction_preview
 from skytool.reconstruct.quality import QUALITIES
 
@@ -101,10 +101,10 @@ def reconstruct_clouds(
     sky = image_loader(opts, sun)(image)
     labels = read_label_map(labels_path, sky)
     preset = QUALITIES[quality]
-    with progress_bar(progress, len(preset.levels) + preset.iterations, "reconstruct", "render") as bar:
+    with progress_bar(progress, total_renders(preset), "reconstruct", "render") as bar:
 
-        def step(i: int, n: int, err: float) -> None:
-            bar.set_postfix_str(f"rel. error {err:.3f}")
+        def step(i: int, n: int, status: str) -> None:
+            bar.set_postfix_str(status)
             bar.update(i - bar.n)
 
         result = reconstruct(sky, labels, preset, seed=seed, progress=step if bar is not None else None)

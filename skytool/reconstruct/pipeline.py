@@ -66,7 +66,16 @@ class Reconstruction:
         return FittedSky(self.fit, self.sun, self.sun_colour)
 
 
-ProgressFn = Callable[[int, int, float], None]
+#: ``progress(done, total, status)``: renders done of all a reconstruction makes, and what the bar
+#: shows beside it (the stage, and the error of the render just made, or the summary's final error).
+ProgressFn = Callable[[int, int, str], None]
+#: Renders after the solve: two for the sunlight's colour and the two final ones.
+AFTER_SOLVE = 4
+
+
+def total_renders(quality: Quality) -> int:
+    """Every render a reconstruction at ``quality`` makes (the progress bar's total)."""
+    return len(quality.levels) + quality.iterations + AFTER_SOLVE
 
 
 @dataclass
@@ -141,7 +150,7 @@ class Optimiser:
         self.setup, self.renderer, self.seed, self.progress = setup, renderer, seed, progress
         q = setup.quality
         self.levels = np.asarray(q.levels, dtype=np.float64)
-        self.total = self.levels.size + q.iterations
+        self.total = total_renders(q)
         self.done = 0
         self.history: list[dict[str, Any]] = []
         self._lum_map = np.zeros(setup.work.labels.shape)
@@ -165,7 +174,7 @@ class Optimiser:
         self.history.append(record)
         self.done += 1
         if self.progress is not None:
-            self.progress(self.done, self.total, record["error"])
+            self.progress(self.done, self.total, f"{record['stage']}: rel. error {record['error']:.3f} (one render)")
 
     def responses(self) -> tuple[np.ndarray, np.ndarray]:
         """Every pixel's response (luminance and log blue/red) to the density of the whole field."""
@@ -251,13 +260,23 @@ def reconstruct(
         best_u, interrupted = optimiser.run()
         history = optimiser.history
     volumes = make_volume(layout, setup.volume_field(best_u) if n_cloud else np.zeros(setup.spread.size))
+    total, done = total_renders(quality), len(history)
+
+    def tell(count: int, status: str) -> None:
+        nonlocal done
+        done += count
+        if progress is not None:
+            progress(done, total, status)
+
     if renderer is not None and not interrupted and renderer.dni is not None and n_cloud:
         try:
+            tell(0, "sunlight colour")
             gain = sunlight_colour(setup, renderer, volumes, seed)
             colour = (float(gain[0]), float(gain[1]), float(gain[2]))
             renderer.dni = FittedSky(setup.fit, setup.sun, colour).sun_irradiance()
         except KeyboardInterrupt:  # after the solve: the volume is kept, with a white sun
             interrupted = True
+    tell(2, "final renders")
     setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
     summary = _summary(setup, history, interrupted, colour)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
@@ -274,7 +293,11 @@ def reconstruct(
             setup.timings["final_render"] = time.perf_counter() - t0
             result.render = 0.5 * (a + b)
             summary["error"] = _final_error(setup, a, b, result.render)
+            e = summary["error"]
+            tell(2, f"final: rel. error {e['rel_rmse_cloud']:.3f}, {e['rel_rmse_cloud_coarse']:.3f} at "
+                    f"{e['coarse_sigma_deg']:g} deg")  # fmt: skip
     elif renderer is None:
+        tell(total - done, "no clouds")
         clear = clear_render(setup.work, setup.sky, setup.sun)
         summary["error"] = {"rel_rmse_cloud": 0.0, "irradiance_rel": float(_irradiance_error(clear, setup.work))}
     summary["seconds"] = time.perf_counter() - t_start
