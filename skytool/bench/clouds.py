@@ -15,7 +15,13 @@
 from __future__ import annotations
 
 import math
+import os
+import subprocess
+import sys
+import tempfile
 import time
+import tomllib
+from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -25,13 +31,16 @@ from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CUMULUS, TYPES, Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
+from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import sun_from_angles
-from skytool.metrics import relative_rmse
+from skytool.io.exr import read_image
+from skytool.metrics import relative_rmse, upper_weights
 from skytool.render.cloudy import render_cloudy
 from skytool.render.volume import integrator
 from skytool.render.volume.packing import pack
 from skytool.render.volume.render import CloudSettings, pixel_rays
 from skytool.sky import make_sky
+from skytool.sky.colour import LUMA
 
 SUN = (30.0, 120.0)
 
@@ -79,6 +88,129 @@ def quality(width: int = 512, spps: tuple[int, ...] = (1, 2, 4, 8), reference_sp
     return rows
 
 
+DEMO_SCENE = Path(__file__).resolve().parents[2] / "data_samples" / "cloudy_scene.toml"
+#: Pixels this close to the sun [deg], and 1.5 pixels of the coarsest image more, are left out of the
+#: demo scene's noise and mean: the disc's are 1e5 times the sky, and its transmittance alone would be
+#: the figure.
+DISC_ZONE_DEG = 3.0
+
+
+def _command(args: list[str]) -> float:
+    """Wall time [s] of a whole ``skytool`` process."""
+    t0 = time.perf_counter()
+    subprocess.run([sys.executable, "-m", "skytool", *args], check=True, capture_output=True)
+    return time.perf_counter() - t0
+
+
+def _upper_mean_and_weights(image: np.ndarray, zone_deg: float) -> tuple[np.ndarray, float]:
+    """Solid-angle weights of the upper hemisphere outside the disc zone, and the luminance mean there."""
+    proj = LatLong(image.shape[1])
+    w, _ = upper_weights(proj)
+    theta, phi, _ = proj.angles()
+    sun = sun_from_angles(*_demo_sun())
+    gamma = np.degrees(np.arccos(np.clip(cos_angle_to(np.broadcast_to(theta, w.shape), phi, sun.direction), -1, 1)))
+    w = w * (gamma > zone_deg)
+    lum = image[..., :3].astype(np.float64) @ LUMA.astype(np.float64)
+    return w, float(np.sum(w * lum) / np.sum(w))
+
+
+def _demo_sun() -> tuple[float, float]:
+    scene = tomllib.loads(DEMO_SCENE.read_text())
+    return float(scene["sun"]["elevation"]), float(scene["sun"]["azimuth"])
+
+
+def demo_scene(
+    width: int = 512,
+    spp: int | None = None,
+    denoise: bool | None = None,
+    reference_width: int = 128,
+    reference_spp: int = 1024,
+) -> dict[str, Any]:
+    """The demo's cloudy scene (``data_samples/cloudy_scene.toml``) as ``make demo`` renders it: two
+    whole commands with independent seeds at ``width``, their wall time, the noise of one render (the
+    relative RMSE between the two over the upper hemisphere, over sqrt 2, as the reconstruction
+    estimates its error), and the mean luminance against a ``reference_spp`` render at
+    ``reference_width`` (the pixels within DISC_ZONE_DEG of the sun left out of both)."""
+    with tempfile.TemporaryDirectory(prefix="skytool-bench-") as tmp:
+        base = ["render-envmap", "--scene", str(DEMO_SCENE), "--width", str(width), "--no-progress"]
+        if spp is not None:
+            base += ["--spp", str(spp)]
+        if denoise is not None:
+            base += ["--denoise" if denoise else "--no-denoise"]
+        paths = [os.path.join(tmp, f"s{k}.exr") for k in (0, 1)]
+        seconds = [_command([*base, "--seed", str(k + 1), "-o", path]) for k, path in enumerate(paths)]
+        a, b = (read_image(path) for path in paths)
+        ref_path = os.path.join(tmp, "ref.exr")
+        ref_args = ["--width", str(reference_width), "--spp", str(reference_spp), "--no-denoise", "--seed", "99"]
+        ref_s = _command(["render-envmap", "--scene", str(DEMO_SCENE), *ref_args, "--no-progress", "-o", ref_path])
+        ref = read_image(ref_path).pixels
+    zone = DISC_ZONE_DEG + 1.5 * 360.0 / min(width, reference_width)
+    w, mean_a = _upper_mean_and_weights(a.pixels, zone)
+    _, mean_b = _upper_mean_and_weights(b.pixels, zone)
+    _, mean_ref = _upper_mean_and_weights(ref, zone)
+    diff = (a.pixels[..., :3] - b.pixels[..., :3]).astype(np.float64)
+    noise = float(np.sqrt(np.sum(w[..., None] * diff**2) / (3 * np.sum(w))) / (0.5 * (mean_a + mean_b)) / math.sqrt(2))
+    return {
+        "width": width,
+        "spp": a.metadata.get("cloud_spp", spp),
+        "denoised": bool(a.metadata.get("cloud_denoised", False)),
+        "seconds": seconds,
+        "noise": noise,
+        "mean_ratio": 0.5 * (mean_a + mean_b) / mean_ref,
+        "reference": {"width": reference_width, "spp": reference_spp, "seconds": ref_s},
+        "sun_zone_deg": zone,
+    }
+
+
+def _render_settings(width: int, seed: int, **knobs: Any) -> tuple[np.ndarray, float, dict[str, Any]]:
+    sky, sun, volume = _scene()
+    t0 = time.perf_counter()
+    result = render_cloudy(sky, LatLong(width), sun, [volume], CloudSettings(seed=seed, **knobs), sun_disk=False)
+    return result.pixels, time.perf_counter() - t0, result.metadata
+
+
+def curves(
+    width: int = 128,
+    seeds: tuple[int, ...] = (1, 2, 3),
+    spps: tuple[int, ...] = (4, 16, 64),
+    targets: tuple[float, ...] = (0.3, 0.15, 0.075),
+    reference_spp: int = 256,
+) -> dict[str, Any]:
+    """Error against time on the benchmark scene at ``width`` for three ways of spending samples: a
+    fixed spp, ``--target-error`` (adaptive), and a fixed spp with ``--denoise``; over ``seeds``. The
+    error is against two independent ``reference_spp`` renders, their noise taken out (the
+    reference-noise-free relative RMSE of :func:`skytool.metrics.relative_rmse`)."""
+    _render(32, 1, 4, 0)
+    ref_a, ref_s, _ = _render_settings(width, 1001, spp=reference_spp)
+    ref_b, _, _ = _render_settings(width, 1002, spp=reference_spp)
+    proj = LatLong(width)
+    ways: list[tuple[str, Any, dict[str, Any]]] = [
+        *[("fixed spp", n, {"spp": n}) for n in spps],
+        *[("adaptive", e, {"target_error": e, "max_spp": 1024}) for e in targets],
+        *[("denoised", n, {"spp": n, "denoise": True}) for n in spps],
+    ]
+    rows: list[dict[str, Any]] = []
+    for way, value, knobs in ways:
+        errs, secs, spp_mean = [], [], []
+        for seed in seeds:
+            image, seconds, meta = _render_settings(width, seed, **knobs)
+            errs.append(relative_rmse(image, ref_a, proj, pred_b=image, ref_b=ref_b))
+            secs.append(seconds)
+            spp_mean.append(float(meta.get("cloud_spp_mean", knobs.get("spp", 0))))
+        rows.append(
+            {
+                "way": way,
+                "value": value,
+                "spp_mean": float(np.mean(spp_mean)),
+                "rel_rmse": float(np.mean(errs)),
+                "rel_rmse_sd": float(np.std(errs, ddof=1)) if len(errs) > 1 else 0.0,
+                "seconds": float(np.mean(secs)),
+                "seconds_sd": float(np.std(secs, ddof=1)) if len(secs) > 1 else 0.0,
+            }
+        )
+    return {"width": width, "seeds": list(seeds), "reference_spp": reference_spp, "reference_s": ref_s, "rows": rows}
+
+
 def _flat_hg_copy(volume: CloudVolume) -> CloudVolume:
     """The volume over a flat Earth with one HG lobe of the cumulus' mean cosine (what Mitsuba has)."""
     g = mean_cosine(TYPES["cumulus"].optics())
@@ -107,12 +239,18 @@ def versus_mitsuba(
     zero = np.zeros_like(dirs)
     n = dirs.shape[0]
 
+    # In a shuffled order, as render_clouds traces: numba splits the rays among its threads by count, and
+    # the cloudy ones lie together in image order. Each ray's random stream follows its index, not its place.
+    order = np.random.default_rng(0x5EED).permutation(n)
+
     def ours(spp: int, seed: int) -> np.ndarray:
         traced = integrator.Traced.zeros(n, 5)
         light = integrator.Light(np.full((8, 32, 3), sky_value), row, np.zeros(6))
-        rays = integrator.Rays(np.zeros(3), dirs, zero, zero, np.arange(n, dtype=np.int64))
+        rays = integrator.Rays(np.zeros(3), np.ascontiguousarray(dirs[order]), zero, zero, order.astype(np.int64))
         integrator.render_pixels(packed.medium, light, rays, spp, 100000, seed, traced)
-        return traced.radiance[:, 1] + traced.trans * sky_value
+        out = np.empty(n)
+        out[order] = traced.radiance[:, 1] + traced.trans * sky_value
+        return out
 
     mscene = peer.scene(flat, sun.direction, e_sun, sky_value)
 
@@ -139,6 +277,21 @@ def versus_mitsuba(
             )
     c_ours = float(np.median([r["c"] for r in rows if r["renderer"] == "skytool"]))  # error * sqrt(time)
     c_mi = float(np.median([r["c"] for r in rows if r["renderer"] != "skytool"]))
+    # At each error skytool reached: Mitsuba's time for that error, on the line through its own points
+    # in log error / log time (a Monte Carlo renderer's slope is -2; the fit does not assume it).
+    mi = [r for r in rows if r["renderer"] != "skytool"]
+    slope, icept = np.polyfit(np.log([r["rel_rmse"] for r in mi]), np.log([r["seconds"] for r in mi]), 1)
+    levels = [
+        {
+            "rel_rmse": r["rel_rmse"],
+            "skytool_s": r["seconds"],
+            "mitsuba_s": float(np.exp(icept + slope * math.log(r["rel_rmse"]))),
+        }
+        for r in rows
+        if r["renderer"] == "skytool"
+    ]
+    for level in levels:
+        level["speedup"] = level["mitsuba_s"] / level["skytool_s"]
     same_spp = [
         a["seconds"] / b["seconds"]
         for a in rows
@@ -148,6 +301,8 @@ def versus_mitsuba(
     return {
         "rows": rows,
         "time_ratio_at_equal_error": (c_ours / c_mi) ** 2,
+        "levels": levels,
+        "mitsuba_slope": float(slope),
         "time_ratio_at_equal_spp": float(np.median(same_spp)),
         "mean_ratio_skytool_over_mitsuba": float(np.mean(ref_ours) / np.mean(ref_theirs)),
         "rays": n,
@@ -155,13 +310,82 @@ def versus_mitsuba(
     }
 
 
-def run(width: int = 512, plot: str | None = "bench_clouds.png", mitsuba: bool = True) -> dict[str, Any]:
+def startup() -> dict[str, float]:
+    """CPU-s of whole processes: a 32x16 1-spp cloud render (an upper bound of what a cloud render spends
+    before tracing starts: its trace, disc and EXR take milliseconds), the same without clouds, and
+    ``skytool --help``."""
+    scene = str(DEMO_SCENE)
+    with tempfile.TemporaryDirectory(prefix="skytool-bench-") as tmp:
+        out = os.path.join(tmp, "o.exr")
+        runs = {
+            "cloud_command_cpu_s": [
+                "render-envmap",
+                "--scene",
+                scene,
+                "--width",
+                "32",
+                "--spp",
+                "1",
+                "--no-progress",
+                "--no-denoise",
+                "-o",
+                out,
+            ],
+            "clear_command_cpu_s": ["render-envmap", "--width", "32", "--sun-elevation", "35", "-o", out],
+            "help_cpu_s": ["--help"],
+        }
+        figures = {}
+        for name, args in runs.items():
+            times = []
+            for _ in range(3):
+                if os.path.exists(out):
+                    os.remove(out)
+                before = os.times()
+                subprocess.run([sys.executable, "-m", "skytool", *args], check=True, capture_output=True)
+                after = os.times()
+                times.append(
+                    after.children_user - before.children_user + after.children_system - before.children_system
+                )
+            figures[name] = float(np.median(times))
+    return figures
+
+
+def run(
+    width: int = 512, plot: str | None = "bench_clouds.png", mitsuba: bool = True, demo: bool = True
+) -> dict[str, Any]:
+    result: dict[str, Any] = {"startup": startup()}
+    st = result["startup"]
+    print(
+        f"start-up, CPU-s of a whole process: a 32x16 1-spp cloud render {st['cloud_command_cpu_s']:.2f}, the same "
+        f"clear {st['clear_command_cpu_s']:.2f}, skytool --help {st['help_cpu_s']:.2f}\n"
+    )
+    if demo:
+        d = demo_scene()
+        result["demo_scene"] = d
+        print(
+            f"demo scene {d['width']}x{d['width'] // 2}, {d['spp']} spp, denoised {d['denoised']}: whole command "
+            f"{max(d['seconds']):.1f} s (the slower of two seeds); noise of one render {d['noise']:.2%} (two seeds); "
+            f"mean / {d['reference']['spp']}-spp reference at {d['reference']['width']} px: {d['mean_ratio']:.4f} "
+            f"(sun's {d['sun_zone_deg']:.1f} deg left out)\n"
+        )
+    c = curves()
+    result["curves"] = c
+    print(
+        f"error against time at {c['width']} px over seeds {c['seeds']} "
+        f"(mean +- sd; reference {c['reference_spp']} spp x2):"
+    )
+    print(f"{'way':<12}{'value':>8}{'mean spp':>10}{'rel. RMSE':>18}{'time [s]':>16}")
+    for r in c["rows"]:
+        print(
+            f"{r['way']:<12}{r['value']:>8g}{r['spp_mean']:>10.1f}{r['rel_rmse']:>10.4f} +- {r['rel_rmse_sd']:.4f}"
+            f"{r['seconds']:>9.2f} +- {r['seconds_sd']:.2f}"
+        )
     rows = quality(width)
-    print(f"{'knob':<24}{'value':>7}{'rel. RMSE':>11}{'(ref. noise out)':>18}{'time [s]':>10}")
+    print(f"\n{'knob':<24}{'value':>7}{'rel. RMSE':>11}{'(ref. noise out)':>18}{'time [s]':>10}")
     for r in rows:
         corr = f"{r['rel_rmse_corrected']:.4f}" if "rel_rmse_corrected" in r else ""
         print(f"{r['knob']:<24}{r['value']:>7}{r['rel_rmse']:>11.4f}{corr:>18}{r['seconds']:>10.2f}")
-    result: dict[str, Any] = {"quality": rows}
+    result["quality"] = rows
     if mitsuba:
         try:
             peer = versus_mitsuba(width)
@@ -174,40 +398,68 @@ def run(width: int = 512, plot: str | None = "bench_clouds.png", mitsuba: bool =
             for r in peer["rows"]:
                 print(f"{r['renderer']:<32}{r['spp']:>5}{r['rel_rmse']:>11.4f}{r['seconds']:>10.2f}")
             print(f"skytool's time at equal error / Mitsuba's: {peer['time_ratio_at_equal_error']:.3f}")
+            for level in peer["levels"]:
+                print(
+                    f"  at rel. RMSE {level['rel_rmse']:.3f}: skytool {level['skytool_s']:.2f} s, Mitsuba "
+                    f"{level['mitsuba_s']:.2f} s (its log-log line, slope {peer['mitsuba_slope']:.2f}): "
+                    f"{level['speedup']:.1f}x"
+                )
             print(f"skytool's time at equal spp / Mitsuba's: {peer['time_ratio_at_equal_spp']:.3f}")
             print(
                 f"mean radiance, skytool / Mitsuba (reference renders): {peer['mean_ratio_skytool_over_mitsuba']:.4f}"
             )
     if plot:
-        _plot(rows, result.get("mitsuba"), plot)
+        _plot(rows, c, result.get("mitsuba"), plot)
         print(f"plot: {plot}")
     return result
 
 
-def _plot(rows: list[dict[str, Any]], peer: dict[str, Any] | None, path: str) -> None:
+def _plot(rows: list[dict[str, Any]], c: dict[str, Any], peer: dict[str, Any] | None, path: str) -> None:
     import matplotlib
 
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.5))
+    ax = axes[0]
+    for way, style in (("fixed spp", "o-"), ("adaptive", "s-"), ("denoised", "^-")):
+        pts = [r for r in c["rows"] if r["way"] == way]
+        ax.errorbar(
+            [r["seconds"] for r in pts],
+            [r["rel_rmse"] for r in pts],
+            xerr=[r["seconds_sd"] for r in pts],
+            yerr=[r["rel_rmse_sd"] for r in pts],
+            fmt=style,
+            capsize=3,
+            label=way,
+        )
+        for r in pts:
+            ax.annotate(f"{r['value']:g}", (r["seconds"], r["rel_rmse"]), fontsize=7, xytext=(3, 3),
+                        textcoords="offset points")  # fmt: skip
+    ax.set_xscale("log")
+    ax.set_yscale("log")
+    ax.set_xlabel("render time [s]")
+    ax.set_ylabel("relative RMSE (reference noise out)")
+    ax.set_title(f"{c['width']} px, mean +- sd over {len(c['seeds'])} seeds")
+    ax.legend(fontsize=7)
+    ax = axes[1]
     spp = [r for r in rows if r["knob"] == "spp"]
-    axes[0].loglog([r["seconds"] for r in spp], [r["rel_rmse_corrected"] for r in spp], "o-", label="skytool, spp 1-16")
+    ax.loglog([r["seconds"] for r in spp], [r["rel_rmse_corrected"] for r in spp], "o-", label="skytool")
     for r in spp:
-        axes[0].annotate(str(r["value"]), (r["seconds"], r["rel_rmse_corrected"]), fontsize=7)
+        ax.annotate(str(r["value"]), (r["seconds"], r["rel_rmse_corrected"]), fontsize=7)
     if peer:
         for name in sorted({r["renderer"] for r in peer["rows"]}):
             pts = [r for r in peer["rows"] if r["renderer"] == name]
-            axes[0].loglog([r["seconds"] for r in pts], [r["rel_rmse"] for r in pts], "s--", label=f"{name} (flat, HG)")
-    axes[0].set_xlabel("render time [s]")
-    axes[0].set_ylabel("relative RMSE")
-    axes[0].set_title("samples per pixel")
-    axes[0].legend(fontsize=7)
+            ax.loglog([r["seconds"] for r in pts], [r["rel_rmse"] for r in pts], "s--", label=f"{name} (flat, HG)")
+    ax.set_xlabel("render time [s]")
+    ax.set_ylabel("relative RMSE")
+    ax.set_title("samples per pixel; against Mitsuba 3")
+    ax.legend(fontsize=7)
     bounces = [r for r in rows if r["knob"].startswith("max_bounces")]
-    axes[1].semilogx([r["value"] for r in bounces], [r["rel_rmse"] for r in bounces], "o-")
-    axes[1].set_xlabel("max bounces")
-    axes[1].set_ylabel("relative RMSE against the reference")
-    axes[1].set_title("bounces (4 spp)")
+    axes[2].semilogx([r["value"] for r in bounces], [r["rel_rmse"] for r in bounces], "o-")
+    axes[2].set_xlabel("max bounces")
+    axes[2].set_ylabel("relative RMSE against the reference")
+    axes[2].set_title("bounces (4 spp)")
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)

@@ -11,18 +11,14 @@ from __future__ import annotations
 
 import functools
 import os
-import statistics
-import subprocess
-import sys
 import tempfile
-import time
 from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
 from skytool.bench.mitsuba_volume import llvm_variant_works
-from skytool.bench.timing import median_time
+from skytool.bench.timing import median_time, process_time
 from skytool.geometry import LatLong
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import sun_from_angles
@@ -77,16 +73,6 @@ def _mitsuba_eval(width: int) -> Callable[[], Any] | None:
     return run
 
 
-def _process_time(args: list[str], repeats: int) -> float:
-    cmd = [sys.executable, "-m", "skytool", *args]
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        times.append(time.perf_counter() - t0)
-    return statistics.median(times)
-
-
 def samples_sweep(width: int = 256, reference_samples: int = 256) -> list[dict[str, float]]:
     """Error of ``--samples`` N against a high-sample pixel average, with the time it takes."""
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=ALBEDO, sun_elevation_deg=SUN_ELEVATION)
@@ -117,8 +103,8 @@ def run(repeats: int = 5, width: int = 2048) -> dict[str, Any]:
         figures["naive_evaluate_s"] = median_time(lambda: _naive(width), max(3, repeats // 2))
         mitsuba = _mitsuba_eval(width)
         figures["mitsuba_evaluate_s"] = median_time(mitsuba, repeats) if mitsuba else None
-        figures["cli_help_s"] = _process_time(["--help"], repeats)
-        figures["cli_render_s"] = _process_time(
+        figures["cli_help_s"] = process_time(["--help"], repeats)
+        figures["cli_render_s"] = process_time(
             ["render-envmap", "--width", str(width), "--sun-elevation", "30", "--sun-azimuth", "120", "-o", out],
             max(3, repeats // 2),
         )

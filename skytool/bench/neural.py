@@ -118,7 +118,7 @@ def run(
 def _print(rows: list[dict[str, Any]]) -> None:
     print(
         f"{'model':<24}{'params':>8}{'MAC/px':>8}{'bytes':>8}{'relRMSE':>9}{'worst':>8}{'irrad.':>8}"
-        f"{'onnx [s]':>10}{'/hosek':>8}{'numpy [s]':>11}{'hosek [s]':>11}"
+        f"{'onnx [s]':>10}{'/hosek':>8}{'numpy [s]':>11}{'hosek [s]':>11}{'command/hosek':>15}"
     )
     print(f"{'Hosek numpy':<24}{0:>8}{0:>8}{0:>8}{0:>9.2%}{0:>8.2%}{0:>8.2%}{'':>10}{'':>8}{rows[0]['numpy_s']:>11.4f}")
     for r in rows[1:]:
@@ -126,8 +126,12 @@ def _print(rows: list[dict[str, Any]]) -> None:
             f"{r['model']:<24}{r['parameters']:>8}{r['per_pixel_macs']:>8}{r['bytes']:>8}{r['rel_rmse']:>9.2%}"
             f"{r['rel_rmse_max']:>8.2%}"
             f"{r['irradiance_error']:>8.2%}{r['onnx_s']:>10.4f}{r['onnx_s'] / r['hosek_s']:>8.2f}{r['numpy_s']:>11.4f}"
-            f"{r['hosek_s']:>11.4f}"
+            f"{r['hosek_s']:>11.4f}{r['command_ratio']:>15.2f}"
         )
+    print(
+        "command/hosek: a whole render-envmap process at 512x256 (start-up, onnxruntime, the EXR) against the "
+        "same with Hosek"
+    )
 
 
 def _plot(rows: list[dict[str, Any]], path: str) -> None:

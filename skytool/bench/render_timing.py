@@ -2,7 +2,8 @@
 
 ``python -m skytool.bench.render_timing model1.npz model1.onnx ...`` prints JSON: per model, the time
 to render a 2048x1024 envmap with onnxruntime (from the ``.onnx``) and with numpy (from the ``.npz``),
-and skytool's numpy Hosek path timed next to each. The neural benchmark runs it in a fresh process
+and skytool's numpy Hosek path timed next to each; and whole ``render-envmap`` commands at 512x256
+with the ``.onnx`` and with Hosek, in turns. The neural benchmark runs it in a fresh process
 because importing torch (which fitting needs) slows numpy's Hosek evaluation here by about a fifth;
 ``render-envmap`` never imports torch, so neither does this.
 """
@@ -13,7 +14,7 @@ import json
 import sys
 from typing import Any
 
-from skytool.bench.timing import median_time
+from skytool.bench.timing import median_time, render_command_ratio
 from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.neural.model import load_model
@@ -45,7 +46,7 @@ def time_models(pairs: list[tuple[str, str]], width: int = 2048) -> list[dict[st
         hosek_s = hosek_time(width)
         model = load_model(npz)
         numpy_s = model_time(model.forward, model.header, width)
-        rows.append({"onnx_s": onnx_s, "hosek_s": hosek_s, "numpy_s": numpy_s})
+        rows.append({"onnx_s": onnx_s, "hosek_s": hosek_s, "numpy_s": numpy_s, **render_command_ratio(onnx_path)})
     return rows
 
 

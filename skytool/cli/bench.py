@@ -67,11 +67,13 @@ def bench_sky(budget: float, plot: str) -> None:
 @click.option("--width", type=int, default=512, show_default=True, help="Lat-long width of the benchmark scene.")
 @click.option("--plot", default="bench_clouds.png", show_default=True, help="Where to write the PNG plot.")
 @click.option("--no-mitsuba", is_flag=True, help="Skip the comparison with Mitsuba 3.")
-def bench_clouds(width: int, plot: str, no_mitsuba: bool) -> None:
-    """Cloud path tracer: error against time over samples per pixel and max bounces; against Mitsuba 3."""
+@click.option("--no-demo", is_flag=True, help="Skip the demo scene (two 512x256 renders and a 1024-spp reference).")
+def bench_clouds(width: int, plot: str, no_mitsuba: bool, no_demo: bool) -> None:
+    """Cloud path tracer: start-up; the demo scene's noise, mean and time; error against time for fixed
+    spp, --target-error and --denoise over seeds; spp and max bounces; against Mitsuba 3."""
     from skytool.bench.clouds import run
 
-    run(width=width, plot=plot, mitsuba=not no_mitsuba)
+    run(width=width, plot=plot, mitsuba=not no_mitsuba, demo=not no_demo)
 
 
 @bench.command("classify")
