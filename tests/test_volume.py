@@ -851,3 +851,26 @@ def test_denoise_and_target_error_need_clouds(tmp_path):
         res = invoke(CliRunner(), ["render-envmap", "--sun-elevation", "30", "--width", "32", "-o",
                                    str(tmp_path / "x.exr"), *flag])  # fmt: skip
         assert res.exit_code == 2 and "--clouds" in res.output
+
+
+@pytest.mark.parametrize("elevation", [3.0, 30.0, 90.0])
+def test_sun_transmittance_of_a_slab_is_beer_lambert_over_the_disc(elevation):
+    """A flat homogeneous slab (tau = 0.5 straight up) wide enough for a low sun: the disc's mean
+    transmittance is exp(-tau / sin(elevation)), averaged over the disc's own directions; no cloud
+    passes everything, and a sun below the horizon sends no direct light."""
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.volume.render import disc_directions, sun_transmittance
+    from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
+
+    sun = sun_from_angles(elevation, 40.0)
+    deck = slab(0.5 / 1000.0, 1000.0, 2000.0, half=200_000.0)
+    dirs = disc_directions(sun, SOLAR_RADIUS_RAD)
+    assert dirs.shape == (1 + 6 + 12 + 18, 3)
+    assert np.all(np.degrees(np.arccos(np.clip(dirs @ sun.direction, -1, 1))) < np.degrees(SOLAR_RADIUS_RAD))
+    expected = float(np.mean(np.exp(-0.5 / dirs[:, 2])))
+    got = sun_transmittance([deck], sun, SOLAR_RADIUS_RAD, curved=False, estimates=1024)
+    # a homogeneous deck's majorant is its extinction: every estimate is 0 or 1, sd 0.5 / sqrt(37 x 1024)
+    assert got == pytest.approx(expected, abs=0.012)
+    empty = slab(0.0, 1000.0, 2000.0)
+    assert sun_transmittance([empty], sun, SOLAR_RADIUS_RAD, curved=False) == 1.0
+    assert sun_transmittance([deck], sun_from_angles(-2.0, 40.0), SOLAR_RADIUS_RAD, curved=False) == 0.0

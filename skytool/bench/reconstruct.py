@@ -196,6 +196,10 @@ def combine_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
+def _pair(values: list[float]) -> str:
+    return f"{values[0]:.2f}->{values[1]:.2f}"
+
+
 def _spread(row: dict[str, Any], keys: Sequence[tuple[str, ...]], labels: list[str], signed: set[str]) -> str:
     """One line: each error's range over the seeds of ``row``, in percent."""
     parts = []
@@ -227,7 +231,7 @@ def run(
     coarse = f"at {COARSE_SIGMA_DEG:g}d"
     print(
         f"{'scene':<20} {'quality':<8} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8} "
-        f"{'relit RMSE':>11} {coarse:>8} {'relit irr.':>10}"
+        f"{'relit RMSE':>11} {coarse:>8} {'relit irr.':>10} {'T sun':>11} {'T relit':>11}"
     )
     # With the classifier's labels, as a user would run it; at the default preset also with the true
     # labels, which separates the classification's share of the error from the reconstruction's.
@@ -245,11 +249,13 @@ def run(
             f"{name:<20} {preset:<8} {r['seconds']:9.1f} {100 * o['rel_rmse_cloud']:8.1f}% "
             f"{100 * o['rel_rmse_cloud_coarse']:7.1f}% {100 * o['irradiance_rel']:+7.1f}% "
             f"{100 * rl['rel_rmse_cloud']:10.1f}% {100 * rl['rel_rmse_cloud_coarse']:7.1f}% "
-            f"{100 * rl['irradiance_rel']:+9.1f}%",
+            f"{100 * rl['irradiance_rel']:+9.1f}% "
+            f"{_pair(o['sun_transmittance']):>11} {_pair(rl['sun_transmittance']):>11}",
             flush=True,
         )
         if len(seeds) > 1:
             print(_spread(r, errors, names, {"irradiance", "relit irradiance"}), flush=True)
+    print("  T sun, T relit: the transmittance towards the sun through the original volume -> the reconstruction")
     base = rows[0]["seconds"] if rows else 1.0
     for r in rows:
         print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")

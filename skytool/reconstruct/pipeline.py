@@ -29,7 +29,9 @@ from skytool.reconstruct.solve import (
 )
 from skytool.reconstruct.sun import clear_sun_ray, disc_core, disc_transmittance, fit_sun_colour, sun_visible
 from skytool.reconstruct.target import WorkTarget, to_work_grid
+from skytool.render.volume.render import sun_transmittance
 from skytool.sky.colour import LUMA
+from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
 from skytool.sky.skyfit import ClearSkyFit, FittedSky, fit_clear_sky
 
 
@@ -279,6 +281,8 @@ def reconstruct(
     tell(2, "final renders")
     setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
     summary = _summary(setup, history, interrupted, colour)
+    # What the volume implies for the direct sunlight: its transmittance over the solar disc.
+    summary["sun"]["volume_transmittance"] = sun_transmittance(volumes, setup.sun, SOLAR_RADIUS_RAD, seed=seed)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
                             interrupted=interrupted, sun_colour=colour)  # fmt: skip
     if renderer is not None and final_renders and not interrupted:

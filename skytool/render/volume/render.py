@@ -249,6 +249,50 @@ def _trace(medium: Any, light: Light, rays: Rays, settings: CloudSettings, out: 
 DISC_SEED = 0x5D15C
 
 
+def disc_directions(sun: SunPosition, radius_rad: float, rings: int = 3) -> np.ndarray:
+    """Directions (N, 3) over the solar disc of angular ``radius_rad`` round ``sun``: its centre and
+    ``rings`` rings of 6, 12, 18... at equal steps of radius (about equal areas each)."""
+    axis = np.asarray(sun.direction, dtype=np.float64)
+    helper = np.array([0.0, 0.0, 1.0]) if abs(axis[2]) < 0.9 else np.array([1.0, 0.0, 0.0])
+    u = np.cross(axis, helper)
+    u /= np.linalg.norm(u)
+    v = np.cross(axis, u)
+    out = [axis]
+    for r in range(1, rings + 1):
+        a = radius_rad * r / (rings + 0.5)
+        for k in range(6 * r):
+            phi = 2.0 * math.pi * k / (6 * r)
+            out.append(math.cos(a) * axis + math.sin(a) * (math.cos(phi) * u + math.sin(phi) * v))
+    dirs = np.array(out)
+    return dirs / np.linalg.norm(dirs, axis=1, keepdims=True)
+
+
+def sun_transmittance(
+    volumes: list[CloudVolume],
+    sun: SunPosition,
+    radius_rad: float,
+    *,
+    curved: bool = True,
+    camera_height: float = 1.0,
+    estimates: int = 256,
+    seed: int = 0,
+) -> float:
+    """The mean transmittance of ``volumes`` over the solar disc seen from the camera: the share of the
+    direct sunlight that reaches the ground (1 with no cloud; 0 for a sun below the horizon). Ratio
+    tracking where the majorant is the medium is delta tracking (each estimate 0 or 1): 37 directions x
+    256 estimates give it to about +-0.005."""
+    if sun.elevation_deg <= 0:
+        return 0.0
+    live = [v for v in volumes if not v.is_empty()]
+    if not live:
+        return 1.0
+    packed = pack(live, curved)
+    dirs = np.ascontiguousarray(disc_directions(sun, radius_rad))
+    out = np.empty(dirs.shape[0])
+    ray_transmittances(packed.medium, np.array([0.0, 0.0, camera_height]), dirs, estimates, seed + DISC_SEED, out)
+    return float(out.mean())
+
+
 def _dimmed_disc(
     out: np.ndarray,
     projection: Projection,
