@@ -3,6 +3,7 @@
 from __future__ import annotations
 
 import itertools
+import json
 import math
 
 import numpy as np
@@ -510,6 +511,8 @@ def test_progress_counts_every_render_and_ends_on_the_summarys_error(cumulus_sce
     err = result.summary["error"]
     assert calls[-1][2].startswith("final") and f"{err['rel_rmse_cloud']:.3f}" in calls[-1][2]
     assert f"{err['rel_rmse_cloud_coarse']:.3f}" in calls[-1][2]
+    # what the volume implies for the direct sunlight, beside what the image showed of it
+    assert 0.0 <= result.summary["sun"]["volume_transmittance"] <= 1.0
 
 
 def test_labels_of_another_size_or_projection_are_refused(tmp_path, runner, cumulus_scene):
@@ -698,3 +701,42 @@ def test_a_disc_seen_through_a_gap_narrower_than_a_pixel_stays_in_view():
     theta, phi, _ = proj.angles()
     around = np.degrees(angle_to_sun(*np.broadcast_arrays(theta, phi), sun)) < 12.0
     assert np.min(out.extra["transmittance"][around]) < 0.5
+
+
+@pytest.mark.parametrize("fill", ["black", "nan"])
+def test_an_all_black_or_all_nan_image_is_a_one_line_error(tmp_path, runner, fill):
+    from skytool.io.exr import write_exr
+
+    pix = np.zeros((32, 64, 3), np.float32) if fill == "black" else np.full((32, 64, 3), np.nan, np.float32)
+    write_exr(tmp_path / "x.exr", pix, {"projection": "latlong"})
+    np.savez(tmp_path / "labels.npz", label=np.zeros((32, 64), np.uint8))
+    result = reconstruct_cli(runner, tmp_path / "x.exr", tmp_path / "labels.npz", tmp_path / "c.npz",
+                             "--sun-elevation", "30")  # fmt: skip
+    assert result.exit_code == 1, result.output
+    line = result.output.strip()
+    assert "x.exr" in line and ("black" in line if fill == "black" else "NaN" in line) and "\n" not in line
+    assert not (tmp_path / "c.npz").exists()
+
+
+@pytest.mark.parametrize(("width", "elevation"), [(8, 30.0), (128, 3.0)])
+def test_a_tiny_image_and_a_sun_at_3_deg_reconstruct(tmp_path, runner, width, elevation):
+    """An 8x4 capture, and cumulus under a sun 3 deg up: a volume, finite errors, and the sun's
+    transmittance through it."""
+    from skytool.io.exr import write_exr
+    from skytool.render.cloudy import render_cloudy
+    from skytool.render.volume.render import CloudSettings
+
+    volume = make_clouds("cumulus", coverage=0.4, extent=6000.0, seed=2)
+    sun = sun_from_angles(elevation, 150.0)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.2, sun_elevation_deg=elevation)
+    result = render_cloudy(sky, LatLong(width), sun, [volume], CloudSettings(spp=8, seed=1), channels=("label",))
+    write_exr(tmp_path / "sky.exr", np.ascontiguousarray(result.pixels), {"projection": "latlong"})
+    np.savez(tmp_path / "labels.npz", label=result.extra["label"].astype(np.uint8))
+    extra = ["--sun-elevation", str(elevation), "--sun-azimuth", "150", "--json", str(tmp_path / "s.json")]
+    out = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "c.npz", *extra)
+    assert out.exit_code == 0, out.output
+    summary = json.loads((tmp_path / "s.json").read_text())
+    assert summary["sun"]["sun_elevation_deg"] == elevation
+    assert 0.0 <= summary["sun"]["volume_transmittance"] <= 1.0
+    assert all(np.isfinite(v) for v in summary["error"].values() if isinstance(v, float))
+    assert load_volumes(tmp_path / "c.npz")

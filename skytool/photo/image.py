@@ -245,6 +245,13 @@ def load_sky_image(
     the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
+    finite_values = arr[..., :3][np.isfinite(arr[..., :3])]
+    if finite_values.size == 0:
+        raise ArtefactError(f"{path}: holds no finite pixel (every value is NaN or Inf); there is no sky to read")
+    if float(finite_values.max()) <= 0.0:
+        raise ArtefactError(
+            f"{path}: is black (no pixel above 0); nothing tells cloud from sky: check the exposure or the file"
+        )
     if arr.shape[2] >= 3 and img.low_dynamic_range and _all_clipped(arr[..., :3]):
         raise ArtefactError(
             f"{path}: is saturated (every lit pixel is clipped white); nothing tells cloud from sky: "
