@@ -120,3 +120,23 @@ def legend(width: int, entries: list[tuple[str, tuple[int, int, int]]], height: 
         oiio.ImageBufAlgo.render_text(buf, k * room + 2 * pad + size, height - pad - 1, name, size, "", (1.0, 1.0, 1.0))
     drawn = buf.get_pixels(oiio.UINT8)
     return np.ascontiguousarray(drawn[..., :3]) if drawn is not None else strip
+
+
+def captioned(img: np.ndarray, text: str, height: int = 18) -> np.ndarray:
+    """``img`` (H, W, 3) uint8 with a caption bar of ``text`` above it (white on dark grey, OpenImageIO's
+    own font; cut to the bar's width)."""
+    import OpenImageIO as oiio
+
+    width = img.shape[1]
+    bar = np.full((height, width, 3), 40, dtype=np.uint8)
+    pad = max(1, height // 6)
+    size = max(6, height - 2 * pad)
+    chars = max(0, (width - 2 * pad) // max(1, int(0.55 * size)))
+    if chars:
+        buf = oiio.ImageBuf(np.ascontiguousarray(bar))
+        shown = text if len(text) <= chars else text[: max(0, chars - 3)] + "..."
+        oiio.ImageBufAlgo.render_text(buf, pad, height - pad - 1, shown, size, "", (1.0, 1.0, 1.0))
+        drawn = buf.get_pixels(oiio.UINT8)
+        if drawn is not None:
+            bar = np.ascontiguousarray(drawn[..., :3])
+    return np.concatenate([bar, np.asarray(img, dtype=np.uint8)], axis=0)
