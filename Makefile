@@ -75,7 +75,8 @@ demo: setup
 		--labels $(OUT)/labels_kloofendal.npz -o $(OUT)/clouds_kloofendal.npz --quality $(DEMO_QUALITY) \
 		--preview $(OUT)/reconstruct_kloofendal.png --json $(OUT)/reconstruct_kloofendal.json --no-progress > /dev/null
 	$(BIN)/skytool render-envmap --clouds $(OUT)/clouds_kloofendal.npz --time $(KLOOF_TIMES) --lat $(KLOOF_LAT) \
-		--lon $(KLOOF_LON) --width 512 --spp 8 -o $(OUT)/kloofendal_relit_##.exr --preview $(OUT)/kloofendal_relit_##.png -v
+		--lon $(KLOOF_LON) --width 512 --spp 16 --denoise --ground lambert -o $(OUT)/kloofendal_relit_##.exr \
+		--preview $(OUT)/kloofendal_relit_##.png -v
 	@echo "demo outputs in $(OUT)/"
 
 # The tests install libllvm19 where they can (root and apt-get), so that the Mitsuba peer runs its llvm

@@ -38,9 +38,10 @@ from skytool.reconstruct.pipeline import reconstruct
 from skytool.reconstruct.quality import QUALITIES
 from skytool.render.cloudy import render_cloudy
 from skytool.render.envmap import write_envmap
-from skytool.render.volume.render import CloudSettings
+from skytool.render.volume.render import CloudSettings, sun_transmittance
 from skytool.sky import make_sky
 from skytool.sky.colour import LUMA
+from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
 
 SCENES = {
     # name: (type, coverage, seed, sun elevation, sun azimuth)
@@ -102,8 +103,6 @@ def evaluate_pair(
     cloud &= (theta < np.pi / 2) & ~disc
     e_o = 0.5 * (horizontal_irradiance(oa.pixels, proj) + horizontal_irradiance(ob.pixels, proj)) @ LUMA
     e_r = 0.5 * (horizontal_irradiance(ra.pixels, proj) + horizontal_irradiance(rb.pixels, proj)) @ LUMA
-    x, y, _ = proj.pixel_of(np.array(sun.zenith_rad), np.array(np.radians(sun.azimuth_deg)))
-    at_sun = (int(y), int(x))
     pair = {"mask": cloud, "pred_b": rb.pixels, "ref_b": ob.pixels}
     return {
         "rel_rmse_cloud": relative_rmse(ra.pixels, oa.pixels, proj, **pair),
@@ -114,8 +113,12 @@ def evaluate_pair(
         "coarse_sigma_deg": COARSE_SIGMA_DEG,
         "irradiance_rel": float(e_r / e_o - 1.0),
         "cloud_pixels": int(cloud.sum()),
-        # The view towards the sun through each volume: the direct sunlight's share of the irradiance.
-        "sun_transmittance": [float(oa.extra["transmittance"][at_sun]), float(ra.extra["transmittance"][at_sun])],
+        # Each volume's transmittance over the solar disc: the direct sunlight's share that reaches the
+        # ground (the pixel at the sun averages 2.8 deg of sky, 30 times the disc's solid angle).
+        "sun_transmittance": [
+            sun_transmittance(original, sun, SOLAR_RADIUS_RAD),
+            sun_transmittance(rec, sun, SOLAR_RADIUS_RAD),
+        ],
     }
 
 
@@ -255,7 +258,7 @@ def run(
         )
         if len(seeds) > 1:
             print(_spread(r, errors, names, {"irradiance", "relit irradiance"}), flush=True)
-    print("  T sun, T relit: the transmittance towards the sun through the original volume -> the reconstruction")
+    print("  T sun, T relit: the transmittance over the solar disc of the original volume -> the reconstruction")
     base = rows[0]["seconds"] if rows else 1.0
     for r in rows:
         print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
