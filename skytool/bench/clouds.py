@@ -181,6 +181,7 @@ def curves(
     error is against two independent ``reference_spp`` renders, their noise taken out (the
     reference-noise-free relative RMSE of :func:`skytool.metrics.relative_rmse`)."""
     _render(32, 1, 4, 0)
+    _render_settings(32, 0, spp=1, denoise=True)  # load the denoiser outside the timings (seconds, once)
     ref_a, ref_s, _ = _render_settings(width, 1001, spp=reference_spp)
     ref_b, _, _ = _render_settings(width, 1002, spp=reference_spp)
     proj = LatLong(width)
