@@ -122,7 +122,7 @@ def load_scene(path: str, allow_outside: bool = False) -> dict[str, Any]:
             if (isinstance(value, bool) and bool not in types) or not isinstance(value, types):
                 names = " or ".join(t.__name__ for t in types)
                 raise ParameterError("scene", f"{p}: {table}.{key} must be {names}, got {value!r}")
-            if option in POSITIVE and not value > 0:  # type: ignore[operator]  # a number, checked above
+            if option in POSITIVE and isinstance(value, int | float) and not value > 0:
                 raise ParameterError("scene", f"{p}: {table}.{key} must be above 0, got {value!r}")
             values[option] = value
     if "clouds" in values:
