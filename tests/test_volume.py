@@ -424,7 +424,7 @@ def test_a_scene_sets_the_denoiser_and_a_target_error_and_the_command_line_overr
     m = render("target_error = 0.5\nmax_spp = 64\n")
     assert m["cloud_spp"] == "adaptive" and m["cloud_target_error"] == 0.5 and m["cloud_max_spp"] == 64
     # a fixed --spp on the command line replaces the scene's target error, and the other way round
-    assert render("target_error = 0.5\n", "--spp", "3")["cloud_spp"] == 3
+    assert render("target_error = 0.5\nmax_spp = 64\nmax_time = 9.0\n", "--spp", "3")["cloud_spp"] == 3
     assert render("spp = 3\n", "--target-error", "0.5")["cloud_spp"] == "adaptive"
     for text, name in (("target_error = 0.0\n", "clouds.target_error"), ("denoise = 1\n", "clouds.denoise")):
         scene.write_text(base + text)

@@ -282,6 +282,9 @@ def _merged(ctx: click.Context, params: dict[str, Any]) -> dict[str, Any]:
         merged["spp"] = None
     if "spp" in given and "target_error" not in given:
         merged["target_error"] = None
+        for bound in ("max_spp", "max_time"):  # the scene's bounds of its target go with it
+            if bound not in given:
+                merged[bound] = params[bound]
     return merged
 
 
