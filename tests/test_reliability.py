@@ -238,9 +238,17 @@ def test_info_reads_shapes_without_decompressing(tmp_path):
 def test_an_all_masked_image_is_an_error(tmp_path, runner):
     from skytool.io.exr import write_exr
 
-    write_exr(tmp_path / "nan.exr", np.full((64, 128, 3), np.nan, np.float32), {})
-    res = invoke(runner, ["classify", str(tmp_path / "nan.exr"), "-c", str(CLASSIFIER), "-o", str(tmp_path / "l.npz")])
-    assert res.exit_code == 1 and "no pixel of the sky" in res.output and not (tmp_path / "l.npz").exists()
+    # every pixel NaN; and the sky NaN above a finite ground (each of its pixels masked)
+    ground = np.full((64, 128, 3), np.nan, np.float32)
+    ground[32:] = (0.3, 0.2, 0.1)  # a brown ground: colour, so not a monochrome frame
+    for name, pixels, message in (
+        ("nan.exr", np.full((64, 128, 3), np.nan, np.float32), "holds no finite pixel"),
+        ("sky_nan.exr", ground, "no pixel of the sky"),
+    ):
+        write_exr(tmp_path / name, pixels, {"projection": "latlong"})
+        res = invoke(runner, ["classify", str(tmp_path / name), "-c", str(CLASSIFIER), "-o", str(tmp_path / "l.npz")])
+        assert res.exit_code == 1 and message in res.output and name in res.output, res.output
+        assert not (tmp_path / "l.npz").exists()
 
 
 # -- bounded work --------------------------------------------------------------------------------------
