@@ -16,8 +16,6 @@ from __future__ import annotations
 
 import math
 import os
-import subprocess
-import sys
 import tempfile
 import time
 import tomllib
@@ -27,14 +25,15 @@ from typing import Any
 import numpy as np
 
 from skytool.bench import mitsuba_volume as peer
+from skytool.bench.timing import process_time, run_process
 from skytool.clouds.procedural import make_clouds
 from skytool.clouds.types import CUMULUS, TYPES, Optics, mean_cosine
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry import LatLong
-from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.metrics import relative_rmse, upper_weights
+from skytool.photo.image import angle_to_sun
 from skytool.render.cloudy import render_cloudy
 from skytool.render.volume import integrator
 from skytool.render.volume.packing import pack
@@ -51,14 +50,17 @@ def _scene() -> tuple[Any, Any, CloudVolume]:
 
 
 def _render(width: int, spp: int, max_bounces: int, seed: int) -> tuple[np.ndarray, float]:
+    image, seconds, _ = _render_settings(width, seed, spp=spp, max_bounces=max_bounces)
+    return image, seconds
+
+
+def _render_settings(width: int, seed: int, **knobs: Any) -> tuple[np.ndarray, float, dict[str, Any]]:
+    """The benchmark scene with the CloudSettings ``knobs``: pixels, seconds and metadata. No solar disc:
+    its 1e5 times brighter pixels would make the error that of the transmittance in front of the sun."""
     sky, sun, volume = _scene()
     t0 = time.perf_counter()
-    # no solar disc: its 1e5 times brighter pixels would make the error that of the transmittance
-    # in front of the sun alone
-    result = render_cloudy(
-        sky, LatLong(width), sun, [volume], CloudSettings(spp=spp, max_bounces=max_bounces, seed=seed), sun_disk=False
-    )
-    return result.pixels, time.perf_counter() - t0
+    result = render_cloudy(sky, LatLong(width), sun, [volume], CloudSettings(seed=seed, **knobs), sun_disk=False)
+    return result.pixels, time.perf_counter() - t0, result.metadata
 
 
 def _err(image: np.ndarray, reference: np.ndarray) -> float:
@@ -95,21 +97,12 @@ DEMO_SCENE = Path(__file__).resolve().parents[2] / "data_samples" / "cloudy_scen
 DISC_ZONE_DEG = 3.0
 
 
-def _command(args: list[str]) -> float:
-    """Wall time [s] of a whole ``skytool`` process."""
-    t0 = time.perf_counter()
-    subprocess.run([sys.executable, "-m", "skytool", *args], check=True, capture_output=True)
-    return time.perf_counter() - t0
-
-
-def _upper_mean_and_weights(image: np.ndarray, zone_deg: float) -> tuple[np.ndarray, float]:
+def _upper_mean_and_weights(image: np.ndarray, sun: Any, zone_deg: float) -> tuple[np.ndarray, float]:
     """Solid-angle weights of the upper hemisphere outside the disc zone, and the luminance mean there."""
     proj = LatLong(image.shape[1])
     w, _ = upper_weights(proj)
     theta, phi, _ = proj.angles()
-    sun = sun_from_angles(*_demo_sun())
-    gamma = np.degrees(np.arccos(np.clip(cos_angle_to(np.broadcast_to(theta, w.shape), phi, sun.direction), -1, 1)))
-    w = w * (gamma > zone_deg)
+    w = w * (np.degrees(angle_to_sun(np.broadcast_to(theta, w.shape), phi, sun)) > zone_deg)
     lum = image[..., :3].astype(np.float64) @ LUMA.astype(np.float64)
     return w, float(np.sum(w * lum) / np.sum(w))
 
@@ -138,16 +131,19 @@ def demo_scene(
         if denoise is not None:
             base += ["--denoise" if denoise else "--no-denoise"]
         paths = [os.path.join(tmp, f"s{k}.exr") for k in (0, 1)]
-        seconds = [_command([*base, "--seed", str(k + 1), "-o", path]) for k, path in enumerate(paths)]
+        seconds = [process_time([*base, "--seed", str(k + 1), "-o", path], 1) for k, path in enumerate(paths)]
         a, b = (read_image(path) for path in paths)
         ref_path = os.path.join(tmp, "ref.exr")
         ref_args = ["--width", str(reference_width), "--spp", str(reference_spp), "--no-denoise", "--seed", "99"]
-        ref_s = _command(["render-envmap", "--scene", str(DEMO_SCENE), *ref_args, "--no-progress", "-o", ref_path])
+        ref_s = process_time(
+            ["render-envmap", "--scene", str(DEMO_SCENE), *ref_args, "--no-progress", "-o", ref_path], 1
+        )
         ref = read_image(ref_path).pixels
     zone = DISC_ZONE_DEG + 1.5 * 360.0 / min(width, reference_width)
-    w, mean_a = _upper_mean_and_weights(a.pixels, zone)
-    _, mean_b = _upper_mean_and_weights(b.pixels, zone)
-    _, mean_ref = _upper_mean_and_weights(ref, zone)
+    sun = sun_from_angles(*_demo_sun())
+    w, mean_a = _upper_mean_and_weights(a.pixels, sun, zone)
+    _, mean_b = _upper_mean_and_weights(b.pixels, sun, zone)
+    _, mean_ref = _upper_mean_and_weights(ref, sun, zone)
     diff = (a.pixels[..., :3] - b.pixels[..., :3]).astype(np.float64)
     noise = float(np.sqrt(np.sum(w[..., None] * diff**2) / (3 * np.sum(w))) / (0.5 * (mean_a + mean_b)) / math.sqrt(2))
     return {
@@ -160,13 +156,6 @@ def demo_scene(
         "reference": {"width": reference_width, "spp": reference_spp, "seconds": ref_s},
         "sun_zone_deg": zone,
     }
-
-
-def _render_settings(width: int, seed: int, **knobs: Any) -> tuple[np.ndarray, float, dict[str, Any]]:
-    sky, sun, volume = _scene()
-    t0 = time.perf_counter()
-    result = render_cloudy(sky, LatLong(width), sun, [volume], CloudSettings(seed=seed, **knobs), sun_disk=False)
-    return result.pixels, time.perf_counter() - t0, result.metadata
 
 
 def curves(
@@ -341,12 +330,7 @@ def startup() -> dict[str, float]:
             for _ in range(3):
                 if os.path.exists(out):
                     os.remove(out)
-                before = os.times()
-                subprocess.run([sys.executable, "-m", "skytool", *args], check=True, capture_output=True)
-                after = os.times()
-                times.append(
-                    after.children_user - before.children_user + after.children_system - before.children_system
-                )
+                times.append(run_process(args)[1])
             figures[name] = float(np.median(times))
     return figures
 

@@ -23,19 +23,18 @@ def median_time(fn: Callable[[], Any], repeats: int = 3) -> float:
     return statistics.median(times)
 
 
+def run_process(args: list[str]) -> tuple[float, float]:
+    """One whole ``skytool ARGS`` process (start-up included): its wall time and its CPU time [s]."""
+    before, t0 = os.times(), time.perf_counter()
+    subprocess.run([sys.executable, "-m", "skytool", *args], check=True, capture_output=True)
+    wall, after = time.perf_counter() - t0, os.times()
+    cpu = after.children_user - before.children_user + after.children_system - before.children_system
+    return wall, cpu
+
+
 def process_time(args: list[str], repeats: int = 3) -> float:
     """Median wall time [s] of a whole ``skytool ARGS`` process (start-up included)."""
-    return statistics.median(_process_times(args, repeats))
-
-
-def _process_times(args: list[str], repeats: int) -> list[float]:
-    cmd = [sys.executable, "-m", "skytool", *args]
-    times = []
-    for _ in range(repeats):
-        t0 = time.perf_counter()
-        subprocess.run(cmd, check=True, capture_output=True)
-        times.append(time.perf_counter() - t0)
-    return times
+    return statistics.median(run_process(args)[0] for _ in range(repeats))
 
 
 def render_command_ratio(model: str, width: int = 512, repeats: int = 9) -> dict[str, float]:
@@ -50,6 +49,6 @@ def render_command_ratio(model: str, width: int = 512, repeats: int = 9) -> dict
             for times, extra in ((neural, ["--model", model]), (hosek, [])):
                 if os.path.exists(out):
                     os.remove(out)
-                times += _process_times([*common, *extra], 1)
+                times.append(run_process([*common, *extra])[0])
     n, h = statistics.median(neural), statistics.median(hosek)
     return {"neural_command_s": n, "hosek_command_s": h, "command_ratio": n / h}

@@ -7,7 +7,7 @@ from typing import TYPE_CHECKING, Any
 import click
 
 from skytool.cli.options import FINITE, check_suffix, emit_json, optional_sun, refuse_overwrite, sun_options
-from skytool.clouds.export import Lighting, cropped, dominant_type, export_mitsuba
+from skytool.clouds.export import VOL_HEADER_BYTES, Lighting, cropped, dominant_type, export_mitsuba
 from skytool.clouds.types import mean_cosine
 from skytool.clouds.volume import load_volumes
 from skytool.errors import ParameterError
@@ -15,9 +15,6 @@ from skytool.geometry.sun import SunPosition, sun_from_angles
 
 if TYPE_CHECKING:
     from skytool.clouds.volume import CloudVolume
-
-#: Bytes of a .vol file's header.
-VOL_HEADER_BYTES = 48
 
 
 @click.command("export-clouds")

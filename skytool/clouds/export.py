@@ -30,6 +30,8 @@ from skytool.geometry.sun import SunPosition
 from skytool.io.atomic import atomic_path
 
 VOL_ENCODING_FLOAT32 = 1
+#: Bytes of a .vol file's header, before the values.
+VOL_HEADER_BYTES = 48
 #: Mitsuba 3.9's ``sunsky`` radiance over skytool's Hosek-Wilkie RGB radiance [W m-2 sr-1]: one
 #: constant for every direction, sun, turbidity and albedo (tests/test_peer_mitsuba.py measures it).
 MITSUBA_SUNSKY_SCALE = 0.00936766
@@ -82,16 +84,16 @@ def read_mitsuba_vol(path: str | os.PathLike[str]) -> tuple[np.ndarray, np.ndarr
     """Read a float32 ``.vol`` file: ``(values (nz, ny, nx, channels), bbox (6,))``."""
     p = Path(path)
     data = p.read_bytes()
-    if len(data) < 48 or data[:3] != b"VOL" or data[3] != 3:
+    if len(data) < VOL_HEADER_BYTES or data[:3] != b"VOL" or data[3] != 3:
         raise ArtefactError(f"{p}: not a Mitsuba .vol grid (version 3)")
     encoding, nx, ny, nz, channels = struct.unpack("<iiiii", data[4:24])
     if encoding != VOL_ENCODING_FLOAT32:
         raise ArtefactError(f"{p}: .vol encoding {encoding} is not float32")
-    bbox = np.array(struct.unpack("<6f", data[24:48]))
+    bbox = np.array(struct.unpack("<6f", data[24:VOL_HEADER_BYTES]))
     count = nx * ny * nz * channels
-    if len(data) != 48 + 4 * count:
+    if len(data) != VOL_HEADER_BYTES + 4 * count:
         raise ArtefactError(f"{p}: truncated .vol grid ({len(data)} bytes for {nx}x{ny}x{nz}x{channels})")
-    values = np.frombuffer(data, dtype="<f4", offset=48, count=count).reshape(nz, ny, nx, channels)
+    values = np.frombuffer(data, dtype="<f4", offset=VOL_HEADER_BYTES, count=count).reshape(nz, ny, nx, channels)
     return values, bbox
 
 
