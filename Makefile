@@ -110,7 +110,8 @@ bench: peer-setup classify-data
 	$(BIN)/skytool bench archive --keep $(OUT)/bench_archive
 	$(BIN)/skytool bench sky --budget $(BENCH_FIT_SECONDS) --plot $(OUT)/bench_neural.png
 	$(BIN)/skytool bench clouds --plot $(OUT)/bench_clouds.png
-	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png
+	$(BIN)/skytool bench classify --data $(SYNTH) --plot $(OUT)/bench_classify.png \
+		--captures $(CAPTURES) --labels tests/data/labels/hdr_skies
 	$(BIN)/skytool bench reconstruct --scenes cumulus,stratocumulus,cirrus --presets draft,default,high \
 		--captures $(CAPTURES) --plot $(OUT)/bench_reconstruct.png
 

@@ -81,10 +81,10 @@ def test_nbr_is_the_literal_blue_red_ratio_threshold(tmp_path):
     assert pytest.approx(np.log((1 + NBR_THRESHOLD) / (1 - NBR_THRESHOLD))) == LBR_THRESHOLD
 
 
-def test_auto_is_threshold_for_8_bit_and_kmeans_for_hdr(tmp_path):
+def test_auto_is_adaptive_for_8_bit_and_kmeans_for_hdr(tmp_path):
     pix, labels, proj = _latlong_sky()
     path, _ = _frame(tmp_path, "clear", pix, labels, proj, Camera())
-    assert resolve_method("auto", load_sky_image(str(path))) == "threshold"
+    assert resolve_method("auto", load_sky_image(str(path))) == "adaptive"
     assert resolve_method("auto", load_sky_image(str(KLOOFENDAL))) == "kmeans"
     assert resolve_method("nbr", load_sky_image(str(KLOOFENDAL))) == "nbr"
 
@@ -174,6 +174,46 @@ def test_circle_is_found_inside_a_lens_flare_glow(tmp_path, surround):
     assert np.hypot(cx - 236.0, cy - 228.0) < 3.0
 
 
+@pytest.mark.parametrize("case", ["skyline", "arm", "dark band", "top edge"])
+def test_circle_edge_is_the_lens_not_a_skyline_or_a_dark_band_inside_it(tmp_path, case):
+    """A skyline or the camera's arm ends rays short of the lens edge, a dark band near the horizon makes
+    a fall of its own inside the circle, and a glow cut off by the frame's border makes one outside it:
+    the circle is still the lens's (before: 4 px small on average and up to 11 px on 32 simulated
+    cameras over the four CC0 captures)."""
+    pix, labels, proj = _latlong_sky()
+    if case == "dark band":
+        theta, _, _ = proj.angles()
+        band = (np.broadcast_to(theta, labels.shape) > np.radians(80.0)) & (labels != MASKED)
+        pix[band] *= 0.5
+    cy = 209.0 if case == "top edge" else 228.0
+    camera = Camera(
+        radius=205.0, cx=236.0, cy=cy, vignetting=0.35, surround=0.25,
+        obstruction_deg=14.0 if case == "skyline" else 0.0, arm=case == "arm",
+    )  # fmt: skip
+    img, _ = shoot(pix, labels, proj, SUN, camera, seed=3)
+    lum = (img.astype(np.float32) / 255.0) ** 2.2 @ np.array([0.2126, 0.7152, 0.0722], dtype=np.float32)
+    cx, cy_found, r = detect_fisheye_circle(lum)
+    assert r == pytest.approx(205.0, abs=1.5)
+    assert np.hypot(cx - 236.0, cy_found - cy) < 1.5
+
+
+@pytest.mark.parametrize("exposure", [1.0, 3.0])
+def test_a_clipped_sun_is_found_in_an_8_bit_frame_exposed_bright(tmp_path, exposure):
+    """In 8 bits a well-exposed sky's median sits at a third or more of the clipped top, so the sun
+    never stands three times above it: it is found as the round clipped blob its glare lights most
+    (before: no sun in 8 of 32 simulated camera frames; the bright horizon band clips too)."""
+    pix, labels, proj = _latlong_sky(sun_disc=True)
+    theta, _, _ = proj.angles()
+    horizon = (np.broadcast_to(theta, labels.shape) > np.radians(84.0)) & (labels != MASKED)
+    pix[horizon] = 3.0  # a clipped white band along the horizon, longer than the sun's bloom
+    camera = Camera(exposure=exposure, bloom=0.03, ghost=0.3, obstruction_deg=0.0)
+    path, _ = _frame(tmp_path, "sun", pix, labels, proj, camera)
+    image = load_sky_image(str(path))
+    assert image.sun is not None and image.sun_source == "detected"
+    cos = np.dot(image.sun.direction, SUN.direction)
+    assert np.degrees(np.arccos(min(cos, 1.0))) < 6.0
+
+
 # -- the camera simulator ---------------------------------------------------------------------------
 def test_camera_is_deterministic_and_labels_the_outside_masked():
     pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
@@ -209,6 +249,54 @@ def test_kloofendal_labels_read_against_the_capture_and_methods_are_measured(cla
     assert accuracy["kmeans"] > accuracy["nbr"]
 
 
+def test_kloofendal_through_sky_cameras_adaptive_beats_the_baseline_by_more_than_a_point(tmp_path, classifier):
+    """The capture and its labels through two simulated 8-bit cameras (the bench's first two draws),
+    read back as a user's PNG with no options: the shipped 8-bit default stays above the baseline."""
+    from skytool.bench.classify_real import camera_frames, cloud_sky_scores
+
+    frames = camera_frames(
+        "kloofendal_48d_partly_cloudy", KLOOFENDAL, LABELS / "kloofendal_48d_partly_cloudy_labels.png", 2, tmp_path
+    )
+    for name, path, truth in frames[1:]:
+        image = load_sky_image(path)
+        assert resolve_method("auto", image) == "adaptive"
+        said = {m: cloud_sky_scores(classify_image(image, classifier, method=m).labels, truth) for m in
+                ("nbr", "auto")}  # fmt: skip
+        # Independently: the literal baseline on the frame's pixels.
+        r, b = image.pixels[..., 0], image.pixels[..., 2]
+        literal = (truth != MASKED) & (image.theta < np.pi / 2)
+        nbr = (b - r) / np.maximum(b + r, 1e-30) < NBR_THRESHOLD
+        right = literal & (nbr == (truth != CLEAR))
+        assert said["nbr"][0] == pytest.approx(np.count_nonzero(right) / np.count_nonzero(truth != MASKED), abs=0.01)
+        assert said["auto"][0] >= said["nbr"][0] + 0.05, name
+        assert said["auto"][0] >= 0.88, name
+        assert said["auto"][1] < 0.02, name  # the masked share
+
+
+@pytest.mark.parametrize("cast", [(0.7, 1.45), (1.3, 0.8)])
+def test_adaptive_follows_a_colour_cast_that_defeats_the_global_threshold(tmp_path, classifier, cast):
+    """A strong white balance moves the clear sky and the cloud together: a blue cast lifts a white
+    band of cloud over the baseline's threshold, a warm one pulls the clear sky under it."""
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
+    camera = Camera(wb_red=cast[0], wb_blue=cast[1], vignetting=0.2, obstruction_deg=0.0, ghost=0.0)
+    path, truth = _frame(tmp_path, "cast", pix, labels, proj, camera)
+    image = load_sky_image(str(path))
+    by = {m: _cloud_sky_accuracy(classify_image(image, classifier, method=m).labels, truth) for m in
+          ("nbr", "adaptive")}  # fmt: skip
+    assert by["adaptive"] >= 0.95
+    assert by["nbr"] < 0.9
+
+
+def test_overcast_frame_with_a_warm_or_cold_cast_is_all_cloud_by_adaptive(tmp_path, classifier):
+    grey, glabels, gproj = _latlong_sky(grey=True)
+    for wb in ((1.15, 0.85), (0.85, 1.15)):
+        camera = Camera(wb_red=wb[0], wb_blue=wb[1], obstruction_deg=0.0)
+        path, truth = _frame(tmp_path, "grey", grey, glabels, gproj, camera, sun=None)
+        result = classify_image(load_sky_image(str(path)), classifier, method="adaptive")
+        assert _cloud_sky_accuracy(result.labels, truth) >= 0.97
+        assert result.decision is not None and result.decision.populations == "cloud"
+
+
 def test_cli_method_option_is_recorded_and_bad_values_exit_2(tmp_path, runner):
     pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 40))
     path, _ = _frame(tmp_path, "band", pix, labels, proj, Camera(obstruction_deg=0.0))
@@ -217,7 +305,7 @@ def test_cli_method_option_is_recorded_and_bad_values_exit_2(tmp_path, runner):
     summary = json.loads(result.output)
     assert summary["method"] == "nbr" and summary["method_option"] == "nbr"
     result = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER)])
-    assert json.loads(result.output)["method"] == "threshold"
+    assert json.loads(result.output)["method"] == "adaptive"
     bad = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER), "--method", "otsu"])
     assert bad.exit_code == 2 and "--method" in bad.output
 

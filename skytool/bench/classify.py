@@ -57,33 +57,50 @@ def upsampled_image(path: str, size: int, out: str) -> str:
 
 
 def run(
-    train_dir: str,
+    train_dir: str | None,
     test_dir: str | None = None,
     *,
     fit_images: int = 50,
     plot: str | None = "bench_classify.png",
     patch_sets: tuple[tuple[int, ...], ...] = PATCH_SETS,
     clusters: tuple[int, ...] = CLUSTERS,
+    captures: str | None = None,
+    labels: str | None = None,
+    cameras: int = 3,
+    classifier: str | None = None,
 ) -> dict[str, Any]:
-    """The fit time on ``fit_images`` images, the time of one 1024x1024 image, the held-out accuracy
-    of the default fit, and the sweep of patch sizes and clusters (accuracy against time)."""
-    train = _images(train_dir, "train")
-    test = _images(test_dir or train_dir, "test")
+    """On a synthetic set (``train_dir``): the fit time on ``fit_images`` images, the time of one
+    1024x1024 image, the held-out accuracy of the default fit, and the sweep of patch sizes and
+    clusters (accuracy against time). On real ``captures`` with ``labels``: every method's cloud-vs-sky
+    accuracy (:mod:`skytool.bench.classify_real`), with ``classifier`` or the default fit."""
     result: dict[str, Any] = {}
-    default = _fit_default(train[:fit_images], result)
-    _time_one_big_image(test[0], default, result)
-    ev = evaluate(test, default)
-    result["default"] = ev.describe()
-    print(
-        f"\nheld-out test set ({len(test)} images, other seeds and sun elevations): "
-        f"pixel accuracy {100 * ev.pixel_accuracy:.1f} %, whole-sky {100 * ev.whole_sky_accuracy:.1f} %"
-    )
-    print("F1: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.f1().items()))
-    print(confusion_table(ev))
-    result["sweep"] = _sweep(train, test, patch_sets, clusters)
-    if plot:
-        _plot(result["sweep"], plot)
-        print(f"plot: {plot}")
+    default = None
+    if train_dir is not None:
+        train = _images(train_dir, "train")
+        test = _images(test_dir or train_dir, "test")
+        default = _fit_default(train[:fit_images], result)
+        _time_one_big_image(test[0], default, result)
+        ev = evaluate(test, default)
+        result["default"] = ev.describe()
+        print(
+            f"\nheld-out test set ({len(test)} images, other seeds and sun elevations): "
+            f"pixel accuracy {100 * ev.pixel_accuracy:.1f} %, whole-sky {100 * ev.whole_sky_accuracy:.1f} %"
+        )
+        print("F1: " + ", ".join(f"{k} {v:.3f}" for k, v in ev.f1().items()))
+        print(confusion_table(ev))
+    if captures is not None and labels is not None:
+        from skytool.bench.classify_real import run_real
+        from skytool.classify.model import load_classifier
+
+        clf = load_classifier(classifier) if classifier is not None else default
+        if clf is None:
+            raise ParameterError("classifier", "the real captures need a classifier (-c) or a synthetic set to fit")
+        result["real"] = run_real(captures, labels, clf, cameras=cameras)
+    if train_dir is not None:
+        result["sweep"] = _sweep(train, test, patch_sets, clusters)
+        if plot:
+            _plot(result["sweep"], plot)
+            print(f"plot: {plot}")
     return result
 
 

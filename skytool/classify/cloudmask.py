@@ -5,24 +5,25 @@
     threshold (0.30): the simplest method in the literature, and the baseline the bench measures
     every other method against. The sun and its glare read as cloud (they are white).
 ``threshold``
-    The same decision, except in the sun's glare and bloom (the glare mask, and white clipped pixels
-    wholly within ``BLOOM_MAX_DEG`` of the sun): each such region takes the majority decision of the
+    The same decision, except in the sun's glare and bloom (the glare mask, and white clipped regions
+    wholly within ``BLOOM_MAX_DEG`` of the sun or holding it): each such region takes the majority decision of the
     sky in a ring around it, so that a clipped sun in a clear sky is sky.
-``adaptive`` (experimental)
-    ``b = ln(B/R)`` against a threshold that each image sets for itself: a clear-sky surface (smooth in
-    the zenith angle and the angle to the sun) fitted by trimmed least squares to the bluest pixels,
-    and the cloud level below it; cloud where ``b`` is less blue than the surface by more than its
-    scatter and nearer the cloud level. It follows a colour cast that defeats one global threshold,
-    but its fit is fragile under strong veiling glare and horizon haze (docs/results.md).
+``adaptive``
+    ``b = ln(B/R)`` against a clear-sky surface that each image sets for itself: smooth in the zenith
+    angle and the angle to the sun (so it takes in the aureole, the glare and the whiter horizon), fitted
+    by trimmed least squares to all but the least blue pixels. Cloud is less blue than the surface at its
+    direction by ``CLOUD_CONTRAST`` or more. A white balance or a colour cast shifts the surface and the
+    cloud together, so the decision follows it where one global threshold cannot. A surface that is
+    nowhere blue was fitted to an overcast sky, and then the baseline's global threshold decides. Clipped
+    white regions near the sun or holding it are its bloom (as in ``threshold``).
 ``kmeans``
     The thesis' one-stage classifier: the nearest representative feature vector decides cloud or sky
     and the type together.
 ``auto`` (the default)
-    ``threshold`` for an 8-bit frame and ``kmeans`` for HDR. Measured (docs/results.md): on 8-bit
-    sky-camera frames the global threshold beats the k-means classifier (a real 400-frame archive:
-    93.5 % against 67-74 %; our simulated cameras on the four CC0 captures: 70.7 % against 63.8 %);
-    on HDR the classifier keeps its held-out goals, where the threshold calls a low sun's warm clear
-    sky cloud (22-64 % of a clear Hosek sky).
+    ``adaptive`` for an 8-bit frame and ``kmeans`` for HDR. Measured (docs/results.md, ``skytool bench
+    classify --captures``): on the four CC0 captures through simulated 8-bit sky cameras, adaptive
+    86.7 % against the baseline's 74.3 % (32 frames, every frame above the baseline by more than a
+    point); on HDR the classifier keeps its held-out goals on skytool's renders.
 
 Every method but ``kmeans`` decides each input pixel at the input's resolution and is invariant to the
 exposure (a ratio of channels); the k-means classifier then names the type of the cloud pixels.
@@ -45,23 +46,27 @@ DEFAULT_METHOD = "auto"
 #: The baseline's threshold on (B - R) / (B + R) in linear RGB, and the same on ln(B/R).
 NBR_THRESHOLD = 0.30
 LBR_THRESHOLD = float(2.0 * np.arctanh(NBR_THRESHOLD))
-#: The clear-sky surface must be at least this much bluer (ln B/R) than the cloud level for the image
-#: to count as showing both; else it shows one population.
-MIN_CONTRAST = 0.3
 #: Pixels this far below the clear-sky surface (in robust sigmas, at least ``MIN_SIGMA``) are out of
 #: its fit.
 TRIM_SIGMAS = 2.5
 MIN_SIGMA = 0.03
-#: The threshold stays this far above the cloud level (ln B/R).
-MARGIN = 0.08
-#: Cloud is at least this much less blue (ln B/R) than the clear sky around it ...
-MIN_GAP = 0.15
-#: ... and an image shows both populations when at least this fraction of its sky is that much below.
+#: Cloud is less blue (ln B/R) than the clear-sky surface at its direction by at least this much: the
+#: median of the contrasts chosen by eye when the four CC0 captures were labelled (0.18-0.30).
+CLOUD_CONTRAST = 0.2
+#: An image shows cloud and sky when at least this fraction of its sky lies below the threshold.
 MIN_SHARE = 0.002
-#: The fit of the clear-sky surface starts from the bluest pixels above this quantile.
-START_QUANTILE = 0.7
+#: The fit of the clear-sky surface starts from the pixels above this quantile of ln(B/R).
+START_QUANTILE = 0.3
+#: A fitted surface that is nowhere bluer than this (ln B/R at its 95th percentile; a grey overcast
+#: sits near 0 give or take a white balance's 0.2, a clear sky's zenith at 0.6 or more) was fitted to
+#: cloud.
+OVERCAST_LBR = 0.35
 #: The sun's bloom: clipped pixels within this angle of the sun take the sky's decision around them.
 BLOOM_MAX_DEG = 20.0
+#: ... and so is any clipped region that comes this close to the sun (it holds the sun).
+BLOOM_HOLDS_SUN_DEG = 2.0
+#: ... and is less than this share of the sky's pixels (half the sky clipped white is cloud).
+BLOOM_HOLDS_MAX_SHARE = 0.25
 #: ... the ring that decides: from this many to that many of the region's radii (beyond the halo).
 RING_INNER, RING_OUTER = 1.5, 3.0
 
@@ -73,11 +78,11 @@ def check_method(method: str) -> str:
 
 
 def resolve_method(method: str, image: SkyImage) -> str:
-    """``auto``: ``threshold`` for an 8-bit frame, ``kmeans`` for HDR (see the module docstring)."""
+    """``auto``: ``adaptive`` for an 8-bit frame, ``kmeans`` for HDR (see the module docstring)."""
     check_method(method)
     if method != "auto":
         return method
-    return "threshold" if image.low_dynamic_range else "kmeans"
+    return "adaptive" if image.low_dynamic_range else "kmeans"
 
 
 def log_blue_red(rgb: np.ndarray) -> np.ndarray:
@@ -142,7 +147,7 @@ def fit_clear_surface(b: np.ndarray, design: np.ndarray, start: np.ndarray) -> t
 def decide(
     b: np.ndarray, valid: np.ndarray, theta: np.ndarray, gamma: np.ndarray | None, clipped: np.ndarray
 ) -> Decision:
-    """The ``auto`` threshold field for the working-grid colour ``b`` (see the module docstring)."""
+    """The ``adaptive`` threshold field for the working-grid colour ``b`` (see the module docstring)."""
     notes: list[str] = []
     usable = valid & ~clipped
     if np.count_nonzero(usable) < 64:
@@ -150,35 +155,24 @@ def decide(
     design = basis(theta, gamma)
     rows = design[usable]
     values = b[usable]
-    # Start from the bluer half of each zenith band, so that cloud over most of the sky still leaves
-    # the fit the clear sky that shows.
+    # Start from all but the least blue 30 %, so that cloud over most of the sky still leaves the fit
+    # the clear sky that shows; the trimmed fit then drops what lies well below the surface.
     start = values >= np.quantile(values, START_QUANTILE)
-    coef, sigma, _ = fit_clear_surface(values, rows, start)
+    coef, _, _ = fit_clear_surface(values, rows, start)
     clear = (design @ coef).astype(np.float32)
-    resid = values - clear[usable]
-    tau = max(TRIM_SIGMAS * sigma, MIN_GAP)
-    below = resid < -tau
-    share = float(np.count_nonzero(below)) / max(values.size, 1)
-    cloud_level = float(np.median(values[below])) if np.count_nonzero(below) >= 32 else 0.0
-    contrast = float(np.median(clear[usable])) - cloud_level
-    if share >= MIN_SHARE and contrast >= MIN_CONTRAST:
-        populations = "both"
-        # Cloud: less blue than the clear sky by more than its own scatter, and nearer the cloud level
-        # than the clear sky.
-        threshold = np.minimum(clear - np.float32(tau), 0.5 * (clear + np.float32(cloud_level)))
-        threshold = np.maximum(threshold, np.float32(cloud_level + MARGIN))
-    else:
-        # One population: sky if it is blue in absolute terms (the baseline's rule), else cloud.
-        median = float(np.median(values))
-        populations = "sky" if median >= LBR_THRESHOLD else "cloud"
-        notes.append(f"one population ({populations}): median ln(B/R) {median:.3f} against {LBR_THRESHOLD:.3f}")
-        if populations == "cloud":
-            # The surface fitted to cloud says nothing about the sky: the baseline decides.
-            cloud_level = median
-            threshold = np.full_like(clear, np.float32(LBR_THRESHOLD))
-        else:
-            cloud_level = 0.0
-            threshold = np.minimum(clear - np.float32(tau), 0.5 * clear)
+    # No further than the fit saw: where no usable pixel lies (a clipped region around the sun), the
+    # sun's terms would extrapolate the surface far off.
+    clear = np.clip(clear, clear[usable].min(), clear[usable].max())
+    bluest = float(np.quantile(clear[usable], 0.95))
+    if bluest < OVERCAST_LBR:
+        # Nowhere blue, even where the surface is bluest: it was fitted to cloud (an overcast sky), and
+        # says nothing about the sky. The baseline's absolute rule decides.
+        notes.append(f"no blue sky: the surface peaks at ln(B/R) {bluest:.3f} < {OVERCAST_LBR}; global threshold")
+        return Decision(np.full_like(clear, np.float32(LBR_THRESHOLD)), clear, bluest, "cloud", notes)
+    threshold = clear - np.float32(CLOUD_CONTRAST)
+    below = values < threshold[usable]
+    cloud_level = float(np.median(values[below])) if np.count_nonzero(below) >= 32 else bluest - CLOUD_CONTRAST
+    populations = "both" if float(np.mean(below)) >= MIN_SHARE else "sky"
     return Decision(threshold.astype(np.float32), clear, cloud_level, populations, notes)
 
 
@@ -212,6 +206,10 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     work = to_work(image, work_size, use=DECIDED_MASKS)
     valid = work.valid
     clip_work = grid_majority(work.back_index, clipped_in, work_size)
+    if clipped_in.any():
+        # A working grid finer than the input has pixels that no input pixel lands on: those are white
+        # where the resampled colour is.
+        clip_work |= work.rgb.min(axis=2) >= np.float32(0.97 * level)
     b_work = _masked_mean3(log_blue_red(work.rgb), valid, outside=0.0)
     gamma = angle_to_sun(work.theta, work.phi, image.sun) if image.sun is not None else None
     dec = decide(b_work, valid, work.theta, gamma, clip_work & valid)
@@ -219,7 +217,8 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     thr = fill_nearest(dec.threshold, valid).ravel()[grid_index(image, work_size)[0]]
     cloud = sky & (b_in < thr)
     if clipped_in.any():
-        cloud = _bloom(cloud, clipped_in, sky, image)
+        # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
+        cloud = _bloom(cloud | clipped_in, clipped_in, sky, image)
     timings["cloud_mask"] = time.perf_counter() - t0
     return cloud, dec, timings
 
@@ -251,8 +250,9 @@ def _masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = 
 
 
 def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage) -> np.ndarray:
-    """Clipped regions that lie wholly within ``BLOOM_MAX_DEG`` of the sun are its bloom: each takes the
-    majority decision of the unclipped sky in a ring around it; the rest keep their own decision."""
+    """Clipped regions that lie wholly within ``BLOOM_MAX_DEG`` of the sun, or hold the sun and less
+    than ``BLOOM_HOLDS_MAX_SHARE`` of the sky, are its bloom: each takes the majority decision of the
+    unclipped sky in a ring around it; the rest keep their own decision."""
     out = cloud.copy()
     if image.sun is None:
         return out
@@ -261,6 +261,7 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
         return out
     boxes = ndimage.find_objects(regions)
     h, w = clipped.shape
+    sky_pixels = int(np.count_nonzero(sky))
     for i, box in enumerate(boxes, start=1):
         if box is None:
             continue
@@ -274,7 +275,10 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
         )
         region = regions[sl] == i
         gamma = np.degrees(angle_to_sun(image.theta[sl][region], image.phi[sl][region], image.sun))
-        if not gamma.size or float(gamma.max()) > BLOOM_MAX_DEG:
+        # The bloom: wholly near the sun, or holding the sun itself (a low sun's bloom runs into the
+        # bright horizon, and the two clip as one region) and not a large part of the sky.
+        holds_sun = float(gamma.min()) <= BLOOM_HOLDS_SUN_DEG and gamma.size <= BLOOM_HOLDS_MAX_SHARE * sky_pixels
+        if not gamma.size or (float(gamma.max()) > BLOOM_MAX_DEG and not holds_sun):
             continue
         # The sky in a ring clear of the glare's white halo: 1.5 to 3 times the region's radius.
         dist = ndimage.distance_transform_edt(~region)

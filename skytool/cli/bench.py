@@ -77,15 +77,40 @@ def bench_clouds(width: int, plot: str, no_mitsuba: bool, no_demo: bool) -> None
 
 
 @bench.command("classify")
-@click.option("--data", "data_dir", required=True, help="Directory of a synthetic set (train_*.exr, test_*.exr).")
+@click.option("--data", "data_dir", help="Directory of a synthetic set (train_*.exr, test_*.exr).")
 @click.option("--test-data", help="Directory of the test split, if elsewhere.")
 @click.option("--fit-images", type=click.IntRange(min=1), default=50, show_default=True)
 @click.option("--plot", default="bench_classify.png", show_default=True, help="Where to write the PNG plot.")
-def bench_classify(data_dir: str, test_data: str | None, fit_images: int, plot: str) -> None:
-    """Classification: fit time on 50 images, 1024x1024 classify time, accuracy against time."""
+@click.option("--captures", help="Folder of real captures (../shared/datasets/hdr_skies) to measure on.")
+@click.option("--labels", "labels_dir", help="Folder of their <stem>_labels.png (tests/data/labels/hdr_skies).")
+@click.option(
+    "--cameras", type=click.IntRange(min=0), default=3, show_default=True, help="Simulated cameras per capture."
+)
+@click.option("-c", "--classifier", "classifier_path", help="Classifier for the real captures (default: the fit).")
+def bench_classify(
+    data_dir: str | None,
+    test_data: str | None,
+    fit_images: int,
+    plot: str,
+    captures: str | None,
+    labels_dir: str | None,
+    cameras: int,
+    classifier_path: str | None,
+) -> None:
+    """Classification: fit time on 50 images, 1024x1024 classify time, accuracy against time; and cloud
+    or sky on real captures by every method, the blue-red baseline among them."""
+    if data_dir is None and captures is None:
+        raise click.UsageError("give --data (a synthetic set), --captures with --labels, or both")
+    if (captures is None) != (labels_dir is None):
+        raise click.UsageError("--captures and --labels go together")
+    if captures is not None and data_dir is None and classifier_path is None:
+        raise click.UsageError("--captures without --data needs -c/--classifier")
     from skytool.bench.classify import run
 
-    run(data_dir, test_data, fit_images=fit_images, plot=plot)
+    run(
+        data_dir, test_data, fit_images=fit_images, plot=plot, captures=captures, labels=labels_dir,
+        cameras=cameras, classifier=classifier_path,
+    )  # fmt: skip
 
 
 @bench.command("reconstruct")

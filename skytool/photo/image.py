@@ -125,6 +125,8 @@ def detect_fisheye_circle(lum: np.ndarray) -> tuple[float, float, float]:
 _RAY_COUNT = 180
 _RAY_RANGE = (0.6, 1.25)
 _RAY_AGREE = 0.5
+#: ... and the fewest rays (a fraction) that the final fit may rest on: a skyline can end most rays short.
+_RAY_MIN = 0.15
 
 
 def _refine_circle(lum: np.ndarray, cx: float, cy: float, radius: float) -> tuple[float, float, float] | None:
@@ -146,25 +148,36 @@ def _refine_circle(lum: np.ndarray, cx: float, cy: float, radius: float) -> tupl
     prof = ndimage.map_coordinates(smooth, [ys.ravel() - 0.5, xs.ravel() - 0.5], order=1, mode="constant")
     prof = np.where(inside, prof.reshape(xs.shape), 0.0)
     drop = prof[:, :-4] - prof[:, 4:]  # fall over 2 px
-    k = np.argmax(drop, axis=1)
-    strong = drop[np.arange(_RAY_COUNT), k] > 0.25 * float(np.median(prof[:, : len(steps) // 4]))
+    inner = float(np.median(prof[:, : len(steps) // 4]))
+    # The outermost sharp fall of each ray (by 30 % of its light or more, over 2 px): a dark band inside the
+    # circle (hills at the horizon of a capture, a skyline) makes its own fall further in, and the lens
+    # edge is the last one on the way out. The fall is relative, so the edge of a dark band still counts;
+    # and not the image's own border, 2 px in: a circle cut off by the frame has no edge there.
+    rel = drop / np.maximum(prof[:, :-4], np.float32(1e-12))
+    peak = drop >= ndimage.maximum_filter1d(drop, 5, axis=1)
+    interior = (xs >= 2) & (xs < w - 2) & (ys >= 2) & (ys < h - 2)
+    cand = peak & (rel > 0.3) & (drop > 0.04 * inner) & interior[:, 4:]
+    strong = cand.any(axis=1)
     if np.count_nonzero(strong) < _RAY_AGREE * _RAY_COUNT:
         return None
+    k = np.where(strong, drop.shape[1] - 1 - np.argmax(cand[:, ::-1], axis=1), 0)
     r_edge = steps[k + 2]
     ex = cx + np.cos(angles) * r_edge
     ey = cy + np.sin(angles) * r_edge
     keep = strong.copy()
     fit = None
-    for _ in range(3):
+    for _ in range(8):
         a = np.stack([ex[keep], ey[keep], np.ones(np.count_nonzero(keep))], axis=1)
         rhs = ex[keep] ** 2 + ey[keep] ** 2
         sol, *_ = np.linalg.lstsq(a, rhs, rcond=None)
         fcx, fcy = sol[0] / 2.0, sol[1] / 2.0
         fr = float(np.sqrt(max(sol[2] + fcx * fcx + fcy * fcy, 0.0)))
         fit = (float(fcx), float(fcy), fr)
-        off = np.abs(np.hypot(ex - fcx, ey - fcy) - fr)
-        new = strong & (off <= max(2.0, float(np.median(off[keep]))))
-        if np.count_nonzero(new) < _RAY_AGREE * _RAY_COUNT or np.array_equal(new, keep):
+        # An obstruction only ever ends a ray short of the circle: the rays well inside the fitted
+        # circle are dropped, and the fit grows to the rays that reach the lens edge.
+        off = np.hypot(ex - fcx, ey - fcy) - fr
+        new = strong & (off >= -2.0) & (off <= 0.1 * fr)
+        if np.count_nonzero(new) < _RAY_MIN * _RAY_COUNT or np.array_equal(new, keep):
             break
         keep = new
     if fit is None or not (0.7 * radius <= fit[2] <= 1.1 * radius):
@@ -301,7 +314,7 @@ def load_sky_image(
         sun = sun_from_angles(float(img.metadata["sun_elevation_deg"]), float(img.metadata["sun_azimuth_deg"]))
         sun_source = "metadata"
     elif detect_sun:
-        sun = detect_sun_position(lum, good, theta, phi)
+        sun = detect_sun_position(lum, good, theta, phi, low_dynamic_range=img.low_dynamic_range)
         sun_source = "detected" if sun is not None else "none"
     masks["glare"] = _glare(lum, good, theta, phi, sun) & ~masks["saturated"]
     return SkyImage(
@@ -359,10 +372,17 @@ def _saturated(rgb: np.ndarray, good: np.ndarray, ldr: bool, level: float | None
     return np.zeros_like(good)
 
 
-def detect_sun_position(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> SunPosition | None:
-    """The sun at the brightest (lightly smoothed) sky pixel, when it stands out from the sky."""
+def detect_sun_position(
+    lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray, *, low_dynamic_range: bool = False
+) -> SunPosition | None:
+    """The sun at the brightest (lightly smoothed) sky pixel, when it stands out from the sky; in an
+    8-bit frame, where the sun is clipped (:func:`_clipped_sun`)."""
     if not good.any():
         return None
+    if low_dynamic_range:
+        found = _clipped_sun(lum, good, theta, phi)
+        if found is not None:
+            return found
     values = np.where(good, lum, 0.0)
     smooth = ndimage.uniform_filter(values, 3, mode="constant") / np.maximum(
         ndimage.uniform_filter(good.astype(np.float32), 3, mode="constant"), 1e-6
@@ -386,6 +406,63 @@ def detect_sun_position(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, ph
     mean = mean / norm
     elevation = float(np.degrees(np.arcsin(np.clip(mean[2], -1.0, 1.0))))
     azimuth = float(np.degrees(np.arctan2(mean[0], mean[1])))
+    return sun_from_angles(min(max(elevation, 0.0), 90.0), azimuth)
+
+
+#: An 8-bit frame's sun: clipped pixels (at this fraction of the top level or above) ...
+SUN_CLIP_LEVEL = 0.97
+#: ... in the clipped blob with the most light around it, over this fraction of the frame's size.
+SUN_GLARE_SIGMA = 0.04
+#: ... counting a blob less the more its area exceeds this many discs of its thickest radius.
+SUN_ROUND_MAX = 3.0
+#: ... and a blob thinner than this many pixels (at its thickest) in proportion.
+SUN_MIN_DEPTH = 4.0
+
+
+def _clipped_sun(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.ndarray) -> SunPosition | None:
+    """The sun of an 8-bit frame: the clipped blob with the brightest surround (the sun's glare), at
+    the peak of the broadly smoothed light within it.
+
+    An 8-bit sky is rarely three times darker than its clipped sun (a well-exposed median sits at 0.3-0.8
+    of the top), so the brightest-pixel test cannot find it; the sun is instead the clipped region that
+    its own glare lights up most. A clipped cloud far from the sun has less light around it."""
+    values = np.where(good, lum, 0.0).astype(np.float32)
+    top = float(values.max())
+    if not top > 0:
+        return None
+    clipped = good & (values >= np.float32(SUN_CLIP_LEVEL * top))
+    if np.count_nonzero(clipped) < 4:
+        return None
+    sigma = SUN_GLARE_SIGMA * min(lum.shape)
+    weight = ndimage.gaussian_filter(good.astype(np.float32), sigma)
+    broad = ndimage.gaussian_filter(values, sigma) / np.maximum(weight, np.float32(1e-6))
+    regions, _ = ndimage.label(clipped)
+    depth = ndimage.distance_transform_edt(clipped)
+    best, where = -1.0, (0, 0)
+    for i, box in enumerate(ndimage.find_objects(regions), start=1):
+        if box is None:
+            continue
+        blob = regions[box] == i
+        area = int(np.count_nonzero(blob))
+        if area < 4:
+            continue
+        # The sun's bloom is round: its thickest point (deepest inside the blob) and its area agree
+        # with a disc. A bright horizon band or a clipped cloud edge is long and thin for its area.
+        d = np.where(blob, depth[box], 0.0)
+        k = int(np.argmax(d))
+        ky, kx = np.unravel_index(k, d.shape)
+        compact = area / (np.pi * max(float(d.flat[k]), 1.0) ** 2)
+        y, x = box[0].start + ky, box[1].start + kx
+        # Specks (a pixel or two of clipped horizon) count in proportion to their thickness.
+        score = float(broad[y, x]) * min(float(d.flat[k]), SUN_MIN_DEPTH) / max(1.0, compact / SUN_ROUND_MAX)
+        if score > best:
+            best, where = score, (y, x)
+    if best <= 0:
+        return None
+    iy, ix = where
+    d = direction_from_angles(theta[iy, ix], phi[iy, ix])
+    elevation = float(np.degrees(np.arcsin(np.clip(d[2], -1.0, 1.0))))
+    azimuth = float(np.degrees(np.arctan2(d[0], d[1])))
     return sun_from_angles(min(max(elevation, 0.0), 90.0), azimuth)
 
 

@@ -1,0 +1,141 @@
+"""``skytool bench classify --captures DIR --labels DIR``: cloud or sky on real captures, by method.
+
+Each real capture with a label map (``<stem>_labels.png`` in the labels folder, as
+``tests/data/labels/hdr_skies`` ships them) is classified as it is (HDR) and through ``cameras``
+simulated 8-bit sky cameras (:mod:`skytool.datasets.camera`: fisheye, exposure, white balance,
+glare, vignetting, JPEG, obstructions), written to disk and read back as a user's frame would be, with
+no options. Every method runs on the same frames in the same run, the normalised blue-red ratio
+(``nbr``) among them as the baseline. Accuracy is cloud-vs-sky per labelled pixel, with the pixels
+that skytool masks counted wrong; the masked share is reported beside it. No method is fitted on
+these captures (the k-means classifier is fitted on synthetic renders), so every figure is held out.
+"""
+
+from __future__ import annotations
+
+import tempfile
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from skytool.classify.apply import classify_image, read_label_map
+from skytool.classify.cloudmask import METHODS
+from skytool.classify.model import Classifier
+from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
+from skytool.errors import ParameterError
+from skytool.photo.image import load_sky_image
+
+#: Camera draws: seed ``CAMERA_SEED_STEP * k + len(stem)`` for the k-th camera of a capture.
+CAMERA_SEED_STEP = 1000
+REAL_METHODS = ("nbr", *(m for m in METHODS if m not in ("auto", "nbr")))
+IMAGE_SUFFIXES = (".hdr", ".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff")
+
+
+def labelled_captures(captures: str, labels: str) -> list[tuple[str, Path, Path]]:
+    """(stem, capture, label map) for every capture in ``captures`` whose label map is in ``labels``."""
+    cdir, ldir = Path(captures), Path(labels)
+    for d, opt in ((cdir, "captures"), (ldir, "labels")):
+        if not d.is_dir():
+            raise ParameterError(opt, f"{d}: not a folder")
+    out = []
+    for lab in sorted(ldir.glob("*_labels.png")):
+        stem = lab.name[: -len("_labels.png")]
+        found = sorted(p for p in cdir.iterdir() if p.name.startswith(stem) and p.suffix.lower() in IMAGE_SUFFIXES)
+        if found:
+            out.append((stem, found[0], lab))
+    if not out:
+        raise ParameterError("labels", f"{ldir}: no <stem>_labels.png matches a capture in {cdir}")
+    return out
+
+
+def cloud_sky_scores(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
+    """Cloud-vs-sky accuracy over the labelled pixels (masked counts wrong), and the masked share."""
+    labelled = truth != MASKED
+    n = max(int(np.count_nonzero(labelled)), 1)
+    said = (pred != CLEAR) & (pred != MASKED)
+    right = labelled & (pred != MASKED) & ((truth != CLEAR) == said)
+    return float(np.count_nonzero(right)) / n, float(np.count_nonzero(labelled & (pred == MASKED))) / n
+
+
+def camera_frames(stem: str, capture: Path, labels: Path, cameras: int, folder: Path) -> list[tuple[str, str, Any]]:
+    """The capture itself and its ``cameras`` simulated camera frames: (name, image path, label map or
+    its path)."""
+    from skytool.datasets.camera import Camera, shoot
+    from skytool.io.preview import write_png
+
+    image = load_sky_image(str(capture))
+    truth = read_label_map(labels, image)
+    frames: list[tuple[str, str, Any]] = [("HDR", str(capture), truth)]
+    for k in range(cameras):
+        seed = CAMERA_SEED_STEP * k + len(stem)
+        cam = Camera.draw(np.random.default_rng(seed))
+        img, lab = shoot(image.pixels, truth, image.projection, image.sun, cam, seed=seed)
+        path = folder / f"{stem}_cam{k}.png"
+        write_png(path, img)
+        frames.append((f"cam{k}", str(path), lab))
+    return frames
+
+
+def run_real(
+    captures: str,
+    labels: str,
+    clf: Classifier,
+    *,
+    cameras: int = 3,
+    methods: tuple[str, ...] = REAL_METHODS,
+) -> dict[str, Any]:
+    """Every method on every labelled capture and its simulated cameras; prints the table."""
+    sets = labelled_captures(captures, labels)
+    rows: list[dict[str, Any]] = []
+    with tempfile.TemporaryDirectory() as tmp:
+        for stem, capture, lab in sets:
+            for name, path, truth in camera_frames(stem, capture, lab, cameras, Path(tmp)):
+                image = load_sky_image(path)
+                row: dict[str, Any] = {"set": stem, "frame": name, "methods": {}}
+                for method in methods:
+                    result = classify_image(image, clf, method=method)
+                    acc, masked = cloud_sky_scores(result.labels, truth)
+                    row["methods"][method] = {"accuracy": acc, "masked": masked, "dominant": result.dominant}
+                rows.append(row)
+    _print(rows, methods)
+    return {"rows": rows, "summary": _summary(rows, methods)}
+
+
+def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, Any]:
+    out: dict[str, Any] = {}
+    for m in methods:
+        acc = [r["methods"][m]["accuracy"] for r in rows]
+        base = [r["methods"]["nbr"]["accuracy"] for r in rows] if "nbr" in methods else acc
+        out[m] = {
+            "mean": float(np.mean(acc)),
+            "min": float(np.min(acc)),
+            "frames_at_95": int(np.sum(np.asarray(acc) >= 0.95)),
+            "frames_over_baseline_plus_1": int(np.sum(np.asarray(acc) >= np.asarray(base) + 0.01)),
+            "masked_mean": float(np.mean([r["methods"][m]["masked"] for r in rows])),
+        }
+    return out
+
+
+def _print(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> None:
+    print("\nreal captures (cloud-vs-sky per labelled pixel, masked counted wrong; held out of every fit)")
+    print(f"{'set':<30}{'frame':<7}" + "".join(f"{m:>10}" for m in methods) + f"{'masked':>8}  dominant")
+    for r in rows:
+        ms = r["methods"]
+        best = max(methods, key=lambda m: ms[m]["accuracy"])
+        print(
+            f"{r['set']:<30}{r['frame']:<7}"
+            + "".join(f"{100 * ms[m]['accuracy']:>9.1f}%" for m in methods)
+            + f"{100 * ms[best]['masked']:>7.1f}%  {ms[methods[-1]]['dominant']}"
+        )
+    summ = _summary(rows, methods)
+    print(f"{'mean':<37}" + "".join(f"{100 * summ[m]['mean']:>9.1f}%" for m in methods))
+    print(f"{'min':<37}" + "".join(f"{100 * summ[m]['min']:>9.1f}%" for m in methods))
+    n = len(rows)
+    print(f"{'frames >= 95 %':<37}" + "".join(f"{summ[m]['frames_at_95']:>7d}/{n:<2d}" for m in methods))
+    if "nbr" in methods:
+        print(
+            f"{'frames >= nbr + 1 point':<37}"
+            + "".join(f"{summ[m]['frames_over_baseline_plus_1']:>7d}/{n:<2d}" for m in methods)
+        )
+    names = ", ".join(f"{k} {v}" for k, v in sorted(LABEL_NAMES.items()))
+    print(f"(masked: the share masked by the best method of the row; dominant: by {methods[-1]}; ids {names})")
