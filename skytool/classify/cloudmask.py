@@ -22,7 +22,7 @@
 ``auto`` (the default)
     ``adaptive`` for an 8-bit frame and ``kmeans`` for HDR. Measured (docs/results.md, ``skytool bench
     classify --captures``): on the four CC0 captures through simulated 8-bit sky cameras, adaptive
-    86.7 % against the baseline's 74.3 % (32 frames, every frame above the baseline by more than a
+    86.8 % against the baseline's 74.3 % (32 frames, every frame above the baseline by more than a
     point); on HDR the classifier keeps its held-out goals on skytool's renders.
 
 Every method but ``kmeans`` decides each input pixel at the input's resolution and is invariant to the
