@@ -21,9 +21,10 @@ import numpy as np
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.cloudmask import METHODS
 from skytool.classify.model import Classifier
-from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
+from skytool.classify.train import cloud_sky_counts
+from skytool.clouds.types import LABEL_NAMES
 from skytool.errors import ParameterError
-from skytool.photo.image import load_sky_image
+from skytool.photo.image import SkyImage, load_sky_image
 
 #: Camera draws: seed ``CAMERA_SEED_STEP * k + len(stem)`` for the k-th camera of a capture.
 CAMERA_SEED_STEP = 1000
@@ -50,22 +51,21 @@ def labelled_captures(captures: str, labels: str) -> list[tuple[str, Path, Path]
 
 def cloud_sky_scores(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]:
     """Cloud-vs-sky accuracy over the labelled pixels (masked counts wrong), and the masked share."""
-    labelled = truth != MASKED
-    n = max(int(np.count_nonzero(labelled)), 1)
-    said = (pred != CLEAR) & (pred != MASKED)
-    right = labelled & (pred != MASKED) & ((truth != CLEAR) == said)
-    return float(np.count_nonzero(right)) / n, float(np.count_nonzero(labelled & (pred == MASKED))) / n
+    right, masked, labelled = cloud_sky_counts(pred, truth)
+    return right / max(labelled, 1), masked / max(labelled, 1)
 
 
-def camera_frames(stem: str, capture: Path, labels: Path, cameras: int, folder: Path) -> list[tuple[str, str, Any]]:
-    """The capture itself and its ``cameras`` simulated camera frames: (name, image path, label map or
-    its path)."""
+def camera_frames(
+    stem: str, capture: Path, labels: Path, cameras: int, folder: Path
+) -> list[tuple[str, SkyImage | str, np.ndarray]]:
+    """The capture itself (as read) and its ``cameras`` simulated camera frames (the path of each PNG
+    written to ``folder``), each as (name, image or path, label map)."""
     from skytool.datasets.camera import Camera, shoot
     from skytool.io.preview import write_png
 
     image = load_sky_image(str(capture))
     truth = read_label_map(labels, image)
-    frames: list[tuple[str, str, Any]] = [("HDR", str(capture), truth)]
+    frames: list[tuple[str, SkyImage | str, np.ndarray]] = [("HDR", image, truth)]
     for k in range(cameras):
         seed = CAMERA_SEED_STEP * k + len(stem)
         cam = Camera.draw(np.random.default_rng(seed))
@@ -89,16 +89,17 @@ def run_real(
     rows: list[dict[str, Any]] = []
     with tempfile.TemporaryDirectory() as tmp:
         for stem, capture, lab in sets:
-            for name, path, truth in camera_frames(stem, capture, lab, cameras, Path(tmp)):
-                image = load_sky_image(path)
+            for name, frame, truth in camera_frames(stem, capture, lab, cameras, Path(tmp)):
+                image = load_sky_image(frame) if isinstance(frame, str) else frame
                 row: dict[str, Any] = {"set": stem, "frame": name, "methods": {}}
                 for method in methods:
                     result = classify_image(image, clf, method=method)
                     acc, masked = cloud_sky_scores(result.labels, truth)
                     row["methods"][method] = {"accuracy": acc, "masked": masked, "dominant": result.dominant}
                 rows.append(row)
-    _print(rows, methods)
-    return {"rows": rows, "summary": _summary(rows, methods)}
+    summary = _summary(rows, methods)
+    _print(rows, methods, summary)
+    return {"rows": rows, "summary": summary}
 
 
 def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, Any]:
@@ -116,7 +117,7 @@ def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, 
     return out
 
 
-def _print(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> None:
+def _print(rows: list[dict[str, Any]], methods: tuple[str, ...], summ: dict[str, Any]) -> None:
     print("\nreal captures (cloud-vs-sky per labelled pixel, masked counted wrong; held out of every fit)")
     print(f"{'set':<30}{'frame':<7}" + "".join(f"{m:>10}" for m in methods) + f"{'masked':>8}  dominant")
     for r in rows:
@@ -127,7 +128,6 @@ def _print(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> None:
             + "".join(f"{100 * ms[m]['accuracy']:>9.1f}%" for m in methods)
             + f"{100 * ms[best]['masked']:>7.1f}%  {ms[methods[-1]]['dominant']}"
         )
-    summ = _summary(rows, methods)
     print(f"{'mean':<37}" + "".join(f"{100 * summ[m]['mean']:>9.1f}%" for m in methods))
     print(f"{'min':<37}" + "".join(f"{100 * summ[m]['min']:>9.1f}%" for m in methods))
     n = len(rows)

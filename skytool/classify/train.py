@@ -275,6 +275,15 @@ class Evaluation:
         }
 
 
+def cloud_sky_counts(pred: np.ndarray, truth: np.ndarray) -> tuple[int, int, int]:
+    """Of the labelled pixels of ``truth``: how many ``pred`` calls cloud or sky rightly (a masked
+    prediction is wrong), how many it masks, and how many there are."""
+    labelled = truth != MASKED
+    said_cloud = (pred != CLEAR) & (pred != MASKED)
+    right = int(np.count_nonzero(labelled & (pred != MASKED) & ((truth != CLEAR) == said_cloud)))
+    return right, int(np.count_nonzero(labelled & (pred == MASKED))), int(np.count_nonzero(labelled))
+
+
 def evaluate(
     paths: Sequence[str],
     clf: Classifier,
@@ -303,15 +312,12 @@ def evaluate(
         t0 = time.perf_counter()
         result = classify_image(image, clf, method=method)
         seconds += time.perf_counter() - t0
-        labelled = truth != MASKED
-        said_cloud = (result.labels != CLEAR) & (result.labels != MASKED)
-        cloud_sky_right += int(
-            np.count_nonzero(labelled & (result.labels != MASKED) & ((truth != CLEAR) == said_cloud))
-        )
+        right, masked_here, labelled = cloud_sky_counts(result.labels, truth)
+        cloud_sky_right += right
+        masked += masked_here
+        sky += labelled
         both = (truth != MASKED) & (result.labels != MASKED)
         np.add.at(confusion, (truth[both].astype(np.int64), result.labels[both].astype(np.int64)), 1)
-        masked += int(np.count_nonzero((truth != MASKED) & (result.labels == MASKED)))
-        sky += int(np.count_nonzero(truth != MASKED))
         truth_frac = coverage(truth, image.projection.solid_angles())
         records.append(
             {

@@ -18,7 +18,7 @@ from scipy import ndimage
 
 from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import SunPosition
-from skytool.photo.image import detect_sun_position
+from skytool.photo.sun import detect_sun_position
 from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import clear_candidates, fit_clear_sky
 
