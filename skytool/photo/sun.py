@@ -72,10 +72,11 @@ def _clipped_sun(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.n
     if np.count_nonzero(clipped) < 4:
         return None
     sigma = SUN_GLARE_SIGMA * min(lum.shape)
-    weight = ndimage.gaussian_filter(good.astype(np.float32), sigma)
-    broad = ndimage.gaussian_filter(values, sigma) / np.maximum(weight, np.float32(1e-6))
+    # The glare's light is broad: smoothed on blocks of ``step`` pixels (a kernel of about 4 of them),
+    # at a small part of the full frame's cost.
+    step = max(1, int(sigma / 4.0))
+    broad = _block_smoothed(values, good, step, sigma / step)
     regions, _ = ndimage.label(clipped)
-    depth = ndimage.distance_transform_edt(clipped)
     best, where = -1.0, (0, 0)
     for i, box in enumerate(ndimage.find_objects(regions), start=1):
         if box is None:
@@ -84,21 +85,37 @@ def _clipped_sun(lum: np.ndarray, good: np.ndarray, theta: np.ndarray, phi: np.n
         area = int(np.count_nonzero(blob))
         if area < 4:
             continue
-        # The sun's bloom is round: its thickest point (deepest inside the blob) and its area agree
-        # with a disc. A bright horizon band or a clipped cloud edge is long and thin for its area.
-        d = np.where(blob, depth[box], 0.0)
+        # The sun's bloom is round: its thickest point (deepest inside the blob, measured on the blob's
+        # own box) and its area agree with a disc. A bright horizon band or a clipped cloud edge is
+        # long and thin for its area.
+        d = ndimage.distance_transform_edt(np.pad(blob, 1))[1:-1, 1:-1]
         k = int(np.argmax(d))
         ky, kx = np.unravel_index(k, d.shape)
         compact = area / (np.pi * max(float(d.flat[k]), 1.0) ** 2)
         y, x = box[0].start + ky, box[1].start + kx
+        yx = [[(y + 0.5) / step - 0.5], [(x + 0.5) / step - 0.5]]
+        around = float(ndimage.map_coordinates(broad, yx, order=1, mode="nearest")[0])
         # Specks (a pixel or two of clipped horizon) count in proportion to their thickness.
-        score = float(broad[y, x]) * min(float(d.flat[k]), SUN_MIN_DEPTH) / max(1.0, compact / SUN_ROUND_MAX)
+        score = around * min(float(d.flat[k]), SUN_MIN_DEPTH) / max(1.0, compact / SUN_ROUND_MAX)
         if score > best:
             best, where = score, (y, x)
     if best <= 0:
         return None
     iy, ix = where
     return _sun_towards(direction_from_angles(theta[iy, ix], phi[iy, ix]))
+
+
+def _block_smoothed(values: np.ndarray, good: np.ndarray, step: int, sigma: float) -> np.ndarray:
+    """The Gaussian mean of ``values`` over the ``good`` pixels, on blocks of ``step`` x ``step``."""
+    h, w = values.shape
+    hs, ws = -(-h // step), -(-w // step)
+    v = np.zeros((hs * step, ws * step), dtype=np.float32)
+    g = np.zeros_like(v)
+    v[:h, :w] = np.where(good, values, 0.0)
+    g[:h, :w] = good
+    v = v.reshape(hs, step, ws, step).sum(axis=(1, 3))
+    g = g.reshape(hs, step, ws, step).sum(axis=(1, 3))
+    return ndimage.gaussian_filter(v, sigma) / np.maximum(ndimage.gaussian_filter(g, sigma), np.float32(1e-6))
 
 
 def _sun_towards(d: np.ndarray) -> SunPosition:
