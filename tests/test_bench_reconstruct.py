@@ -11,8 +11,8 @@ from skytool.bench.reconstruct import _plot, _spread, combine_seeds
 def _row(seed: int, rmse: float, irradiance: float, seconds: float) -> dict:
     sun = {"rel_rmse_cloud": rmse, "rel_rmse_cloud_coarse": rmse / 2, "irradiance_rel": irradiance,
            "coarse_sigma_deg": 4.0, "sun_transmittance": [0.0, seed / 10]}  # fmt: skip
-    return {"scene": "cumulus", "quality": "draft", "labels": "truth", "seed": seed, "seconds": seconds,
-            "original_sun": sun, "relit": dict(sun, irradiance_rel=-irradiance)}  # fmt: skip
+    return {"scene": "cumulus", "quality": "draft", "labels": "truth", "shape": "heaps", "seed": seed,
+            "seconds": seconds, "original_sun": sun, "relit": dict(sun, irradiance_rel=-irradiance)}  # fmt: skip
 
 
 def test_combine_seeds_takes_the_mean_and_the_range_of_every_number():
@@ -48,7 +48,9 @@ def test_bad_seeds_are_a_usage_error(runner, seeds):
 
 def test_the_plot_of_several_seeds_is_written(tmp_path):
     rows = [combine_seeds([_row(s, 0.3 + 0.05 * s, 0.02 - 0.03 * s, 10.0 + s) for s in range(3)])]
+    rows[0]["labels"] = "classifier"
     rows.append(dict(rows[0], quality="default", seconds=40.0))
+    rows.append(dict(rows[0], quality="default", shape="hull", seconds=38.0))  # the solve before the priors
     path = tmp_path / "plot.png"
     _plot(rows, str(path))
     assert path.read_bytes()[:8] == b"\x89PNG\r\n\x1a\n"

@@ -145,6 +145,116 @@ def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
     assert float(np.min(t[above & work.valid])) > 0.999
 
 
+def _overhead_cumulus(radius_m: float, elevation_deg: float = 90.0):
+    """The work grid of a round cumulus of ``radius_m`` on the 1.2 km base, its centre seen at
+    ``elevation_deg`` (azimuth 0), every direction onto its base disc labelled cumulus."""
+    sun = sun_from_angles(40.0, 150.0)
+    rgb = hosek_image(256, sun)
+    theta, phi, _ = LatLong(256).angles()
+    theta, phi = np.broadcast_to(theta, rgb.shape[:2]), np.broadcast_to(phi, rgb.shape[:2])
+    base = 1200.0
+    centre = base / math.tan(math.radians(elevation_deg)) if elevation_deg < 90 else 0.0
+    up = np.cos(theta)
+    reach = base / np.maximum(up, 1e-6) * np.sin(theta)  # horizontal distance at the base
+    x, y = reach * np.cos(phi), reach * np.sin(phi)
+    labels = np.where((np.hypot(x - centre, y) < radius_m) & (up > 0.05), CUMULUS, CLEAR).astype(np.uint8)
+    labels[theta >= np.pi / 2] = MASKED
+    return to_work_grid(sky_image(rgb, sun), labels, 256)
+
+
+def _columns(layout):
+    """Per occupied column (part, j, i): the lowest and highest occupied height above the cumulus base."""
+    out = {}
+    for n, part in enumerate(layout.parts):
+        k, j, i = np.unravel_index(part.voxel_index, part.shape)
+        h = (k + 0.5) * part.voxel[2] + part.origin[2] - 1200.0
+        for key, hk in zip(zip(j.tolist(), i.tolist(), strict=True), h.tolist(), strict=True):
+            lo, hi = out.get((n, *key), (math.inf, -math.inf))
+            out[(n, *key)] = (min(lo, hk), max(hi, hk))
+    return out
+
+
+def test_heaps_make_a_cumulus_a_dome_on_a_flat_base_as_deep_as_half_its_width():
+    from skytool.reconstruct.layout import HEAP_ASPECT
+
+    r = 600.0
+    work = _overhead_cumulus(r)
+    quality = Quality("q", work_width=256, columns=240, layers=24, iterations=0, spp=4, final_spp=4)
+    hull, heaps = (build_layout(work, quality, shape) for shape in ("hull", "heaps"))
+    dz = 1200.0 / 24
+    # The hull raises every pixel's view through the whole layer (1.2 km); the heaps prior stops the
+    # tallest column at its depth, half its width (2 HEAP_ASPECT r), and the rim's columns lower.
+    assert max(hi for _, hi in _columns(hull).values()) > 1200.0 - dz
+    tops = np.array([hi for _, hi in _columns(heaps).values()])
+    depth = 2 * HEAP_ASPECT * r
+    assert depth - 2 * dz < np.quantile(tops, 0.999)
+    # (A few pixels at the zenith own no voxel under the dome and keep their lowest one, above it.)
+    assert np.mean(tops > depth + 2 * dz) < 0.01
+    assert np.quantile(tops, 0.1) < 0.6 * tops.max()
+    # Every column stands on the flat base.
+    assert max(lo for lo, _ in _columns(heaps).values()) < dz
+
+    # The dome's volume: a half-ellipsoid of semi-axes r, r and the depth.
+    def volume(layout):
+        return sum(part.voxel_index.size * float(np.prod(part.voxel)) for part in layout.parts)
+
+    assert volume(heaps) == pytest.approx(2 / 3 * math.pi * r**2 * (2 * HEAP_ASPECT * r), rel=0.25)
+    assert volume(heaps) < 0.6 * volume(hull)
+    # No cloud pixel that owns a voxel of the hull is left without one to carry its density.
+    assert _owners(heaps) == _owners(hull)
+
+
+def _owners(layout) -> set[int]:
+    return set(np.concatenate([part.voxel_pixel for part in layout.parts]).tolist())
+
+
+def test_heaps_keep_no_overhang_of_a_cloud_seen_low():
+    work = _overhead_cumulus(800.0, elevation_deg=25.0)
+    quality = Quality("q", work_width=256, columns=240, layers=24, iterations=0, spp=4, final_spp=4)
+    hull, heaps = (build_layout(work, quality, shape) for shape in ("hull", "heaps"))
+    # Seen at 25 deg, the view of the layer slants 2.6 km away behind the cloud; the prior keeps the
+    # columns that stand on the base, as deep as the dome allows.
+    columns = _columns(heaps)
+    assert max(lo for lo, _ in columns.values()) < 1200.0 / 24
+    assert heaps.occupied_voxels < 0.5 * hull.occupied_voxels
+    assert max(hi for _, hi in columns.values()) < 800.0 + 100.0
+    assert _owners(heaps) == _owners(hull)
+
+
+def test_heaps_lie_inside_the_true_cumulus_more_often_than_the_hull(cumulus_scene):
+    image, labels, truth = cumulus_scene
+    work = to_work_grid(image, labels, 128)
+    quality = Quality("q", work_width=128, columns=240, layers=24, iterations=0, spp=4, final_spp=4)
+    ext = truth.extinction
+    nz, ny, nx = ext.shape
+
+    def inside(layout) -> tuple[float, float]:
+        """The share of the layout's volume inside the true cloud, and its volume over the truth's."""
+        hit = total = 0.0
+        for part in layout.parts:
+            x, y, h = _voxel_centres(part)
+            i = np.floor((x - truth.origin[0]) / truth.voxel[0]).astype(int)
+            j = np.floor((y - truth.origin[1]) / truth.voxel[1]).astype(int)
+            k = np.floor((h - truth.origin[2]) / truth.voxel[2]).astype(int)
+            ok = (i >= 0) & (i < nx) & (j >= 0) & (j < ny) & (k >= 0) & (k < nz)
+            cell = float(np.prod(part.voxel))
+            hit += cell * np.count_nonzero(ext[k[ok], j[ok], i[ok]] > 0)
+            total += cell * x.size
+        return hit / total, total / (np.count_nonzero(ext > 0) * float(np.prod(truth.voxel)))
+
+    (p_hull, v_hull), (p_heaps, v_heaps) = (inside(build_layout(work, quality, s)) for s in ("hull", "heaps"))
+    # The hull's slanted prisms run far outside the clouds (17 % inside, 5.9x the true volume when
+    # written); the heaps are half cloud, at 2x.
+    assert p_heaps > 2 * p_hull
+    assert v_heaps < 0.5 * v_hull and v_heaps > 1.0
+
+
+def test_an_unknown_shape_is_refused():
+    work = _overhead_cumulus(600.0)
+    with pytest.raises(ValueError, match="shape must be one of heaps, hull"):
+        build_layout(work, TINY, "blobs")
+
+
 def test_layers_far_apart_get_boxes_of_their_own():
     layers = {lab: layer_heights(lab) for lab in (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)}
     # Stratus (0.5-1 km) and cumulus (1.2-2.4 km) are 200 m apart, less than either is thick; cirrus is
@@ -579,6 +689,15 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     assert {"rel_rmse_cloud", "irradiance_rel"} <= set(rec["error"]) and rec["quality"] == "tiny"
     assert volume.header["kind"] == "clouds" and "reconstruct-clouds" in volume.header["command"]
     assert (tmp_path / "p.png").is_file() and (tmp_path / "s.json").is_file()
+    # The shape prior is recorded; the solve before it stays selectable, and its volume is a superset.
+    assert rec["shape_prior"] == "heaps"
+    hull = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "h.npz", *extra[:4],
+                           "--shape", "hull")  # fmt: skip
+    assert hull.exit_code == 0, hull.output
+    rec_hull = load_volumes(tmp_path / "h.npz")[0].header["reconstruction"]
+    assert rec_hull["shape_prior"] == "hull" and rec_hull["occupied_voxels"] > rec["occupied_voxels"]
+    bad = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "x.npz", "--shape", "blob")
+    assert bad.exit_code == 2 and "--shape" in bad.output
     relit = invoke(
         runner,
         [

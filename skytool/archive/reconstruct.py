@@ -12,7 +12,7 @@ from skytool.archive.run import Item, camera_of, digest, error_text, identity_ke
 from skytool.errors import ParameterError
 
 COLUMNS = (
-    "time", "camera", "file", "status", "error", "labels", "output", "quality", "seed", "rel_rmse_cloud",
+    "time", "camera", "file", "status", "error", "labels", "output", "quality", "shape", "seed", "rel_rmse_cloud",
     "rel_rmse_cloud_coarse", "irradiance_rel", "sun_elevation_deg", "sun_azimuth_deg", "sun_source",
     "disc_transmittance", "iterations", "seconds", "input_key",
 )  # fmt: skip
@@ -25,6 +25,7 @@ class Settings:
     labels_dir: str
     image_options: dict[str, Any] = field(default_factory=dict)
     camera: str | None = None
+    shape: str = "heaps"
 
     def key(self) -> str:
         return digest({k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")})
@@ -52,12 +53,14 @@ def reconstruct_chunk(items: list[Item], settings: Settings) -> list[dict[str, A
     for item in items:
         labels = labels_for(item.path, settings.labels_dir)
         base: dict[str, Any] = dict.fromkeys(COLUMNS, "")
-        base.update(file=item.path, labels=labels, input_key=item.key, quality=settings.quality, seed=settings.seed,
+        base.update(file=item.path, labels=labels, input_key=item.key, quality=settings.quality, shape=settings.shape,
+                    seed=settings.seed,
                     camera=camera_of(item.path, settings.camera))  # fmt: skip
         t0 = time.perf_counter()
         try:
             sky = load_sky_image(item.path, **settings.image_options)
-            result = reconstruct(sky, read_label_map(labels, sky), QUALITIES[settings.quality], seed=settings.seed)
+            labels_map = read_label_map(labels, sky)
+            result = reconstruct(sky, labels_map, QUALITIES[settings.quality], seed=settings.seed, shape=settings.shape)
             summary = result.summary
             error = summary.get("error", {})
             sun = summary.get("sun", {})
@@ -86,6 +89,7 @@ def reconstruct_archive(
     table: str,
     *,
     quality: str,
+    shape: str = "heaps",
     seed: int = 0,
     out_dir: str | None = None,
     image_options: dict[str, Any] | None = None,
@@ -99,18 +103,20 @@ def reconstruct_archive(
     """Reconstruct every image of ``inputs`` (its labels in ``labels_dir``) into ``out_dir``."""
     from skytool.archive.inputs import expand_inputs
     from skytool.archive.table import check_table_path
-    from skytool.reconstruct.quality import QUALITIES
+    from skytool.reconstruct.quality import QUALITIES, SHAPES
 
     check_table_path(table)
     if quality not in QUALITIES:
         raise ParameterError("quality", f"must be one of {', '.join(QUALITIES)}, got {quality!r}")
+    if shape not in SHAPES:
+        raise ParameterError("shape", f"must be one of {', '.join(SHAPES)}, got {shape!r}")
     if not Path(labels_dir).is_dir():
         raise ParameterError("labels_dir", f"{labels_dir}: no such folder (classify IMAGES --table writes one)")
     files = expand_inputs(inputs)
     folder = Path(out_dir) if out_dir else Path(table).with_name(f"{Path(table).stem}_clouds")
     folder.mkdir(parents=True, exist_ok=True)
     targets = result_paths(files, folder, "_clouds.npz")
-    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera)
+    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera, shape)
     skey = settings.key()
     items = [
         Item(f, t, identity_key([f, labels_for(f, labels_dir)], skey)) for f, t in zip(files, targets, strict=True)

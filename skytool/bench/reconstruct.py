@@ -35,7 +35,7 @@ from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
 from skytool.photo.image import angle_to_sun, load_sky_image
 from skytool.reconstruct.pipeline import reconstruct
-from skytool.reconstruct.quality import QUALITIES
+from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, SHAPES
 from skytool.render.cloudy import render_cloudy
 from skytool.render.envmap import write_envmap
 from skytool.render.volume.render import CloudSettings, sun_transmittance
@@ -127,7 +127,9 @@ _ORIGINALS: dict[str, Any] = {}
 _EVAL_CACHE: dict[Any, list[Any]] = {}
 
 
-def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, seed: int = 0) -> dict[str, Any]:
+def round_trip(
+    scene: str, preset: str, workdir: Path, classifier: Any = None, seed: int = 0, shape: str = SHAPE_DEFAULT
+) -> dict[str, Any]:
     """Render, classify, reconstruct (with the path tracer's ``seed``) and compare one synthetic scene at
     one preset (with the renderer's true labels when ``classifier`` is None)."""
     kind, coverage, scene_seed, elevation, azimuth = SCENES[scene]
@@ -149,9 +151,10 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
         labels = image.extra["label"].astype(np.uint8)
         label_source = "truth"
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False)
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False, shape=shape)
     seconds = time.perf_counter() - t0
-    row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "seed": seed, "seconds": seconds}
+    row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "shape": shape, "seed": seed,
+                           "seconds": seconds}  # fmt: skip
     fitted = rec.sky
     row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun, cache=_EVAL_CACHE)
     relit = sun_from_angles(*RELIT_SUN)
@@ -161,15 +164,18 @@ def round_trip(scene: str, preset: str, workdir: Path, classifier: Any = None, s
     return row
 
 
-def capture(path: Path, classifier: Any, preset: str = "default", seed: int = 0) -> dict[str, Any]:
+def capture(
+    path: Path, classifier: Any, preset: str = "default", seed: int = 0, shape: str = SHAPE_DEFAULT
+) -> dict[str, Any]:
     """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
     image = load_sky_image(str(path))
     labels = classify_image(image, classifier).labels
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed)
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, shape=shape)
     return {
         "capture": path.name,
         "quality": preset,
+        "shape": shape,
         "seed": seed,
         "seconds": time.perf_counter() - t0,
         "sun_elevation_deg": rec.sun.elevation_deg,
@@ -238,16 +244,19 @@ def run(
     )
     # With the classifier's labels, as a user would run it; at the default preset also with the true
     # labels, which separates the classification's share of the error from the reconstruction's.
-    runs = [(s, p, classifier) for s in scenes for p in presets]
-    runs += [(s, "default", None) for s in scenes if "default" in presets and classifier is not None]
+    # Today's solve beside the one before the shape priors (``hull``), at the default preset.
+    runs = [(s, p, classifier, SHAPE_DEFAULT) for s in scenes for p in presets]
+    if "default" in presets and classifier is not None:
+        runs += [(s, "default", None, SHAPE_DEFAULT) for s in scenes]
+        runs += [(s, "default", classifier, shape) for s in scenes for shape in SHAPES if shape != SHAPE_DEFAULT]
     metrics = ("rel_rmse_cloud", "rel_rmse_cloud_coarse", "irradiance_rel")
     errors = [(sun, m) for sun in ("original_sun", "relit") for m in metrics]
     names = ["RMSE", coarse, "irradiance", "relit RMSE", f"relit {coarse}", "relit irradiance"]
-    for scene, preset, clf in runs:
-        r = combine_seeds([round_trip(scene, preset, work, clf, seed) for seed in seeds])
+    for scene, preset, clf, shape in runs:
+        r = combine_seeds([round_trip(scene, preset, work, clf, seed, shape) for seed in seeds])
         rows.append(r)
         o, rl = r["original_sun"], r["relit"]
-        name = scene if clf is not None else f"{scene} (true)"
+        name = scene + ("" if clf is not None else " (true)") + ("" if shape == SHAPE_DEFAULT else f" ({shape})")
         print(
             f"{name:<20} {preset:<8} {r['seconds']:9.1f} {100 * o['rel_rmse_cloud']:8.1f}% "
             f"{100 * o['rel_rmse_cloud_coarse']:7.1f}% {100 * o['irradiance_rel']:+7.1f}% "
@@ -267,11 +276,13 @@ def run(
         if not present:
             raise ParameterError("captures", f"{captures}: holds none of {', '.join(CAPTURES)}")
         print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
-        for name in present:
-            c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed) for seed in seeds])
+        order = (SHAPE_DEFAULT, *(x for x in SHAPES if x != SHAPE_DEFAULT))
+        for name, shape in ((n, s) for n in present for s in order):
+            c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed, shape=shape) for seed in seeds])
             rows.append(c)
+            label = name if shape == SHAPE_DEFAULT else f"{name} ({shape})"
             print(
-                f"{name:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% "
+                f"{label:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% "
                 f"{100 * c['rel_rmse_cloud_coarse']:7.1f}% {100 * c['irradiance_rel']:+7.1f}%"
             )
             if len(seeds) > 1:
@@ -291,7 +302,13 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
 
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
-        pts = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
+        mine = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
+        pts = [r for r in mine if r["shape"] == SHAPE_DEFAULT]
+        for r in (r for r in mine if r["shape"] != SHAPE_DEFAULT):  # the solve before the shape priors
+            for k, sun in enumerate(("original_sun", "relit")):
+                axes[0].plot(r["seconds"], 100 * r[sun]["rel_rmse_cloud"], "x", c=f"C{i}", ms=8,
+                             label=f"{scene}, {r['shape']}" + (", relit" if k else ""))  # fmt: skip
+                axes[1].plot(r["seconds"], 100 * abs(r[sun]["irradiance_rel"]), "x", c=f"C{i}", ms=8)
         t = [r["seconds"] for r in pts]
         c = f"C{i}"  # one colour per scene
         axes[0].plot(t, [100 * r["original_sun"]["rel_rmse_cloud"] for r in pts], "o-", c=c, label=f"{scene}")

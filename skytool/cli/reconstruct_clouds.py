@@ -22,7 +22,7 @@ from skytool.geometry.sun import SunPosition
 from skytool.io.atomic import deferred_interrupts
 from skytool.reconstruct.pipeline import notes, reconstruct, total_renders
 from skytool.reconstruct.preview import write_reconstruction_preview
-from skytool.reconstruct.quality import QUALITIES
+from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, SHAPES
 
 
 @click.command("reconstruct-clouds")
@@ -42,6 +42,13 @@ from skytool.reconstruct.quality import QUALITIES
     show_default=True,
     help="Work grid, volume resolution, iterations and samples (see skytool bench reconstruct).",
 )
+@click.option(
+    "--shape",
+    type=click.Choice(SHAPES),
+    default=SHAPE_DEFAULT,
+    show_default=True,
+    help="Shape prior: heaps (cumulus as flat-based domes half as deep as wide) or hull (all the view allows).",
+)
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the path tracer.")
 @click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
 @json_option("the summary")
@@ -59,6 +66,7 @@ def reconstruct_clouds(
     scheduler: str | None,
     retry_failed: bool,
     quality: str,
+    shape: str,
     seed: int,
     preview: str | None,
     json_path: str | None,
@@ -83,8 +91,8 @@ def reconstruct_clouds(
     from pathlib import Path
 
     if len(images) > 1 or Path(images[0]).is_dir() or table is not None:
-        _many(images, table, labels_dir, out_dir, output, labels_path, preview, quality, seed, workers, scheduler,
-              retry_failed, progress, json_path, sun, opts)  # fmt: skip
+        _many(images, table, labels_dir, out_dir, output, labels_path, preview, quality, shape, seed, workers,
+              scheduler, retry_failed, progress, json_path, sun, opts)  # fmt: skip
         return
     image = images[0]
     for name, value in (("--labels-dir", labels_dir), ("--out-dir", out_dir), ("--workers", workers),
@@ -107,7 +115,7 @@ def reconstruct_clouds(
             bar.set_postfix_str(status)
             bar.update(i - bar.n)
 
-        result = reconstruct(sky, labels, preset, seed=seed, progress=step if bar is not None else None)
+        result = reconstruct(sky, labels, preset, seed=seed, shape=shape, progress=step if bar is not None else None)
     summary = result.summary
     summary["labels"] = str(labels_path)
     with deferred_interrupts():  # a second Ctrl-C waits until the best volume is written
@@ -131,6 +139,7 @@ def _many(
     labels_path: str | None,
     preview: str | None,
     quality: str,
+    shape: str,
     seed: int,
     workers: int | None,
     scheduler: str | None,
@@ -152,9 +161,9 @@ def _many(
     if sun is not None:
         raise click.UsageError("many images take their suns from their own metadata or the images")
     refuse_place_without_time(opts)
-    summary = reconstruct_archive(list(images), labels_dir, table, quality=quality, seed=seed, out_dir=out_dir,
-                                  image_options=image_load_options(opts), workers=workers, scheduler=scheduler,
-                                  progress=progress, retry_failed=retry_failed)  # fmt: skip
+    summary = reconstruct_archive(list(images), labels_dir, table, quality=quality, shape=shape, seed=seed,
+                                  out_dir=out_dir, image_options=image_load_options(opts), workers=workers,
+                                  scheduler=scheduler, progress=progress, retry_failed=retry_failed)  # fmt: skip
     emit_json(summary, json_path)
     if summary["failed"]:
         click.echo(

@@ -16,7 +16,7 @@ def direction_from_angles(theta: np.ndarray | float, phi: np.ndarray | float, dt
     st, ct = np.sin(theta).astype(dtype), np.cos(theta).astype(dtype)
     sp, cp = np.sin(phi).astype(dtype), np.cos(phi).astype(dtype)
     shape = np.broadcast_shapes(theta.shape, phi.shape)
-    out = np.empty((*shape, 3), dtype=dtype)
+    out: np.ndarray = np.empty((*shape, 3), dtype=dtype)
     np.multiply(st, sp, out=out[..., 0])
     np.multiply(st, cp, out=out[..., 1])
     out[..., 2] = ct

@@ -15,6 +15,10 @@ The steps:
    layer holds the voxel's height: the camera's view of the layer, carved by the labels. So the
    reconstruction covers the cloud pixels and nothing else, at any elevation. Water clouds (cumulus,
    stratocumulus, overcast) get water-droplet optics and ice (cirrus) its own (:mod:`skytool.clouds.types`).
+   - *Shape prior* (``shape="heaps"``, :func:`heap_map`): the view does not say how deep a cloud runs
+     along it. A cumulus column must be cumulus in the view from the flat base up, and each heap (a
+     connected patch of the base) is a dome ``HEAP_ASPECT`` times as deep as it is wide; ``"hull"``
+     keeps the whole view of the layer.
    - *Parts.* Layers that lie close together share a box (:func:`layer_groups`); cirrus, 6.6 km above
      cumulus, gets its own, so that each box spends its ``Quality.layers`` voxels on its own clouds.
    - *Nested grids.* Seen from below, a cloud overhead is six times nearer than one at 10 deg

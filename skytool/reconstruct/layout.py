@@ -9,10 +9,10 @@ from typing import Any
 
 import numpy as np
 
-from skytool.clouds.types import LABEL_NAMES, STRATUS, Optics, cloud_type
+from skytool.clouds.types import CUMULUS, LABEL_NAMES, STRATOCUMULUS, STRATUS, Optics, cloud_type
 from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
 from skytool.geometry.frames import angles_from_direction
-from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SLANT_FLOOR, Quality
+from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SHAPE_DEFAULT, SHAPES, SLANT_FLOOR, Quality
 from skytool.reconstruct.target import WorkTarget
 
 
@@ -60,6 +60,7 @@ class Layout:
     #: 0.05, so that a slanting ray meets about the optical depth that a vertical one does.
     slant: np.ndarray = field(default_factory=lambda: np.ones(0))
     layers_m: dict[str, tuple[float, float]] = field(default_factory=dict)
+    shape: str = SHAPE_DEFAULT  # the shape prior (SHAPES)
 
     @property
     def occupied_voxels(self) -> int:
@@ -89,17 +90,19 @@ def layer_groups(layers: dict[int, tuple[float, float]]) -> list[list[int]]:
     return groups
 
 
-def build_layout(work: WorkTarget, quality: Quality) -> Layout:
+def build_layout(work: WorkTarget, quality: Quality, shape: str = SHAPE_DEFAULT) -> Layout:
     """Lift the cloud pixels to their type's layer and carve the voxels the labels allow (see the module).
 
     Each group of layers (:func:`layer_groups`) gets its own box, ``quality.layers`` voxels high and as
     wide as its clouds reach, so that a thin layer is resolved however far above it another one lies."""
+    if shape not in SHAPES:
+        raise ValueError(f"shape must be one of {', '.join(SHAPES)}, got {shape!r}")
     cloud = work.volume_cloud
     vol_labels = work.labels if work.filled is None else work.filled
     pix_labels = vol_labels[cloud]
     present = [lab for lab in CLOUD_LABELS if np.any(pix_labels == lab)]
     if not present:
-        return Layout([], [], 0)
+        return Layout([], [], 0, shape=shape)
     layers = {lab: layer_heights(lab) for lab in present}
     elev = np.pi / 2 - work.theta[cloud]
     tops = np.array([layers[int(lab)][1] for lab in pix_labels])
@@ -109,6 +112,7 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
     index_of_pixel = np.full(work.labels.shape, -1, dtype=np.int64)
     index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
     parts: list[Part] = []
+    boxes: list[tuple[Any, ...]] = []
     dropped = 0
     for group in layer_groups(layers):
         h_lo = min(layers[lab][0] for lab in group)
@@ -121,18 +125,36 @@ def build_layout(work: WorkTarget, quality: Quality) -> Layout:
         # Voxels as wide as a work pixel seen straight up at the group's base, where the view is finest.
         finest = h_lo * np.pi / work.projection.height
         types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in group]
+        heaps = {}
+        for lab in (lab for lab in HEAP_LABELS if lab in group and shape == "heaps"):
+            reach = min(half, float(np.max(reach_base[pix_labels == lab])) * 1.02)
+            heaps[lab] = heap_map(work, vol_labels, lab, layers[lab][0] + 0.5 * dz, reach, finest)
         for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
             origin = (x0, y0, h_lo)
             voxel = (dxy, dxy, dz)
-            index, owner, kind = _carve(work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx))
-            if index.size:
-                parts.append(Part(origin, voxel, (nz, ny, nx), types, list(group), index, owner, kind))
+            carved = _carve(work, vol_labels, index_of_pixel, layers, group, origin, voxel, (nz, ny, nx), heaps)
+            if carved[0].size:
+                boxes.append((origin, voxel, (nz, ny, nx), types, list(group), *carved))
+    # A pixel that the prior would leave without a voxel keeps its lowest ones, on the base.
+    kept = np.zeros(int(np.count_nonzero(cloud)), dtype=bool)
+    for box in boxes:
+        kept[box[6][box[8]]] = True
+    for origin, voxel, dims, types, labs, index, owner, kind, keep in boxes:
+        orphan = ~kept[owner]
+        if np.any(orphan):
+            k = index // (dims[1] * dims[2])
+            lowest = np.full(kept.size, np.iinfo(np.int64).max)
+            np.minimum.at(lowest, owner[orphan], k[orphan])
+            keep = keep | (orphan & (k == lowest[owner]))
+        if np.any(keep):
+            parts.append(Part(origin, voxel, dims, types, labs, index[keep], owner[keep], kind[keep]))
     return Layout(
         parts=parts,
         labels=present,
         dropped_pixels=dropped,
         slant=_slant(elev, tops - bases),
         layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
+        shape=shape,
     )
 
 
@@ -183,9 +205,11 @@ def _carve(
     origin: tuple[float, float, float],
     voxel: tuple[float, float, float],
     shape: tuple[int, int, int],
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    heaps: dict[int, HeapMap] | None = None,
+) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
     """The voxels of one box whose centres, seen from the camera, fall on a pixel of a label of
-    ``group`` whose layer holds the voxel's height: (flat voxel indices, owning pixel, type in group)."""
+    ``group`` whose layer holds the voxel's height: (flat voxel indices, owning pixel, type in group,
+    and whether the heaps prior keeps the voxel; all True without ``heaps``)."""
     nz, ny, nx = shape
     xs = origin[0] + (np.arange(nx) + 0.5) * voxel[0]
     ys = origin[1] + (np.arange(ny) + 0.5) * voxel[1]
@@ -193,9 +217,9 @@ def _carve(
     r2 = gx**2 + gy**2
     type_of_label = np.zeros(256, dtype=np.int64)
     type_of_label[group] = np.arange(len(group))
-    voxel_index, voxel_pixel, voxel_type = [], [], []
-    for k in range(nz):
-        hk = origin[2] + (k + 0.5) * voxel[2]
+    heights = origin[2] + (np.arange(nz) + 0.5) * voxel[2]
+    seen: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # (k, in-hull mask, owner, label)
+    for k, hk in enumerate(heights):
         holds = [lab for lab in group if layers[lab][0] <= hk <= layers[lab][1]]
         if not holds:
             continue
@@ -205,16 +229,108 @@ def _carve(
         pix = (py.astype(np.int64), px.astype(np.int64))
         lab = vol_labels[pix]
         ok = np.isin(lab, holds) & (theta < np.pi / 2)
+        seen.append((k, ok, index_of_pixel[pix], lab))
+    allowed = {
+        lab: np.minimum(_standing(seen, heights, layers, voxel, lab), np.maximum(m.at(gx, gy), voxel[2]))
+        for lab, m in (heaps or {}).items()
+    }
+    voxel_index, voxel_pixel, voxel_type, voxel_keep = [], [], [], []
+    for k, ok, owner, lab in seen:
         flat = np.flatnonzero(ok)
-        owner = index_of_pixel[pix].ravel()[flat]
         voxel_index.append(k * ny * nx + flat)
-        voxel_pixel.append(owner)
-        voxel_type.append(type_of_label[lab.ravel()[flat]])
+        voxel_pixel.append(owner.ravel()[flat])
+        labs = lab.ravel()[flat]
+        voxel_type.append(type_of_label[labs])
+        keep = np.ones(flat.size, dtype=bool)
+        for heap_label, reach in allowed.items():
+            mine = labs == heap_label
+            keep[mine] = heights[k] - layers[heap_label][0] <= reach.ravel()[flat[mine]]
+        voxel_keep.append(keep)
 
-    def cat(parts: list[np.ndarray]) -> np.ndarray:
-        return np.concatenate(parts).astype(np.int64) if parts else np.zeros(0, np.int64)
+    def cat(parts: list[np.ndarray], dtype: Any = np.int64) -> np.ndarray:
+        return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
-    return cat(voxel_index), cat(voxel_pixel), cat(voxel_type)
+    return cat(voxel_index), cat(voxel_pixel), cat(voxel_type), cat(voxel_keep, bool)
+
+
+#: The heaps prior: a cumulus is as deep as this share of its width (WMO International Cloud Atlas:
+#: humilis "of only a slight vertical extent", mediocris "of moderate vertical extent"), under a dome.
+HEAP_ASPECT = 0.5
+#: The labels that the heaps prior shapes: cumulus, and stratocumulus (its cells, "rounded masses",
+#: within its 400-m layer).
+HEAP_LABELS = (CUMULUS, STRATOCUMULUS)
+#: The heaps' map of a base has at most this many cells across.
+HEAP_MAP_CELLS = 2048
+
+
+@dataclass
+class HeapMap:
+    """The cumulus base seen from the camera, on a square map: per cell, the height above the base that
+    the dome of its heap (a connected patch of the base) reaches."""
+
+    x0: float
+    cell: float
+    dome: np.ndarray  # (n, n) [m]
+
+    def at(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
+        n = self.dome.shape[0]
+        i = np.floor((x - self.x0) / self.cell).astype(np.int64)
+        j = np.floor((y - self.x0) / self.cell).astype(np.int64)
+        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
+        out = np.zeros(np.shape(x))
+        out[inside] = self.dome[j[inside], i[inside]]
+        return out
+
+
+def heap_map(
+    work: WorkTarget, vol_labels: np.ndarray, label: int, height: float, half: float, finest: float
+) -> HeapMap:
+    """The :class:`HeapMap` of the ``label`` pixels of ``vol_labels`` at ``height`` (the base's first
+    voxels), over [-half, half]^2: each heap is a dome 2 HEAP_ASPECT times as deep as its radius (the
+    farthest any of its cells lies from its edge), over the distance from the edge."""
+    from scipy.ndimage import distance_transform_edt, maximum
+    from scipy.ndimage import label as connected
+
+    cell = max(finest, 2.0 * half / HEAP_MAP_CELLS)
+    n = max(1, math.ceil(2.0 * half / cell))
+    x0 = -0.5 * n * cell
+    xs = x0 + (np.arange(n) + 0.5) * cell
+    gx, gy = np.meshgrid(xs, xs, indexing="xy")
+    theta, phi = angles_from_direction(np.stack([gx, gy, camera_z(height, gx**2 + gy**2)], axis=-1))
+    px, py, _ = work.projection.pixel_of(theta, phi)
+    footprint = (vol_labels[py.astype(np.int64), px.astype(np.int64)] == label) & (theta < np.pi / 2)
+    # Zero beyond the map's rim, so that a heap the map cuts is measured from its cut.
+    padded = np.pad(footprint, 1)
+    d = distance_transform_edt(padded)[1:-1, 1:-1] * cell
+    heaps, count = connected(footprint)
+    radius = np.zeros(count + 1)
+    if count:
+        radius[1:] = np.asarray(maximum(d, heaps, np.arange(1, count + 1)))
+    r = radius[heaps]
+    rel = np.clip(1.0 - d / np.maximum(r, 1e-9), 0.0, 1.0)
+    dome = np.where(footprint, 2.0 * HEAP_ASPECT * r * np.sqrt(1.0 - rel**2), 0.0)
+    return HeapMap(x0, cell, dome)
+
+
+def _standing(
+    seen: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]],
+    heights: np.ndarray,
+    layers: dict[int, tuple[float, float]],
+    voxel: tuple[float, float, float],
+    label: int,
+) -> np.ndarray:
+    """Per column of a box, how far above the base of ``label`` it is ``label`` in the camera's view
+    without a break from the base up (0 where its base is not): the flat base every heap stands on."""
+    base, top = layers[label]
+    standing: np.ndarray | None = None
+    reach = np.zeros(seen[0][1].shape) if seen else np.zeros((1, 1))
+    for k, ok, _, lab in seen:
+        if not base <= heights[k] <= top:
+            continue
+        this = ok & (lab == label)
+        standing = this if standing is None else standing & this
+        reach[standing] = heights[k] - base + 0.5 * voxel[2]
+    return reach
 
 
 def path_length(elevation: Any, thickness: Any) -> np.ndarray:

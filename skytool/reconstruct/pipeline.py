@@ -17,7 +17,7 @@ from skytool.geometry.sun import SunPosition
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of, smooth_within
 from skytool.photo.image import SkyImage
 from skytool.reconstruct.layout import Layout, build_layout, make_volume
-from skytool.reconstruct.quality import QUALITIES, Quality
+from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, Quality
 from skytool.reconstruct.solve import (
     CHECK_SMOOTH_PX,
     Renderer,
@@ -113,7 +113,7 @@ class Setup:
         return out
 
 
-def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int) -> Setup:
+def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int, shape: str = SHAPE_DEFAULT) -> Setup:
     """The clear sky behind the clouds, the work grid, the clixels' layout, and the disc's core."""
     if image.sun is None:
         raise ParameterError(
@@ -132,7 +132,7 @@ def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int) ->
     sky = FittedSky(fit, sun)
     visible = sun_visible(image)
     work = to_work_grid(image, labels, quality.work_width, disc_visible=visible)
-    layout = build_layout(work, quality)
+    layout = build_layout(work, quality, shape)
     if visible:
         layout = clear_sun_ray(layout, sun)
     timings["lift"] = time.perf_counter() - t0
@@ -248,10 +248,11 @@ def reconstruct(
     seed: int = 0,
     progress: ProgressFn | None = None,
     final_renders: bool = True,
+    shape: str = SHAPE_DEFAULT,
 ) -> Reconstruction:
     """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size)."""
     t_start = time.perf_counter()
-    setup = prepare(image, labels, quality, seed)
+    setup = prepare(image, labels, quality, seed, shape)
     n_cloud, layout = setup.n_cloud, setup.layout
     best_u, interrupted, history = np.zeros(n_cloud), False, []
     renderer: Renderer | None = None
@@ -331,6 +332,7 @@ def _summary(
             LABEL_NAMES[lab]: int(np.count_nonzero(work.labels[cloud] == lab)) for lab in layout.labels if n_cloud
         },
         "layers_m": {k: list(v) for k, v in layout.layers_m.items()},
+        "shape_prior": layout.shape,
         "dropped_pixels": layout.dropped_pixels,
         "filled_pixels": int(setup.spread.size - n_cloud),
         "parts": [part.describe() for part in layout.parts],

@@ -11,6 +11,11 @@ CLOUD_LABELS = (CUMULUS, STRATOCUMULUS, CIRRUS, STRATUS)
 CLOUD_SHARE = 0.5
 CAMERA_HEIGHT_M = 1.0
 SLANT_FLOOR = 0.05
+#: The clixels' shape priors (``--shape``, :mod:`skytool.reconstruct.layout`): ``heaps`` makes each
+#: cumulus a flat-based dome as deep as half its width; ``hull`` keeps every voxel that the view and the
+#: layer allow (the only shape before 0.9).
+SHAPES = ("heaps", "hull")
+SHAPE_DEFAULT = "heaps"
 
 
 @dataclass(frozen=True)
