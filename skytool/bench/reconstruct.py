@@ -270,7 +270,9 @@ def run(
     print("  T sun, T relit: the transmittance over the solar disc of the original volume -> the reconstruction")
     base = rows[0]["seconds"] if rows else 1.0
     for r in rows:
-        print(f"  {r['scene']} {r['quality']} ({r['labels']} labels): time x{r['seconds'] / base:.2f} of the first row")
+        shape = "" if r["shape"] == SHAPE_DEFAULT else f", {r['shape']}"
+        what = f"{r['scene']} {r['quality']} ({r['labels']} labels{shape})"
+        print(f"  {what}: time x{r['seconds'] / base:.2f} of the first row")
     if captures and classifier is not None:
         present = [name for name in CAPTURES if (Path(captures) / name).is_file()]
         if not present:
