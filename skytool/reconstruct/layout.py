@@ -265,8 +265,8 @@ HEAP_MAP_CELLS = 2048
 
 @dataclass
 class HeapMap:
-    """The cumulus base seen from the camera, on a square map: per cell, the height above the base that
-    the dome of its heap (a connected patch of the base) reaches."""
+    """The base of one heap type (HEAP_LABELS) as the camera sees it, on a square map centred on the
+    camera: per cell, the height above the base that the dome of its heap (a connected patch) reaches."""
 
     x0: float
     cell: float
