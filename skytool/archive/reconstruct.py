@@ -10,6 +10,7 @@ from typing import Any
 
 from skytool.archive.run import Item, camera_of, digest, error_text, identity_key, result_paths, run_archive
 from skytool.errors import ParameterError
+from skytool.reconstruct.quality import SHAPE_DEFAULT, SHAPES
 
 COLUMNS = (
     "time", "camera", "file", "status", "error", "labels", "output", "quality", "shape", "seed", "rel_rmse_cloud",
@@ -25,7 +26,7 @@ class Settings:
     labels_dir: str
     image_options: dict[str, Any] = field(default_factory=dict)
     camera: str | None = None
-    shape: str = "heaps"
+    shape: str = SHAPE_DEFAULT
 
     def key(self) -> str:
         return digest({k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")})
@@ -89,7 +90,7 @@ def reconstruct_archive(
     table: str,
     *,
     quality: str,
-    shape: str = "heaps",
+    shape: str = SHAPE_DEFAULT,
     seed: int = 0,
     out_dir: str | None = None,
     image_options: dict[str, Any] | None = None,
@@ -103,7 +104,7 @@ def reconstruct_archive(
     """Reconstruct every image of ``inputs`` (its labels in ``labels_dir``) into ``out_dir``."""
     from skytool.archive.inputs import expand_inputs
     from skytool.archive.table import check_table_path
-    from skytool.reconstruct.quality import QUALITIES, SHAPES
+    from skytool.reconstruct.quality import QUALITIES
 
     check_table_path(table)
     if quality not in QUALITIES:

@@ -57,6 +57,8 @@ SUN_EXCLUDE_DEG = 3.0
 INPUT_WIDTH = 512
 INPUT_SPP = 64
 TURBIDITY = 3.0
+#: The solves before the default shape prior, run beside it at the default preset.
+OTHER_SHAPES = tuple(s for s in SHAPES if s != SHAPE_DEFAULT)
 CAPTURES = ("kloofendal_48d_partly_cloudy_puresky_1k.hdr", "wasteland_clouds_puresky_1k.hdr")
 
 
@@ -248,7 +250,7 @@ def run(
     runs = [(s, p, classifier, SHAPE_DEFAULT) for s in scenes for p in presets]
     if "default" in presets and classifier is not None:
         runs += [(s, "default", None, SHAPE_DEFAULT) for s in scenes]
-        runs += [(s, "default", classifier, shape) for s in scenes for shape in SHAPES if shape != SHAPE_DEFAULT]
+        runs += [(s, "default", classifier, shape) for s in scenes for shape in OTHER_SHAPES]
     metrics = ("rel_rmse_cloud", "rel_rmse_cloud_coarse", "irradiance_rel")
     errors = [(sun, m) for sun in ("original_sun", "relit") for m in metrics]
     names = ["RMSE", coarse, "irradiance", "relit RMSE", f"relit {coarse}", "relit irradiance"]
@@ -278,8 +280,7 @@ def run(
         if not present:
             raise ParameterError("captures", f"{captures}: holds none of {', '.join(CAPTURES)}")
         print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
-        order = (SHAPE_DEFAULT, *(x for x in SHAPES if x != SHAPE_DEFAULT))
-        for name, shape in ((n, s) for n in present for s in order):
+        for name, shape in ((n, s) for n in present for s in (SHAPE_DEFAULT, *OTHER_SHAPES)):
             c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed, shape=shape) for seed in seeds])
             rows.append(c)
             label = name if shape == SHAPE_DEFAULT else f"{name} ({shape})"

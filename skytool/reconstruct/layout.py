@@ -126,9 +126,10 @@ def build_layout(work: WorkTarget, quality: Quality, shape: str = SHAPE_DEFAULT)
         finest = h_lo * np.pi / work.projection.height
         types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in group]
         heaps = {}
-        for lab in (lab for lab in HEAP_LABELS if lab in group and shape == "heaps"):
-            reach = min(half, float(np.max(reach_base[pix_labels == lab])) * 1.02)
-            heaps[lab] = heap_map(work, vol_labels, lab, layers[lab][0] + 0.5 * dz, reach, finest)
+        if shape == "heaps":
+            for lab in (lab for lab in HEAP_LABELS if lab in group):
+                reach = min(half, float(np.max(reach_base[pix_labels == lab])) * 1.02)
+                heaps[lab] = heap_map(work, vol_labels, lab, layers[lab][0] + 0.5 * dz, reach, finest)
         for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
             origin = (x0, y0, h_lo)
             voxel = (dxy, dxy, dz)
@@ -137,8 +138,8 @@ def build_layout(work: WorkTarget, quality: Quality, shape: str = SHAPE_DEFAULT)
                 boxes.append((origin, voxel, (nz, ny, nx), types, list(group), *carved))
     # A pixel that the prior would leave without a voxel keeps its lowest ones, on the base.
     kept = np.zeros(int(np.count_nonzero(cloud)), dtype=bool)
-    for box in boxes:
-        kept[box[6][box[8]]] = True
+    for *_, owner, _, keep in boxes:
+        kept[owner[keep]] = True
     for origin, voxel, dims, types, labs, index, owner, kind, keep in boxes:
         orphan = ~kept[owner]
         if np.any(orphan):
@@ -217,9 +218,13 @@ def _carve(
     r2 = gx**2 + gy**2
     type_of_label = np.zeros(256, dtype=np.int64)
     type_of_label[group] = np.arange(len(group))
-    heights = origin[2] + (np.arange(nz) + 0.5) * voxel[2]
-    seen: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]] = []  # (k, in-hull mask, owner, label)
-    for k, hk in enumerate(heights):
+    # Per heap label: its dome over each column, and the columns that are that label in the view from
+    # its base up to the current height (the flat base every heap stands on).
+    domes = {lab: np.maximum(m.at(gx, gy), voxel[2]).ravel() for lab, m in (heaps or {}).items()}
+    standing: dict[int, np.ndarray] = {}
+    voxel_index, voxel_pixel, voxel_type, voxel_keep = [], [], [], []
+    for k in range(nz):
+        hk = origin[2] + (k + 0.5) * voxel[2]
         holds = [lab for lab in group if layers[lab][0] <= hk <= layers[lab][1]]
         if not holds:
             continue
@@ -229,22 +234,18 @@ def _carve(
         pix = (py.astype(np.int64), px.astype(np.int64))
         lab = vol_labels[pix]
         ok = np.isin(lab, holds) & (theta < np.pi / 2)
-        seen.append((k, ok, index_of_pixel[pix], lab))
-    allowed = {
-        lab: np.minimum(_standing(seen, heights, layers, voxel, lab), np.maximum(m.at(gx, gy), voxel[2]))
-        for lab, m in (heaps or {}).items()
-    }
-    voxel_index, voxel_pixel, voxel_type, voxel_keep = [], [], [], []
-    for k, ok, owner, lab in seen:
         flat = np.flatnonzero(ok)
-        voxel_index.append(k * ny * nx + flat)
-        voxel_pixel.append(owner.ravel()[flat])
         labs = lab.ravel()[flat]
+        voxel_index.append(k * ny * nx + flat)
+        voxel_pixel.append(index_of_pixel[pix].ravel()[flat])
         voxel_type.append(type_of_label[labs])
         keep = np.ones(flat.size, dtype=bool)
-        for heap_label, reach in allowed.items():
+        for heap_label in (h for h in domes if h in holds):
+            this = (ok & (lab == heap_label)).ravel()
+            standing[heap_label] = this & standing.get(heap_label, this)
             mine = labs == heap_label
-            keep[mine] = heights[k] - layers[heap_label][0] <= reach.ravel()[flat[mine]]
+            under = hk - layers[heap_label][0] <= domes[heap_label][flat[mine]]
+            keep[mine] = standing[heap_label][flat[mine]] & under
         voxel_keep.append(keep)
 
     def cat(parts: list[np.ndarray], dtype: Any = np.int64) -> np.ndarray:
@@ -310,27 +311,6 @@ def heap_map(
     rel = np.clip(1.0 - d / np.maximum(r, 1e-9), 0.0, 1.0)
     dome = np.where(footprint, 2.0 * HEAP_ASPECT * r * np.sqrt(1.0 - rel**2), 0.0)
     return HeapMap(x0, cell, dome)
-
-
-def _standing(
-    seen: list[tuple[int, np.ndarray, np.ndarray, np.ndarray]],
-    heights: np.ndarray,
-    layers: dict[int, tuple[float, float]],
-    voxel: tuple[float, float, float],
-    label: int,
-) -> np.ndarray:
-    """Per column of a box, how far above the base of ``label`` it is ``label`` in the camera's view
-    without a break from the base up (0 where its base is not): the flat base every heap stands on."""
-    base, top = layers[label]
-    standing: np.ndarray | None = None
-    reach = np.zeros(seen[0][1].shape) if seen else np.zeros((1, 1))
-    for k, ok, _, lab in seen:
-        if not base <= heights[k] <= top:
-            continue
-        this = ok & (lab == label)
-        standing = this if standing is None else standing & this
-        reach[standing] = heights[k] - base + 0.5 * voxel[2]
-    return reach
 
 
 def path_length(elevation: Any, thickness: Any) -> np.ndarray:

@@ -13,7 +13,7 @@ CAMERA_HEIGHT_M = 1.0
 SLANT_FLOOR = 0.05
 #: The clixels' shape priors (``--shape``, :mod:`skytool.reconstruct.layout`): ``heaps`` makes each
 #: cumulus a flat-based dome as deep as half its width; ``hull`` keeps every voxel that the view and the
-#: layer allow (the only shape before 0.9).
+#: layer allow (the only shape before 2026-12-21).
 SHAPES = ("heaps", "hull")
 SHAPE_DEFAULT = "heaps"
 
