@@ -12,9 +12,9 @@ from conftest import REPO, invoke
 
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.features import FeatureConfig, compute_features, image_features
-from skytool.classify.filtering import filter_labels
+from skytool.classify.filtering import cirrus_fringes, filter_labels, heaps_rule
 from skytool.classify.model import CLASS_IDS, Classifier, fit_kmeans, load_classifier, save_classifier
-from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATUS
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, STRATUS
 from skytool.datasets.synth import SynthScene, plan, render_scene
 from skytool.errors import ArtefactError
 from skytool.geometry import Fisheye, LatLong
@@ -343,6 +343,64 @@ def test_filtering_removes_specks_and_takes_the_cloud_majority():
     assert np.all(out[:5] == CLEAR)
     # The cloud/clear boundary stays where it was.
     np.testing.assert_array_equal(out[10:40, 10:40] != CLEAR, np.ones((30, 30), dtype=bool))
+
+
+def _grid(size: int = 128) -> tuple[np.ndarray, np.ndarray]:
+    """Zenith angle and validity of an equidistant fisheye grid of ``size`` px."""
+    y, x = np.mgrid[0:size, 0:size] + 0.5
+    r = np.hypot(x - size / 2, y - size / 2) / (size / 2)
+    return r * np.pi / 2, r < 1.0
+
+
+def _patches(theta: np.ndarray, valid: np.ndarray, cover: float, kind: int) -> np.ndarray:
+    """A map with square patches of ``kind`` on a regular lattice, covering about ``cover`` of the
+    upper sky."""
+    labels = np.where(valid, CLEAR, MASKED).astype(np.uint8)
+    size = theta.shape[0]
+    pitch = 16
+    side = round(pitch * float(np.sqrt(cover)))
+    for y0 in range(0, size, pitch):
+        for x0 in range(0, size, pitch):
+            labels[y0 : y0 + side, x0 : x0 + side] = kind
+    return np.where(valid, labels, MASKED).astype(np.uint8)
+
+
+@pytest.mark.parametrize(("cover", "heaps"), [(0.1, True), (0.2, True), (0.5, False), (0.8, False)])
+def test_few_detached_stratocumulus_pieces_are_heaps(cover, heaps):
+    """Stratocumulus is a layer: at 2 oktas of water cloud or less its pieces are cumulus; above, the
+    layer stays. Cirrus and clear are never touched, and cirrus does not count as water cloud."""
+    theta, valid = _grid()
+    sc = _patches(theta, valid, cover, STRATOCUMULUS)
+    upper = valid & (theta < np.radians(70.0))
+    measured = np.count_nonzero(upper & (sc == STRATOCUMULUS)) / np.count_nonzero(upper)
+    assert abs(measured - cover) < 0.08
+    out = heaps_rule(sc, theta, valid)
+    assert np.all((out == CUMULUS) == ((sc == STRATOCUMULUS) & heaps))
+    assert np.all(out[sc == CLEAR] == CLEAR) and np.all(out[~valid] == MASKED)
+    # A cirrus sheet over the same sky adds no water: the decision is the same.
+    with_ice = np.where((sc == CLEAR) & (theta < np.radians(30.0)), CIRRUS, sc).astype(np.uint8)
+    out_ice = heaps_rule(with_ice, theta, valid)
+    assert np.all((out_ice == CUMULUS) == ((sc == STRATOCUMULUS) & heaps))
+    assert np.all(out_ice[with_ice == CIRRUS] == CIRRUS)
+
+
+def test_cirrus_rims_on_water_cloud_are_its_edges_and_a_cirrus_sheet_stays():
+    _, valid = _grid(160)
+    labels = np.where(valid, CLEAR, MASKED).astype(np.uint8)
+    y, x = np.mgrid[0:160, 0:160]
+    d = np.hypot(x - 50, y - 60)
+    labels[d < 14] = CUMULUS
+    labels[(d >= 14) & (d < 17)] = CIRRUS  # a thin ring around the cumulus: its edge
+    sheet = (x > 100) & (x < 150) & (y > 40) & (y < 120)
+    labels[sheet] = CIRRUS  # a wide cirrus sheet
+    labels[(x > 95) & (x <= 100) & (y > 70) & (y < 80)] = CUMULUS  # a cumulus touching the sheet
+    out = cirrus_fringes(labels, valid)
+    assert np.all(out[(d >= 14) & (d < 17)] == CUMULUS)
+    assert np.all(out[sheet] == CIRRUS)
+    assert np.array_equal(out[labels != CIRRUS], labels[labels != CIRRUS])
+    # No water cloud at all: nothing moves.
+    only_ice = np.where(labels == CUMULUS, CLEAR, labels).astype(np.uint8)
+    assert np.array_equal(cirrus_fringes(only_ice, valid), only_ice)
 
 
 # -- the shipped classifier on hard cases and real captures -----------------------------------------

@@ -28,7 +28,8 @@ from skytool.photo.image import SkyImage, load_sky_image
 
 #: Camera draws: seed ``CAMERA_SEED_STEP * k + len(stem)`` for the k-th camera of a capture.
 CAMERA_SEED_STEP = 1000
-REAL_METHODS = ("nbr", *(m for m in METHODS if m not in ("auto", "nbr")))
+#: Every method, the baseline first and the shipped default (``auto``) last.
+REAL_METHODS = ("nbr", *(m for m in METHODS if m not in ("auto", "nbr")), "auto")
 IMAGE_SUFFIXES = (".hdr", ".exr", ".png", ".jpg", ".jpeg", ".tif", ".tiff")
 
 

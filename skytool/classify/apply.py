@@ -12,6 +12,8 @@ from typing import Any
 import numpy as np
 
 from skytool.classify.cloudmask import (
+    AUTO_MAX_HOSEK_RESIDUAL,
+    AUTO_MIN_CLEAR_SHARE,
     DECIDED_MASKS,
     DEFAULT_METHOD,
     Decision,
@@ -21,13 +23,15 @@ from skytool.classify.cloudmask import (
     resolve_method,
 )
 from skytool.classify.features import ImageFeatures, image_features
-from skytool.classify.filtering import coverage, dominant, filter_labels, overcast_rule
+from skytool.classify.filtering import aureole_rule, coverage, dominant, filter_labels, sky_rules
 from skytool.classify.model import UNNAMED, Classifier
-from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
+from skytool.clouds.types import CIRRUS, CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.io.metadata import check_header
-from skytool.photo.image import SkyImage, grid_index
+from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index
+from skytool.sky.colour import LUMA
+from skytool.sky.skyfit import model_radiance
 
 VALID_IDS = (*sorted(LABEL_NAMES), MASKED)
 
@@ -44,6 +48,7 @@ class ClassifyResult:
     timings: dict[str, float] = field(default_factory=dict)
     method: str = "kmeans"
     decision: Decision | None = None
+    method_note: str = ""
 
     def summary(self, image: SkyImage) -> dict[str, Any]:
         counts = image.mask_counts()
@@ -61,6 +66,7 @@ class ClassifyResult:
             "dominant": self.dominant,
             "masked_pixels": {**counts, "total": masked_total},
             "method": self.method,
+            **({"method_choice": self.method_note} if self.method_note else {}),
             **({"cloud_sky_decision": self.decision.describe()} if self.decision is not None else {}),
             "sky_fit": self.features.sky_fit.describe(),
             "seconds": round(sum(self.timings.values()), 4),
@@ -86,6 +92,51 @@ def classify_image(
     if chosen != "kmeans":
         return _classify_two_stage(image, clf, filtering, chosen)
     feats = image_features(image, clf.config)
+    result = _classify_kmeans(image, clf, filtering, feats)
+    if method != "auto":
+        return result
+    share, residual = hosek_mismatch(result, image)
+    if share < AUTO_MIN_CLEAR_SHARE or residual <= AUTO_MAX_HOSEK_RESIDUAL:
+        result.method_note = _auto_note(share, residual, "kmeans")
+        return result
+    # The fitted Hosek sky does not explain the clear sky of this image (a real capture's haze, colour
+    # processing or aureole): its features mislead the classifier, and the image-based reference decides.
+    out = _classify_two_stage(image, clf, filtering, "adaptive", feats)
+    out.method_note = _auto_note(share, residual, "adaptive")
+    return out
+
+
+def hosek_mismatch(result: ClassifyResult, image: SkyImage) -> tuple[float, float]:
+    """The share of the working grid that ``result`` calls clear, and how far the fitted clear sky's
+    colour is from those pixels: the robust spread (median absolute deviation) of ln(B/R) observed over
+    fitted: 0 for a Hosek-Wilkie sky (skytool's held-out renders with a fifth or more of the sky clear:
+    at most 0.034), 0.16-1.4 on the four CC0 captures. Infinite where no clear sky could be fitted
+    (no sun, or too few clear pixels) though a fifth of the sky is clear."""
+    work, fit = result.features.work, result.features.sky_fit
+    clear = work.valid & (result.work_labels == CLEAR)
+    share = float(np.count_nonzero(clear)) / float(max(int(np.count_nonzero(work.valid)), 1))
+    if image.sun is None or fit.fallback or np.count_nonzero(clear) < 64:
+        return share, float("inf") if share >= AUTO_MIN_CLEAR_SHARE else 0.0
+    ref = model_radiance(fit, image.sun, work.theta[clear], work.phi[clear])
+    obs = np.maximum(work.rgb[clear], 1e-30).astype(np.float64)
+    ref = np.maximum(ref, 1e-30)
+    d = np.log(obs[:, 2] / obs[:, 0]) - np.log(ref[:, 2] / ref[:, 0])
+    return share, float(np.median(np.abs(d - np.median(d))))
+
+
+def _auto_note(share: float, residual: float, chosen: str) -> str:
+    if share < AUTO_MIN_CLEAR_SHARE:
+        why = f"clear share {share:.2f} < {AUTO_MIN_CLEAR_SHARE}"
+    elif not np.isfinite(residual):
+        why = "no Hosek sky could be fitted to its clear pixels"
+    else:
+        sign = "<=" if residual <= AUTO_MAX_HOSEK_RESIDUAL else ">"
+        why = f"fitted Hosek sky vs the clear pixels: ln(B/R) spread {residual:.3f} {sign} {AUTO_MAX_HOSEK_RESIDUAL}"
+    return f"auto (HDR): {chosen}; {why}"
+
+
+def _classify_kmeans(image: SkyImage, clf: Classifier, filtering: bool, feats: ImageFeatures) -> ClassifyResult:
+    """The one-stage classifier: the nearest representative decides cloud or sky and the type."""
     timings = dict(feats.timings)
     t0 = time.perf_counter()
     work = feats.work
@@ -93,7 +144,10 @@ def classify_image(
     raw = _work_predictions(feats, s, clf.predict)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
-    work_labels = overcast_rule(filter_labels(raw, work.valid), work.theta, work.valid) if filtering else raw
+    if filtering:
+        work_labels = sky_rules(_aureole(filter_labels(raw, work.valid), image, work), work.theta, work.valid)
+    else:
+        work_labels = raw
     flat = work_labels.ravel()
     back = work.back_index
     labels = np.where(back >= 0, flat[np.maximum(back, 0)], MASKED).astype(np.uint8)
@@ -102,10 +156,13 @@ def classify_image(
     return ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings)
 
 
-def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, method: str) -> ClassifyResult:
+def _classify_two_stage(
+    image: SkyImage, clf: Classifier, filtering: bool, method: str, feats: ImageFeatures | None = None
+) -> ClassifyResult:
     """Cloud or sky per input pixel by ``method``, then the cloud type by the classifier."""
     cloud, decision, timings = cloud_mask(image, clf.config.work_size, method)
-    feats = image_features(image, clf.config)
+    if feats is None:
+        feats = image_features(image, clf.config)
     timings.update(feats.timings)
     t0 = time.perf_counter()
     work = feats.work
@@ -116,8 +173,13 @@ def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, metho
     # The working-grid picture of cloud and sky: the majority of the input pixels' decisions.
     work_cloud = grid_majority(work.back_index, cloud, s) & work.valid
     raw = np.where(work.valid, np.where(work_cloud, types, CLEAR), MASKED).astype(np.uint8)
+    index = grid_index(image, s)[0]
     if filtering:
-        work_labels = overcast_rule(filter_labels(raw, work.valid, min_region=1), work.theta, work.valid)
+        filtered = filter_labels(raw, work.valid, min_region=1)
+        smooth = _aureole(filtered, image, work)
+        # The aureole's pixels are sky at the input's resolution too.
+        cloud = cloud & ~((smooth == CLEAR) & (filtered == CIRRUS)).ravel()[index]
+        work_labels = sky_rules(smooth, work.theta, work.valid)
     else:
         work_labels = raw
     # Every cloud pixel of the input takes the type of the nearest working pixel that has one.
@@ -130,10 +192,17 @@ def _classify_two_stage(image: SkyImage, clf: Classifier, filtering: bool, metho
     labels = np.full(image.shape, MASKED, dtype=np.uint8)
     labels[sky & ~cloud] = CLEAR
     pick = sky & cloud
-    labels[pick] = nearest_type[grid_index(image, s)[0][pick]]
+    labels[pick] = nearest_type[index[pick]]
     fractions = coverage(labels, image.projection.solid_angles())
     timings["filter_and_map"] = time.perf_counter() - t0
     return ClassifyResult(labels, work_labels, fractions, dominant(fractions), feats, timings, method, decision)
+
+
+def _aureole(labels: np.ndarray, image: SkyImage, work: WorkImage) -> np.ndarray:
+    if image.sun is None or image.low_dynamic_range:
+        return labels
+    gamma = angle_to_sun(work.theta, work.phi, image.sun)
+    return aureole_rule(labels, work.rgb @ LUMA, gamma, work.valid)
 
 
 def _work_predictions(feats: ImageFeatures, size: int, predict: Callable[[np.ndarray], np.ndarray]) -> np.ndarray:

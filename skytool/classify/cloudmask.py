@@ -20,10 +20,15 @@
     The thesis' one-stage classifier: the nearest representative feature vector decides cloud or sky
     and the type together.
 ``auto`` (the default)
-    ``adaptive`` for an 8-bit frame and ``kmeans`` for HDR. Measured (docs/results.md, ``skytool bench
-    classify --captures``): on the four CC0 captures through simulated 8-bit sky cameras, adaptive
+    ``adaptive`` for an 8-bit frame. For HDR, ``kmeans`` where the fitted Hosek-Wilkie clear sky
+    explains the sky that it calls clear (the spread of ln(B/R) observed over fitted at most
+    ``AUTO_MAX_HOSEK_RESIDUAL``, or under ``AUTO_MIN_CLEAR_SHARE`` of the sky clear), else ``adaptive``:
+    the classifier's features are ratios to that fitted sky, and they mislead it where the sky is not
+    one (a real capture's haze, colour processing or aureole). Measured (docs/results.md, ``skytool
+    bench classify --captures``): on the four CC0 captures through simulated 8-bit sky cameras, adaptive
     86.8 % against the baseline's 74.3 % (32 frames, every frame above the baseline by more than a
-    point); on HDR the classifier keeps its held-out goals on skytool's renders.
+    point); on HDR the classifier keeps its held-out goals on skytool's renders (every one of the 50
+    stays ``kmeans``), and the four captures go to ``adaptive``.
 
 Every method but ``kmeans`` decides each input pixel at the input's resolution and is invariant to the
 exposure (a ratio of channels); the k-means classifier then names the type of the cloud pixels.
@@ -61,6 +66,10 @@ START_QUANTILE = 0.3
 #: sits near 0 give or take a white balance's 0.2, a clear sky's zenith at 0.6 or more) was fitted to
 #: cloud.
 OVERCAST_LBR = 0.35
+#: ... unless its colour runs over more than this (ln B/R, 5th to 95th percentile over the sky): a grey
+#: overcast is nearly one colour, a clear sky with the sun low runs from red near the sun to blue
+#: opposite it (measured on renders: a clear sunrise at 0.7 deg spans 1.7-1.8, overcast 0.2-0.4).
+OVERCAST_MAX_RANGE = 1.0
 #: The sun's bloom: clipped pixels within this angle of the sun take the sky's decision around them.
 BLOOM_MAX_DEG = 20.0
 #: ... and so is any clipped region that comes this close to the sun (it holds the sun).
@@ -69,6 +78,16 @@ BLOOM_HOLDS_SUN_DEG = 2.0
 BLOOM_HOLDS_MAX_SHARE = 0.25
 #: ... the ring that decides: from this many to that many of the region's radii (beyond the halo).
 RING_INNER, RING_OUTER = 1.5, 3.0
+
+
+#: ``auto`` on HDR: the fitted clear sky explains the image when the spread (median absolute deviation)
+#: of ln(B/R) observed over fitted, on the pixels the classifier calls clear, is at most this; measured:
+#: under 0.035 on the 50 held-out renders with at least a fifth of the sky clear, 0.16-1.4 on the four
+#: CC0 captures.
+AUTO_MAX_HOSEK_RESIDUAL = 0.08
+#: ... and a sky less than this share clear stays with the classifier (too little clear sky to judge
+#: the fit by, and an overcast sky has no clear-sky reference of its own).
+AUTO_MIN_CLEAR_SHARE = 0.2
 
 
 def check_method(method: str) -> str:
@@ -163,8 +182,9 @@ def decide(
     # No further than the fit saw: where no usable pixel lies (a clipped region around the sun), the
     # sun's terms would extrapolate the surface far off.
     clear = np.clip(clear, clear[usable].min(), clear[usable].max())
-    bluest = float(np.quantile(clear[usable], 0.95))
-    if bluest < OVERCAST_LBR:
+    low, bluest = (float(v) for v in np.quantile(clear[usable], [0.05, 0.95]))
+    notes.append(f"surface ln(B/R) {low:.3f} to {bluest:.3f}")
+    if bluest < OVERCAST_LBR and bluest - low <= OVERCAST_MAX_RANGE:
         # Nowhere blue, even where the surface is bluest: it was fitted to cloud (an overcast sky), and
         # says nothing about the sky. The baseline's absolute rule decides.
         notes.append(f"no blue sky: the surface peaks at ln(B/R) {bluest:.3f} < {OVERCAST_LBR}; global threshold")

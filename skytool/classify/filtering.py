@@ -7,7 +7,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.classify.model import CLASS_IDS, WATER_TYPES
-from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
 
 #: Filtering on the working grid: majority window [px] and the area [px] below which a region is small.
 MAJORITY_WINDOW = 7
@@ -17,6 +17,20 @@ OVERCAST_ZENITH_DEG = 70.0
 OVERCAST_MAX_CLEAR = 0.01
 #: The whole sky is called clear below this cloud fraction, else by its most common cloud type.
 CLEAR_SKY_BELOW = 0.05
+#: Stratocumulus is a layer: where water cloud covers at most this fraction (2 oktas) of the sky within
+#: ``OVERCAST_ZENITH_DEG`` of the zenith, its detached pieces are heaps (cumulus).
+HEAPS_MAX_COVER = 0.25
+#: A cirrus region is the thin edge of a water cloud when at least this share of it lies within
+#: ``FRINGE_PX`` working pixels of that cloud.
+FRINGE_PX = 4
+FRINGE_SHARE = 0.5
+#: A cirrus region that comes within ``AUREOLE_NEAR_DEG`` of the sun and is smoother than
+#: ``AUREOLE_MAX_ROUGH`` (the median |ln L - its 5x5 mean| on the working grid) is the sun's aureole.
+AUREOLE_NEAR_DEG = 6.0
+AUREOLE_MAX_ROUGH = 0.005
+AUREOLE_WINDOW = 5
+#: ... and whose log luminance falls with the angle to the sun: a correlation at most this.
+AUREOLE_MAX_CORR = -0.5
 
 
 def filter_labels(
@@ -69,6 +83,81 @@ def overcast_rule(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> n
     if clear >= OVERCAST_MAX_CLEAR:
         return np.where(labels == STRATUS, STRATOCUMULUS, labels).astype(labels.dtype)
     return np.where(labels == STRATOCUMULUS, STRATUS, labels).astype(labels.dtype)
+
+
+def sky_rules(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """The whole-sky rules on a filtered map: cirrus fringes on water cloud, few heaps, overcast."""
+    out = cirrus_fringes(labels, valid)
+    out = heaps_rule(out, theta, valid)
+    return overcast_rule(out, theta, valid)
+
+
+def aureole_rule(labels: np.ndarray, luminance: np.ndarray, gamma: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Cirrus regions that reach within ``AUREOLE_NEAR_DEG`` of the sun (``gamma`` [rad]) and whose
+    luminance is smooth on the working grid are the clear sky's aureole, brighter than the fitted clear
+    sky (real aerosol scatters forward more than the model): clear. Measured as the median |ln L - its
+    5x5 mean|: the aureole of the CC0 capture rustig koppie 0.0023; real cirrus is smooth too, but less
+    (wasteland's sheet 0.012; Kloofendal's cloud regions 0.006-0.03); the held-out renders' cirrus by the
+    sun 0.043-0.076 (their path-tracing noise adds to it). Only regions by the sun are judged, and only
+    those that fade away from it. For HDR images: in an 8-bit frame the aureole clips, and a clipped
+    cloud is as smooth (the bloom rule of :mod:`skytool.classify.cloudmask` decides those)."""
+    ice = valid & (labels == CIRRUS)
+    if not ice.any():
+        return labels
+    regions, n = ndimage.label(ice)
+    near = np.zeros(n + 1, dtype=bool)
+    near[np.unique(regions[ice & (gamma < np.radians(AUREOLE_NEAR_DEG))])] = True
+    near[0] = False
+    if not near.any():
+        return labels
+    logl = np.log(np.maximum(luminance, max(float(np.median(luminance[valid])), 1e-30) * 1e-4))
+    m = valid.astype(np.float32)
+    num = ndimage.uniform_filter(np.where(valid, logl, 0.0).astype(np.float32), AUREOLE_WINDOW, mode="constant")
+    den = ndimage.uniform_filter(m, AUREOLE_WINDOW, mode="constant")
+    rough = np.abs(logl - num / np.maximum(den, 1e-6))
+    out = labels.copy()
+    for i in np.flatnonzero(near):
+        region = regions == i
+        if float(np.median(rough[region])) >= AUREOLE_MAX_ROUGH:
+            continue
+        # ... and it fades away from the sun, as an aureole does (a flat white patch does not).
+        g, lum = gamma[region], logl[region]
+        if g.size < 8 or np.std(g) == 0 or np.std(lum) == 0 or np.corrcoef(g, lum)[0, 1] > AUREOLE_MAX_CORR:
+            continue
+        out[region] = CLEAR
+    return out
+
+
+def heaps_rule(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Stratocumulus is a sheet or layer (WMO International Cloud Atlas): where the water cloud within
+    ``OVERCAST_ZENITH_DEG`` of the zenith covers at most ``HEAPS_MAX_COVER`` of it, there is no layer,
+    and its stratocumulus pieces are detached heaps: cumulus."""
+    upper = valid & (theta < np.radians(OVERCAST_ZENITH_DEG))
+    if not upper.any():
+        return labels
+    water = np.count_nonzero(upper & np.isin(labels, WATER_TYPES)) / np.count_nonzero(upper)
+    if water > HEAPS_MAX_COVER:
+        return labels
+    return np.where(labels == STRATOCUMULUS, CUMULUS, labels).astype(labels.dtype)
+
+
+def cirrus_fringes(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """A cirrus region that mostly hugs a water cloud (``FRINGE_SHARE`` of it within ``FRINGE_PX``) is
+    that cloud's thin edge, not an ice layer 8 km above it: it takes the type of the nearest water
+    pixel."""
+    water = valid & np.isin(labels, WATER_TYPES)
+    ice = valid & (labels == CIRRUS)
+    if not water.any() or not ice.any():
+        return labels
+    dist, (iy, ix) = ndimage.distance_transform_edt(~water, return_indices=True)
+    regions, n = ndimage.label(ice)
+    near = np.bincount(regions[ice], weights=(dist[ice] <= FRINGE_PX).astype(np.float64), minlength=n + 1)
+    size = np.bincount(regions[ice], minlength=n + 1)
+    fringe = (near >= FRINGE_SHARE * np.maximum(size, 1)) & (np.arange(n + 1) > 0)
+    pick = fringe[regions] & ice
+    out = labels.copy()
+    out[pick] = labels[iy[pick], ix[pick]]
+    return out
 
 
 def _layer_majority(labels: np.ndarray, valid: np.ndarray) -> np.ndarray:
