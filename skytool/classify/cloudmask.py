@@ -44,7 +44,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.errors import ParameterError
-from skytool.photo.image import SkyImage, angle_to_sun, grid_index, to_work
+from skytool.photo.image import SkyImage, angle_to_sun, channel_min, grid_index, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"
@@ -220,7 +220,7 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     clipped_in = saturated.copy()
     if clipped_in.any():
         level = float(image.pixels[clipped_in].max(axis=1).min())
-        clipped_in &= image.pixels.min(axis=2) >= np.float32(0.97 * level)
+        clipped_in &= channel_min(image.pixels) >= np.float32(0.97 * level)
     # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise.
     b_in = _masked_mean3(log_blue_red(image.pixels), sky)
     work = to_work(image, work_size, use=DECIDED_MASKS)
@@ -229,7 +229,7 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     if clipped_in.any():
         # A working grid finer than the input has pixels that no input pixel lands on: those are white
         # where the resampled colour is.
-        clip_work |= work.rgb.min(axis=2) >= np.float32(0.97 * level)
+        clip_work |= channel_min(work.rgb) >= np.float32(0.97 * level)
     b_work = _masked_mean3(log_blue_red(work.rgb), valid, outside=0.0)
     gamma = angle_to_sun(work.theta, work.phi, image.sun) if image.sun is not None else None
     dec = decide(b_work, valid, work.theta, gamma, clip_work & valid)

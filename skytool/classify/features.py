@@ -28,7 +28,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.geometry.frames import cos_angle_to
-from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, to_work
+from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, channel_max, channel_min, to_work
 from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import ClearSkyFit, clear_candidates, fit_clear_sky, model_radiance
 
@@ -168,8 +168,8 @@ def compute_features(
     logl -= np.float32(np.median(logl[valid])) if valid.any() else np.float32(0.0)
     r, b = rgb[..., 0], rgb[..., 2]
     nbr = (b - r) / np.maximum(b + r, floor)
-    hi = rgb.max(axis=2)
-    sat = (hi - rgb.min(axis=2)) / np.maximum(hi, floor)
+    hi = channel_max(rgb)
+    sat = (hi - channel_min(rgb)) / np.maximum(hi, floor)
     if image.sun is not None:
         ref = model_radiance(fit, image.sun, theta, phi).astype(np.float32)
     else:

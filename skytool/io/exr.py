@@ -153,6 +153,15 @@ def _srgb_decode(v: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
+def _srgb_decode_levels(v: np.ndarray, levels: int) -> np.ndarray:
+    """:func:`_srgb_decode` of an image of ``levels`` code values (read as float), through a table:
+    each code's own float value is decoded once, so the result is the same, bit for bit."""
+    code = np.rint(v * np.float32(levels - 1)).astype(np.uint16 if levels > 256 else np.uint8)
+    table = np.zeros(levels, dtype=np.float32)
+    table[code.ravel()] = v.ravel()
+    return _srgb_decode(table)[code]
+
+
 def read_image(
     path: str | os.PathLike[str],
     *,
@@ -199,7 +208,7 @@ def read_image(
     if expected is not None and fmt != expected:
         warnings.warn(f"{p}: holds a {fmt} image, not what its {ext} name says; read as {fmt}", stacklevel=2)
     if ldr:
-        arr = _srgb_decode(arr)
+        arr = _srgb_decode_levels(arr, 256 if basetype == oiio.UINT8 else 65536)
     image = Image(str(p), arr, list(spec.channelnames), metadata, fmt, ldr)
     if expected_kind is not None:
         check_header(metadata, str(p), expected_kind)

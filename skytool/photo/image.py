@@ -54,6 +54,8 @@ class SkyImage:
     sun: SunPosition | None = None
     sun_source: str = "none"  # "metadata", "options", "detected", "none"
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # channels after RGB, by name
+    #: :func:`grid_index` by working-grid size (read-only arrays; not carried by ``dataclasses.replace``).
+    _grid: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, init=False, repr=False, compare=False)
 
     @property
     def shape(self) -> tuple[int, int]:
@@ -80,6 +82,24 @@ class SkyImage:
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
     return np.asarray(rgb[..., :3], dtype=np.float32) @ LUMA
+
+
+# Per-pixel reductions over the three channels, channel by channel: the same values as ``.min(axis=2)``
+# (and ``nanmin``, ``sum``), about ten times faster on an (H, W, 3) array.
+def channel_min(rgb: np.ndarray) -> np.ndarray:
+    return np.minimum(np.minimum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+
+
+def channel_max(rgb: np.ndarray) -> np.ndarray:
+    return np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+
+
+def channel_nanmin(rgb: np.ndarray) -> np.ndarray:
+    return np.fmin(np.fmin(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
+
+
+def channel_nanmax(rgb: np.ndarray) -> np.ndarray:
+    return np.fmax(np.fmax(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
 
 
 def projection_from_metadata(meta: dict[str, Any], width: int, height: int) -> Projection | None:
@@ -277,8 +297,8 @@ def load_sky_image(
             "classify needs RGB colour, which separates cloud from sky"
         )
     rgb = np.ascontiguousarray(arr[..., :3], dtype=np.float32)
-    finite = np.isfinite(rgb.sum(axis=2))  # NaN or +-Inf in any channel makes the sum non-finite
-    negative = finite & (rgb.min(axis=2) < 0)
+    finite = np.isfinite(rgb[..., 0] + rgb[..., 1] + rgb[..., 2])  # NaN or +-Inf in any channel
+    negative = finite & (channel_min(rgb) < 0)
     bad = ~finite | negative
     rgb[bad] = 0.0
     h, w = rgb.shape[:2]
@@ -336,8 +356,8 @@ def load_sky_image(
 
 def _all_clipped(rgb: np.ndarray) -> bool:
     """Every pixel is black (outside a lens) or white at the 8-bit ceiling."""
-    lo = np.nanmin(rgb, axis=2)
-    lit = np.nanmax(rgb, axis=2) > 0.02
+    lo = channel_nanmin(rgb)
+    lit = channel_nanmax(rgb) > 0.02
     return bool(lit.any() and np.all(lo[lit] >= LDR_SATURATION))
 
 
@@ -354,7 +374,7 @@ def _is_grey(arr: np.ndarray) -> bool:
 
 
 def _saturated(rgb: np.ndarray, good: np.ndarray, ldr: bool, level: float | None) -> np.ndarray:
-    peak = rgb.max(axis=2)
+    peak = channel_max(rgb)
     if level is not None:
         return good & (peak >= level)
     if ldr:
@@ -465,11 +485,17 @@ def to_work(image: SkyImage, size: int, use: tuple[str, ...] = ()) -> WorkImage:
 
 
 def grid_index(image: SkyImage, size: int) -> tuple[np.ndarray, np.ndarray]:
-    """(H, W) flat working-grid index of every input pixel's direction, and whether it lies on the grid."""
-    bx, by, inside = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
-    ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
-    iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
-    return iy * size + ix, np.asarray(inside)
+    """(H, W) flat working-grid index of every input pixel's direction, and whether it lies on the grid
+    (worked out once per image and size; the arrays are read-only)."""
+    if size not in image._grid:
+        bx, by, inside = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
+        ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
+        iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
+        index, ok = iy * size + ix, np.array(inside, dtype=bool)
+        index.flags.writeable = False
+        ok.flags.writeable = False
+        image._grid[size] = (index, ok)
+    return image._grid[size]
 
 
 def labels_to_work(labels: np.ndarray, image: SkyImage, size: int, masked: int = 255) -> np.ndarray:
