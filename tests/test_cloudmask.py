@@ -15,6 +15,7 @@ from skytool.clouds.types import CLEAR, MASKED
 from skytool.datasets.camera import Camera, shoot
 from skytool.errors import SkytoolError
 from skytool.geometry import LatLong
+from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.preview import write_png
 from skytool.photo.image import detect_fisheye_circle, load_sky_image
@@ -470,3 +471,44 @@ def test_clear_sunrise_is_clear_not_overcast(tmp_path, classifier, method):
     result = classify_image(load_sky_image(str(path)), classifier, method=method)
     assert 1.0 - result.fractions["clear"] < 0.03
     assert result.decision is None or "no blue sky" not in " ".join(result.decision.notes)
+
+
+def test_grey_cloud_as_blue_as_the_sky_but_darker_is_cloud(tmp_path, classifier):
+    """A patch of cloud with the sky's own colour at 60 % of its luminance (a shadowed base lit by the
+    blue sky): no colour rule sees it; the adaptive luminance cue does. A clear sky through a camera
+    with strong vignetting (a smooth fall of light to the rim) gains no cloud from it."""
+    pix, labels, proj = _latlong_sky()
+    patch = (slice(30, 44), slice(40, 110))  # 14 deg high, 100 deg wide
+    pix[patch] *= 0.6
+    labels[patch] = 1
+    camera = Camera(vignetting=0.1, obstruction_deg=0.0, ghost=0.0, bloom=0.0)
+    path, truth = _frame(tmp_path, "grey", pix, labels, proj, camera)
+    image = load_sky_image(str(path))
+    result = classify_image(image, classifier, method="adaptive")
+    on_band = truth == 1
+    assert np.mean(result.labels[on_band] != CLEAR) > 0.9
+    assert _cloud_sky_accuracy(result.labels, truth) >= 0.95
+    nbr = classify_image(image, classifier, method="nbr")
+    assert np.mean(nbr.labels[on_band] != CLEAR) < 0.1
+    clear_pix, clear_labels, _ = _latlong_sky()
+    vignetted = Camera(vignetting=0.4, obstruction_deg=0.0, ghost=0.0, bloom=0.0)
+    path, truth = _frame(tmp_path, "vignetted", clear_pix, clear_labels, proj, vignetted)
+    result = classify_image(load_sky_image(str(path)), classifier, method="adaptive")
+    assert _cloud_sky_accuracy(result.labels, truth) >= 0.97
+
+
+@pytest.mark.parametrize("exposure", [1.5, 3.0])
+def test_the_white_halo_round_a_clipped_sun_in_a_clear_sky_is_sky(tmp_path, classifier, exposure):
+    """Exposed bright, the sun clips into a wide white bloom and, around it, a halo of glare that is
+    whiter than the sky but not clipped: both are the sun's, where the sky beyond is clear (before, the
+    halo read as a ring of cloud). A cloud beyond the halo stays cloud."""
+    pix, labels, proj = _latlong_sky(sun_disc=True, cloud_rows=slice(54, 62))  # 76-87 deg from the zenith
+    camera = Camera(exposure=exposure, bloom=0.05, ghost=0.0, obstruction_deg=0.0, vignetting=0.1)
+    path, truth = _frame(tmp_path, "halo", pix, labels, proj, camera)
+    image = load_sky_image(str(path))
+    assert image.sun is not None
+    result = classify_image(image, classifier, method="adaptive")
+    gamma = np.degrees(np.arccos(np.clip(cos_angle_to(image.theta, image.phi, image.sun.direction), -1, 1)))
+    near = (truth == CLEAR) & (gamma < 30.0)
+    assert np.mean(result.labels[near] == CLEAR) > 0.97
+    assert np.mean(result.labels[truth == 1] != CLEAR) > 0.9

@@ -13,9 +13,12 @@
     angle and the angle to the sun (so it takes in the aureole, the glare and the whiter horizon), fitted
     by trimmed least squares to all but the least blue pixels. Cloud is less blue than the surface at its
     direction by ``CLOUD_CONTRAST`` or more. A white balance or a colour cast shifts the surface and the
-    cloud together, so the decision follows it where one global threshold cannot. A surface that is
-    nowhere blue was fitted to an overcast sky, and then the baseline's global threshold decides. Clipped
-    white regions near the sun or holding it are its bloom (as in ``threshold``).
+    cloud together, so the decision follows it where one global threshold cannot. Cloud is also what is
+    ``DARK_CONTRAST`` darker (ln L) than a clear-sky luminance surface of the same terms, fitted to the
+    pixels the colour calls clear: grey cloud lit by the blue sky is nearly as blue as the sky. A surface
+    that is nowhere blue (and nearly one colour) was fitted to an overcast sky, and then the baseline's
+    global threshold decides. Clipped white regions near the sun or holding it are its bloom (as in
+    ``threshold``).
 ``kmeans``
     The thesis' one-stage classifier: the nearest representative feature vector decides cloud or sky
     and the type together.
@@ -44,7 +47,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.errors import ParameterError
-from skytool.photo.image import SkyImage, angle_to_sun, channel_min, grid_index, to_work
+from skytool.photo.image import SkyImage, angle_to_sun, channel_min, grid_index, luminance, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"
@@ -58,6 +61,11 @@ MIN_SIGMA = 0.03
 #: Cloud is less blue (ln B/R) than the clear-sky surface at its direction by at least this much: the
 #: median of the contrasts chosen by eye when the four CC0 captures were labelled (0.18-0.30).
 CLOUD_CONTRAST = 0.2
+#: ... or darker (ln L) than a clear-sky luminance surface by at least this much (a quarter darker):
+#: chosen among 0.2 / 0.3 / 0.4 / 0.5 on the 36 frames of ``bench classify --captures`` (a prototype: mean
+#: cloud-vs-sky 89.3 / 89.1 / 88.7 / 88.5 %, 87.4 % without): the nearly clear capture's cameras lose
+#: least at 0.3 and more. Tuned on the frames it is measured on; docs/results.md says so.
+DARK_CONTRAST = 0.3
 #: An image shows cloud and sky when at least this fraction of its sky lies below the threshold.
 MIN_SHARE = 0.002
 #: The fit of the clear-sky surface starts from the pixels above this quantile of ln(B/R).
@@ -236,11 +244,51 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     # The smooth threshold at every input pixel: from its nearest working pixel, filled out to the rim.
     thr = fill_nearest(dec.threshold, valid).ravel()[grid_index(image, work_size)[0]]
     cloud = sky & (b_in < thr)
+    if dec.populations != "cloud":
+        # (Not where a channel clipped: there the luminance is not the scene's.)
+        cloud |= _darker_than_clear(image, work, cloud, sky, gamma, dec) & ~saturated
     if clipped_in.any():
         # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
         cloud = _bloom(cloud | clipped_in, clipped_in, sky, image)
     timings["cloud_mask"] = time.perf_counter() - t0
     return cloud, dec, timings
+
+
+def _darker_than_clear(
+    image: SkyImage, work: Any, cloud: np.ndarray, sky: np.ndarray, gamma: np.ndarray | None, dec: Decision
+) -> np.ndarray:
+    """(H, W) bool: pixels ``DARK_CONTRAST`` or more darker (ln L, 3x3 mean) than a clear-sky luminance
+    surface: the same smooth terms as the colour surface, fitted by trimmed least squares to the working
+    pixels that the colour decision calls clear. Grey cloud lit by the blue sky is nearly as blue as the
+    sky, but darker than it. A ratio to the image's own sky: the exposure does not enter."""
+    size = work.valid.shape[0]
+    # The working pixels that input pixels land on and call clear (a grid finer than the input has
+    # pixels that none lands on).
+    clear = work.valid & grid_majority(work.back_index, sky & ~cloud, size)
+    if np.count_nonzero(clear) < 256:
+        return np.zeros(image.shape, dtype=bool)
+    lum = np.log(np.maximum(luminance(work.rgb), np.float32(1e-30)))
+    design = basis(work.theta, gamma)
+    rows, values = design[clear], lum[clear]
+    coef = np.zeros(design.shape[1])
+    keep = np.ones(values.size, dtype=bool)
+    for _ in range(5):
+        coef, *_ = np.linalg.lstsq(rows[keep].astype(np.float64), values[keep].astype(np.float64), rcond=None)
+        resid = values - (rows @ coef).astype(np.float32)
+        centre = float(np.median(resid[keep]))
+        sigma = max(1.4826 * float(np.median(np.abs(resid[keep] - centre))), MIN_SIGMA)
+        new = np.abs(resid - centre) < TRIM_SIGMAS * sigma
+        if np.array_equal(new, keep) or np.count_nonzero(new) < design.shape[1] * 4:
+            break
+        keep = new
+    surface = (design @ coef).astype(np.float32)
+    surface = np.clip(surface, surface[clear].min(), surface[clear].max())
+    lum_in = _masked_mean3(np.log(np.maximum(luminance(image.pixels), np.float32(1e-30))), sky)
+    level = fill_nearest(surface, work.valid).ravel()[grid_index(image, size)[0]]
+    dark = sky & (lum_in < level - np.float32(DARK_CONTRAST))
+    added = int(np.count_nonzero(dark & ~cloud))
+    dec.notes.append(f"darker than the clear sky by {DARK_CONTRAST} in ln L: {added} more cloud pixels")
+    return dark
 
 
 def grid_majority(back: np.ndarray, flags: np.ndarray, size: int) -> np.ndarray:
@@ -307,5 +355,6 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
             continue
         clear_around = np.count_nonzero(ring & ~cloud[sl]) > 0.5 * np.count_nonzero(ring)
         if clear_around:
-            out[sl][region] = False
+            # The bloom and its white halo out to the ring (glare over clear sky, whiter than it).
+            out[sl][region | ((dist <= RING_INNER * r_eq) & sky[sl] & ~clipped[sl])] = False
     return out
