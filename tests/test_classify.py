@@ -12,7 +12,7 @@ from conftest import REPO, invoke
 
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.features import FeatureConfig, compute_features, image_features
-from skytool.classify.filtering import cirrus_fringes, filter_labels, heaps_rule
+from skytool.classify.filtering import cirrus_fringes, clear_match_rule, filter_labels, heaps_rule
 from skytool.classify.model import CLASS_IDS, Classifier, fit_kmeans, load_classifier, save_classifier
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, MASKED, STRATOCUMULUS, STRATUS
 from skytool.datasets.synth import SynthScene, plan, render_scene
@@ -401,6 +401,30 @@ def test_cirrus_rims_on_water_cloud_are_its_edges_and_a_cirrus_sheet_stays():
     # No water cloud at all: nothing moves.
     only_ice = np.where(labels == CUMULUS, CLEAR, labels).astype(np.uint8)
     assert np.array_equal(cirrus_fringes(only_ice, valid), only_ice)
+
+
+def test_cloud_labels_on_pixels_that_match_the_clear_sky_are_clear():
+    """A gap next to a cloud, called cloud by the wide patch features, has the clear sky's own ratios
+    to the fitted clear sky: it is clear. Cloud that differs from the clear sky by more than three
+    robust sigmas stays; a sky mostly covered sets no tolerance and nothing moves."""
+    rng = np.random.default_rng(0)
+    _, valid = _grid(128)
+    q = rng.normal(0.0, 0.01, valid.shape).astype(np.float32)
+    cq = rng.normal(0.0, 0.005, valid.shape).astype(np.float32)
+    labels = np.where(valid, CLEAR, MASKED).astype(np.uint8)
+    labels[40:70, 40:70] = STRATOCUMULUS
+    q[45:65, 45:65] += 0.8  # the cloud itself: brighter and whiter than the clear sky
+    cq[45:65, 45:65] += 0.2
+    out = clear_match_rule(labels, q, cq, valid)
+    assert np.all(out[45:65, 45:65] == STRATOCUMULUS)
+    gap = np.zeros(valid.shape, dtype=bool)
+    gap[40:70, 40:70] = True
+    gap[45:65, 45:65] = False
+    assert np.mean(out[gap] == CLEAR) > 0.98
+    assert np.array_equal(out[labels == CLEAR], labels[labels == CLEAR])
+    covered = np.where(valid, STRATOCUMULUS, MASKED).astype(np.uint8)
+    covered[:10, 60:70] = CLEAR
+    assert np.array_equal(clear_match_rule(covered, q, cq, valid), covered)
 
 
 # -- the shipped classifier on hard cases and real captures -----------------------------------------

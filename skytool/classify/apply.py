@@ -23,7 +23,7 @@ from skytool.classify.cloudmask import (
     resolve_method,
 )
 from skytool.classify.features import ImageFeatures, image_features
-from skytool.classify.filtering import aureole_rule, coverage, dominant, filter_labels, sky_rules
+from skytool.classify.filtering import aureole_rule, clear_match_rule, coverage, dominant, filter_labels, sky_rules
 from skytool.classify.model import UNNAMED, Classifier
 from skytool.clouds.types import CIRRUS, CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
@@ -145,7 +145,11 @@ def _classify_kmeans(image: SkyImage, clf: Classifier, filtering: bool, feats: I
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     if filtering:
-        work_labels = sky_rules(_aureole(filter_labels(raw, work.valid), image, work), work.theta, work.valid)
+        filtered = _aureole(filter_labels(raw, work.valid), image, work)
+        if "q" in feats.names and "cq" in feats.names:  # (a classifier's features may leave them out)
+            q, cq = (feats.values[..., feats.names.index(n)] for n in ("q", "cq"))
+            filtered = clear_match_rule(filtered, q, cq, work.valid)
+        work_labels = sky_rules(filtered, work.theta, work.valid)
     else:
         work_labels = raw
     flat = work_labels.ravel()

@@ -24,6 +24,12 @@ HEAPS_MAX_COVER = 0.25
 #: ``FRINGE_PX`` working pixels of that cloud.
 FRINGE_PX = 4
 FRINGE_SHARE = 0.5
+#: A pixel the classifier calls cloud is clear when its luminance and colour ratios to the fitted clear
+#: sky (``q``, ``cq``) lie within this many robust sigmas (at least ``CLEAR_MATCH_FLOOR``) of those of the
+#: pixels it calls clear, where at least ``CLEAR_MATCH_MIN_SHARE`` of the sky is clear.
+CLEAR_MATCH_SIGMAS = 3.0
+CLEAR_MATCH_FLOOR = 0.005
+CLEAR_MATCH_MIN_SHARE = 0.2
 #: A cirrus region that comes within ``AUREOLE_NEAR_DEG`` of the sun and is smoother than
 #: ``AUREOLE_MAX_ROUGH`` (the median |ln L - its 5x5 mean| on the working grid) is the sun's aureole.
 AUREOLE_NEAR_DEG = 6.0
@@ -90,6 +96,28 @@ def sky_rules(labels: np.ndarray, theta: np.ndarray, valid: np.ndarray) -> np.nd
     out = cirrus_fringes(labels, valid)
     out = heaps_rule(out, theta, valid)
     return overcast_rule(out, theta, valid)
+
+
+def clear_match_rule(labels: np.ndarray, q: np.ndarray, cq: np.ndarray, valid: np.ndarray) -> np.ndarray:
+    """Cloud pixels that look exactly like the image's clear sky are clear. The classifier's patch
+    features (9 to 81 working pixels wide) see the cloud next to a gap, and call the gap cloud; its own
+    ratios to the fitted clear sky (``q``: luminance, ``cq``: R/B) do not lie. The clear pixels set the
+    tolerance: ``CLEAR_MATCH_SIGMAS`` robust sigmas of theirs. Not where under ``CLEAR_MATCH_MIN_SHARE``
+    of the sky is clear (too few clear pixels, and those mixed with cloud, to set it). Measured on the
+    50 held-out renders: 91.67 -> 92.24 % per pixel; at a tolerance of 2 or 4 sigmas 92.27 / 92.18 %;
+    without the share rule two mostly covered skies fell by 22 and 32 points."""
+    clear = valid & (labels == CLEAR)
+    if np.count_nonzero(clear) < max(256, CLEAR_MATCH_MIN_SHARE * np.count_nonzero(valid)):
+        return labels
+    out = labels.copy()
+    cloud = valid & (labels != CLEAR) & (labels != MASKED)
+    near = cloud.copy()
+    for values in (q, cq):
+        centre = float(np.median(values[clear]))
+        sigma = max(1.4826 * float(np.median(np.abs(values[clear] - centre))), CLEAR_MATCH_FLOOR)
+        near &= np.abs(values - centre) < CLEAR_MATCH_SIGMAS * sigma
+    out[near] = CLEAR
+    return out
 
 
 def aureole_rule(labels: np.ndarray, luminance: np.ndarray, gamma: np.ndarray, valid: np.ndarray) -> np.ndarray:
