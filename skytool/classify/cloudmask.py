@@ -249,7 +249,7 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
         cloud |= _darker_than_clear(image, work, cloud, sky, gamma, dec) & ~saturated
     if clipped_in.any():
         # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
-        cloud = _bloom(cloud | clipped_in, clipped_in, sky, image)
+        cloud = _bloom(cloud | clipped_in, clipped_in, sky, image, halo=True)
     timings["cloud_mask"] = time.perf_counter() - t0
     return cloud, dec, timings
 
@@ -317,7 +317,7 @@ def _masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = 
     return np.where(den > 1e-6, num / np.maximum(den, 1e-6), rest).astype(np.float32)
 
 
-def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage) -> np.ndarray:
+def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage, halo: bool = False) -> np.ndarray:
     """Clipped regions that lie wholly within ``BLOOM_MAX_DEG`` of the sun, or hold the sun and less
     than ``BLOOM_HOLDS_MAX_SHARE`` of the sky, are its bloom: each takes the majority decision of the
     unclipped sky in a ring around it; the rest keep their own decision."""
@@ -355,6 +355,10 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
             continue
         clear_around = np.count_nonzero(ring & ~cloud[sl]) > 0.5 * np.count_nonzero(ring)
         if clear_around:
-            # The bloom and its white halo out to the ring (glare over clear sky, whiter than it).
-            out[sl][region | ((dist <= RING_INNER * r_eq) & sky[sl] & ~clipped[sl])] = False
+            # The bloom, and with ``halo`` its white halo out to the ring (glare over clear sky, whiter
+            # than it; ``adaptive`` only: measured on the 36 real frames, rustig koppie's cameras 92.6 ->
+            # 95.9 %, wasteland's 90.3 -> 89.5 %; for ``threshold`` it erased the orange cloud round
+            # evening road's hidden sun, 64 -> 46 %).
+            sun_part = region | ((dist <= RING_INNER * r_eq) & sky[sl] & ~clipped[sl]) if halo else region
+            out[sl][sun_part] = False
     return out

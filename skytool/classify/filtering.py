@@ -6,6 +6,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
+from skytool.classify.cloudmask import AUTO_MAX_HOSEK_RESIDUAL
 from skytool.classify.model import CLASS_IDS, WATER_TYPES
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED, STRATOCUMULUS, STRATUS
 
@@ -103,11 +104,17 @@ def clear_match_rule(labels: np.ndarray, q: np.ndarray, cq: np.ndarray, valid: n
     features (9 to 81 working pixels wide) see the cloud next to a gap, and call the gap cloud; its own
     ratios to the fitted clear sky (``q``: luminance, ``cq``: R/B) do not lie. The clear pixels set the
     tolerance: ``CLEAR_MATCH_SIGMAS`` robust sigmas of theirs. Not where under ``CLEAR_MATCH_MIN_SHARE``
-    of the sky is clear (too few clear pixels, and those mixed with cloud, to set it). Measured on the
+    of the sky is clear (too few clear pixels, and those mixed with cloud, to set it), nor where the
+    clear pixels' colour spreads about the fitted sky by more than ``auto`` allows. Measured on the
     50 held-out renders: 91.67 -> 92.24 % per pixel; at a tolerance of 2 or 4 sigmas 92.27 / 92.18 %;
     without the share rule two mostly covered skies fell by 22 and 32 points."""
     clear = valid & (labels == CLEAR)
     if np.count_nonzero(clear) < max(256, CLEAR_MATCH_MIN_SHARE * np.count_nonzero(valid)):
+        return labels
+    # Only where the fitted clear sky explains the image (the test of ``auto``): a real capture's clear
+    # sky spreads so far about it that thin cloud would match (Kloofendal: 88.4 -> 76.2 % with kmeans).
+    spread = float(np.median(np.abs(cq[clear] - np.median(cq[clear]))))
+    if spread > AUTO_MAX_HOSEK_RESIDUAL:
         return labels
     out = labels.copy()
     cloud = valid & (labels != CLEAR) & (labels != MASKED)
