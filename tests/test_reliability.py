@@ -423,7 +423,11 @@ def test_sigterm_removes_the_temporary_file_and_exits_143(tmp_path):
         assert (tmp_path / "s.exr").is_file()
     else:
         assert code == 143, log.read_text()
-        assert not (tmp_path / "s.exr").exists()
+        # Stopped before the rename: no file; in the instant after it: the whole file.
+        if (tmp_path / "s.exr").exists():
+            from skytool.io.exr import read_image
+
+            assert read_image(tmp_path / "s.exr").pixels.shape == (2048, 4096, 3)
     assert not list(tmp_path.glob(".s.exr.*"))
 
 

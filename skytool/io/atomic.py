@@ -5,7 +5,7 @@ from __future__ import annotations
 import contextlib
 import os
 import re
-import tempfile
+import secrets
 import threading
 from collections.abc import Iterator
 from pathlib import Path
@@ -78,21 +78,31 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
     target = Path(path)
     folder = check_output_folder(target)
     clean_stale(folder)
+    # The name is chosen before the file is made, so that the cleanup below always knows it: a SIGTERM
+    # handled inside ``tempfile.mkstemp``, after it made the file and before it returned the name, left
+    # an empty file behind (seen under load). The name holds this process's id, so no other process
+    # makes it, and removing it when it exists removes only our own.
+    tmp: Path | None = None
     try:
-        fd, tmp_name = tempfile.mkstemp(
-            prefix=f".{target.name}.{TMP_TAG}{os.getpid()}.", suffix=f".tmp{target.suffix}", dir=folder
-        )
-    except OSError as exc:
-        raise SkytoolError(f"{target}: cannot write in {folder} ({exc.strerror or exc})") from None
-    os.close(fd)
-    tmp = Path(tmp_name)
-    try:
+        for _ in range(100):
+            tmp = folder / f".{target.name}.{TMP_TAG}{os.getpid()}.{secrets.token_hex(4)}.tmp{target.suffix}"
+            try:
+                os.close(os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_EXCL, 0o600))
+                break
+            except FileExistsError:
+                continue
+            except OSError as exc:
+                tmp = None
+                raise SkytoolError(f"{target}: cannot write in {folder} ({exc.strerror or exc})") from None
+        else:
+            raise SkytoolError(f"{target}: cannot find a free temporary name in {folder}")
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())
         os.replace(tmp, target)
     except BaseException:
-        with contextlib.suppress(OSError):
-            tmp.unlink()
+        if tmp is not None:
+            with contextlib.suppress(OSError):
+                tmp.unlink()
         raise
 
 
