@@ -172,6 +172,13 @@ def _classify_two_stage(
     work = feats.work
     s = clf.config.work_size
     types = _work_predictions(feats, s, clf.predict_cloud_type)
+    if decision is not None and decision.dark is not None and decision.dark.any():
+        # Cloud a quarter darker than the clear sky is thick: water, not a thin ice veil (which adds
+        # light to the sky behind it). Wasteland's grey block by the low sun read as cirrus, and its
+        # reconstruction as a thin layer at 9 km could not make it dark.
+        dark_work = grid_majority(work.back_index, decision.dark, s) & work.valid
+        if dark_work.any():
+            types[dark_work] = clf.predict_water_type(feats.values[dark_work]).astype(np.uint8)
     timings["nearest"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     # The working-grid picture of cloud and sky: the majority of the input pixels' decisions.

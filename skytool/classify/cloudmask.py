@@ -13,9 +13,10 @@
     angle and the angle to the sun (so it takes in the aureole, the glare and the whiter horizon), fitted
     by trimmed least squares to all but the least blue pixels. Cloud is less blue than the surface at its
     direction by ``CLOUD_CONTRAST`` or more. A white balance or a colour cast shifts the surface and the
-    cloud together, so the decision follows it where one global threshold cannot. Cloud is also what is
-    ``DARK_CONTRAST`` darker (ln L) than a clear-sky luminance surface of the same terms, fitted to the
-    pixels the colour calls clear: grey cloud lit by the blue sky is nearly as blue as the sky. A surface
+    cloud together, so the decision follows it where one global threshold cannot. In an 8-bit frame,
+    cloud is also what is ``DARK_CONTRAST`` darker (ln L) than a clear-sky luminance surface of the same
+    terms, fitted to the pixels the colour calls clear: grey cloud lit by the blue sky is nearly as blue
+    as the sky; such cloud is typed as water (thick). A surface
     that is nowhere blue (and nearly one colour) was fitted to an overcast sky, and then the baseline's
     global threshold decides. Clipped white regions near the sun or holding it are its bloom (as in
     ``threshold``).
@@ -141,6 +142,8 @@ class Decision:
     cloud_level: float
     populations: str  # "both", "sky" or "cloud"
     notes: list[str] = field(default_factory=list)
+    #: (H, W) bool: the input pixels that are cloud by the luminance cue alone (darker than clear sky).
+    dark: np.ndarray | None = None
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -244,9 +247,14 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     # The smooth threshold at every input pixel: from its nearest working pixel, filled out to the rim.
     thr = fill_nearest(dec.threshold, valid).ravel()[grid_index(image, work_size)[0]]
     cloud = sky & (b_in < thr)
-    if dec.populations != "cloud":
+    if dec.populations != "cloud" and image.low_dynamic_range:
+        # 8-bit frames only, for now. On the HDR captures the cue finds cloud too (wasteland 91.6 -> 93.9,
+        # evening road 82.8 -> 86.9 %), but the reconstruction cannot yet fit the dark cloud it adds:
+        # wasteland's at 4 deg 20.6 -> 32.7 %, its irradiance -3.0 -> +8.5 % (docs/results.md).
         # (Not where a channel clipped: there the luminance is not the scene's.)
-        cloud |= _darker_than_clear(image, work, cloud, sky, gamma, dec) & ~saturated
+        dark = _darker_than_clear(image, work, cloud, sky, gamma, dec) & ~saturated & ~cloud
+        dec.dark = dark
+        cloud |= dark
     if clipped_in.any():
         # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
         cloud = _bloom(cloud | clipped_in, clipped_in, sky, image, halo=True)

@@ -141,6 +141,14 @@ class Classifier:
             return classes
         return self._sun_stage(rows, classes, np.flatnonzero(near), stage)
 
+    def predict_water_type(self, rows: np.ndarray) -> np.ndarray:
+        """The type of the nearest water-cloud centre of every (N, F) row (for cloud known to be water);
+        the nearest cloud centre's where the classifier names no water type."""
+        water_centres = np.flatnonzero(np.isin(self.classes, WATER_TYPES))
+        if water_centres.size == 0:
+            return self.predict_cloud_type(rows)
+        return self.classes[self.nearest(rows, among=water_centres)]
+
     def _sun_stage(self, rows: np.ndarray, classes: np.ndarray, idx: np.ndarray, stage: SunStage) -> np.ndarray:
         """``classes`` with the cloud rows ``idx`` (near the sun) decided ice or water by ``stage``."""
         if idx.size == 0:
