@@ -103,6 +103,8 @@ def classify_image(
     # processing or aureole): its features mislead the classifier, and the image-based reference decides.
     out = _classify_two_stage(image, clf, filtering, "adaptive", feats)
     out.method_note = _auto_note(share, residual, "adaptive")
+    # The summary's seconds count the classifier's pass too (the features are shared and counted once).
+    out.timings["auto_kmeans"] = sum(v for k, v in result.timings.items() if k not in feats.timings)
     return out
 
 
