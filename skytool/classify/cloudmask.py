@@ -48,7 +48,8 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.errors import ParameterError
-from skytool.photo.image import SkyImage, angle_to_sun, channel_min, grid_index, luminance, to_work
+from skytool.photo.channels import channel_min
+from skytool.photo.image import SkyImage, angle_to_sun, grid_index, luminance, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"

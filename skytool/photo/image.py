@@ -24,6 +24,7 @@ from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition, sun_from_angles
 from skytool.io.exr import read_image
+from skytool.photo.channels import channel_max, channel_min, channel_nanmax, channel_nanmin
 from skytool.photo.sun import detect_sun_position
 from skytool.sky.colour import LUMA
 
@@ -82,24 +83,6 @@ class SkyImage:
 
 def luminance(rgb: np.ndarray) -> np.ndarray:
     return np.asarray(rgb[..., :3], dtype=np.float32) @ LUMA
-
-
-# Per-pixel reductions over the three channels, channel by channel: the same values as ``.min(axis=2)``
-# (and ``nanmin``, ``sum``), about ten times faster on an (H, W, 3) array.
-def channel_min(rgb: np.ndarray) -> np.ndarray:
-    return np.minimum(np.minimum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
-
-
-def channel_max(rgb: np.ndarray) -> np.ndarray:
-    return np.maximum(np.maximum(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
-
-
-def channel_nanmin(rgb: np.ndarray) -> np.ndarray:
-    return np.fmin(np.fmin(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
-
-
-def channel_nanmax(rgb: np.ndarray) -> np.ndarray:
-    return np.fmax(np.fmax(rgb[..., 0], rgb[..., 1]), rgb[..., 2])
 
 
 def projection_from_metadata(meta: dict[str, Any], width: int, height: int) -> Projection | None:
