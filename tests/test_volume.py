@@ -874,3 +874,43 @@ def test_sun_transmittance_of_a_slab_is_beer_lambert_over_the_disc(elevation):
     empty = slab(0.0, 1000.0, 2000.0)
     assert sun_transmittance([empty], sun, SOLAR_RADIUS_RAD, curved=False) == 1.0
     assert sun_transmittance([deck], sun_from_angles(-2.0, 40.0), SOLAR_RADIUS_RAD, curved=False) == 0.0
+
+
+def test_the_denoiser_guide_is_never_black_white_in_cloud_and_the_sky_colour_in_the_clear():
+    from skytool.render.volume.denoise import albedo_guide
+
+    clear = np.array([[[0.2, 0.4, 0.8], [0.0, 0.0, 0.0], [np.nan, 1.0, np.inf]]], dtype=np.float32)
+    t = np.array([[1.0, 0.0, np.nan]], dtype=np.float32)
+    g = albedo_guide(t, clear)
+    assert g.dtype == np.float32 and g.flags.c_contiguous and np.all(np.isfinite(g))
+    np.testing.assert_allclose(g[0, 0], [0.25, 0.5, 1.0])  # clear: the sky's colour, largest channel 1
+    np.testing.assert_allclose(g[0, 1], [1.0, 1.0, 1.0])  # dense cloud: white, never black
+    assert np.all(g >= 0.0) and np.all(g <= 1.0)
+    half = albedo_guide(np.full((1, 1), 0.5), clear[:, :1])
+    np.testing.assert_allclose(half[0, 0], [0.625, 0.75, 1.0])
+
+
+@pytest.mark.slow
+def test_the_denoiser_smooths_dense_cloud_too():
+    """Where the primary rays' transmittance is under 0.05 (dense cumulus, 24 % of the upper sky
+    here), two denoised 16-spp renders with independent seeds differ by under 0.4 of what the unbiased
+    ones do (with the transmittance itself as the guide, black there: 0.46)."""
+    from skytool.geometry import LatLong
+    from skytool.geometry.sun import sun_from_angles
+    from skytool.render.cloudy import render_cloudy
+    from skytool.sky import make_sky
+
+    v = make_clouds("cumulus", coverage=0.5, extent=6000.0, voxel=200.0, seed=2)
+    sky = make_sky("hosek", turbidity=3.0, albedo=0.3, sun_elevation_deg=35.0)
+    sun = sun_from_angles(35.0, 120.0)
+    renders = [render_cloudy(sky, LatLong(192), sun, [v], CloudSettings(spp=16, seed=s, denoise=True), sun_disk=False,
+                             channels=("transmittance",)) for s in (1, 2)]  # fmt: skip
+    dense = (renders[0].extra["transmittance"] < 0.05) & (renders[1].extra["transmittance"] < 0.05)
+    assert dense.mean() > 0.05
+
+    def spread(a: np.ndarray, b: np.ndarray) -> float:
+        return float(np.sqrt(np.mean((a[dense] - b[dense]) ** 2)) / np.mean(0.5 * (a[dense] + b[dense])))
+
+    unbiased = spread(renders[0].extra["unbiased.G"], renders[1].extra["unbiased.G"])
+    denoised = spread(renders[0].pixels[..., 1], renders[1].pixels[..., 1])
+    assert denoised < 0.4 * unbiased, (denoised, unbiased)

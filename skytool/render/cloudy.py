@@ -177,7 +177,7 @@ def _passes(
 
         t0 = time.perf_counter()
         traced = first.traced_mask if first.traced_mask is not None else np.ones((h, w), dtype=bool)
-        clean, info = denoise_clouds(pixels, first.transmittance, traced, projection)
+        clean, info = denoise_clouds(pixels, first.transmittance, traced, projection, clear)
         timings["denoise"] = time.perf_counter() - t0
         info["unbiased"] = with_disc(pixels).pixels
         pixels = clean
