@@ -499,6 +499,20 @@ def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
     colour = np.array(s["sky_fit"]["sun_colour"])
     assert np.all(colour >= 1 / SUN_COLOUR_RANGE) and np.all(colour <= SUN_COLOUR_RANGE)
     assert tuple(colour) == result.sun_colour == result.sky.sun_colour
+    # The preview's re-rendering is denoised: nearer an independent 8x-spp render than the unbiased one,
+    # with its light, and the pixels no ray of which is traced untouched.
+    from skytool.metrics import relative_rmse
+    from skytool.reconstruct.preview import denoised_render
+    from skytool.reconstruct.solve import Renderer, traced_pixels
+
+    clean = denoised_render(result)
+    assert clean is not None and result.render is not None
+    ref = Renderer(result.work, result.sky, result.sun).render(result.volumes, 8 * quality.final_spp, seed=4242)
+    cloud, proj = result.work.cloud, result.work.projection
+    assert relative_rmse(clean, ref, proj, mask=cloud) < 0.8 * relative_rmse(result.render, ref, proj, mask=cloud)
+    assert clean[cloud].mean() == pytest.approx(result.render[cloud].mean(), rel=0.03)
+    outside = ~traced_pixels(result.work)
+    np.testing.assert_array_equal(clean[outside], result.render[outside].astype(np.float32))
 
 
 def test_no_cloud_pixels_give_an_empty_volume_and_a_message(tmp_path, runner):

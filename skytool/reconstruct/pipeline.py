@@ -57,7 +57,9 @@ class Reconstruction:
     log_density: np.ndarray
     history: list[dict[str, Any]]
     summary: dict[str, Any]
-    render: np.ndarray | None = None  # the final render on the work grid
+    render: np.ndarray | None = None  # the final render on the work grid (the mean of the two)
+    #: The primary rays' transmittance of the first final render (the preview's denoiser guide).
+    render_transmittance: np.ndarray | None = None
     interrupted: bool = False
     #: Per-channel gains on the sunlight, of unit luminance: its colour as the clouds show it.
     sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
@@ -289,7 +291,7 @@ def reconstruct(
     if renderer is not None and final_renders and not interrupted:
         t0 = time.perf_counter()
         try:
-            a = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL)
+            a, trans = renderer.render_with_transmittance(volumes, quality.final_spp, seed=seed + Seeds.FINAL)
             b = renderer.render(volumes, quality.final_spp, seed=seed + Seeds.FINAL + 1)
         except KeyboardInterrupt:  # the volume is done: it is kept, without its final error
             result.interrupted = summary["interrupted"] = True
@@ -298,6 +300,7 @@ def reconstruct(
             setup.timings["final_render"] = time.perf_counter() - t0
             result.render = 0.5 * (a + b)
             summary["error"] = _final_error(setup, a, b, result.render)
+            result.render_transmittance = trans
             e = summary["error"]
             tell(2, f"final: rel. error {e['rel_rmse_cloud']:.3f}, {e['rel_rmse_cloud_coarse']:.3f} at "
                     f"{e['coarse_sigma_deg']:g} deg")  # fmt: skip

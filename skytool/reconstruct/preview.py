@@ -10,22 +10,41 @@ import numpy as np
 from skytool.classify.output import legend_strip, palette_lut
 from skytool.io.preview import auto_exposure, captioned, tonemap, write_png
 from skytool.reconstruct.pipeline import Reconstruction
+from skytool.reconstruct.solve import clear_render, traced_pixels
+
+
+def denoised_render(result: Reconstruction) -> np.ndarray | None:
+    """The final render denoised over the traced pixels, as ``render-envmap --denoise`` does (None
+    without a final render)."""
+    if result.render is None or result.render_transmittance is None:
+        return None
+    from skytool.render.volume.denoise import denoise_clouds
+
+    work = result.work
+    traced = traced_pixels(work)
+    clean, _ = denoise_clouds(result.render, result.render_transmittance, traced, work.projection,
+                              clear_render(work, result.sky, result.sun))  # fmt: skip
+    return clean
 
 
 def write_reconstruction_preview(path: str, result: Reconstruction) -> None:
     """The work grid's upper hemisphere side by side: the capture, its re-rendering (the mean of the
-    two final renders, at the capture's exposure) and the labels, each with a caption, and the label
-    legend under them; scaled up by whole pixels to about 512 px a panel."""
+    two final renders, denoised, at the capture's exposure; the caption's errors are the unbiased
+    render's) and the labels, each with a caption, and the label legend under them; scaled up by whole
+    pixels to about 512 px a panel."""
     work = result.work
     h = work.projection.height // 2
-    render = result.render if result.render is not None else work.rgb
+    render = denoised_render(result)
+    denoised = render is not None
+    render = render if render is not None else work.rgb
     ev = auto_exposure(work.rgb[:h], work.valid[:h])
     err = result.summary.get("error", {})
     if result.render is None:
         how = "no re-rendering (nothing traced)"
     elif "rel_rmse_cloud" in err and "rel_rmse_cloud_coarse" in err:
         how = (
-            f"re-rendering: cloud error {100 * err['rel_rmse_cloud']:.0f} % per pixel, "
+            f"re-rendering{' (denoised)' if denoised else ''}: "
+            f"cloud error {100 * err['rel_rmse_cloud']:.0f} % per pixel, "
             f"{100 * err['rel_rmse_cloud_coarse']:.0f} % at {err.get('coarse_sigma_deg', 4):g} deg"
         )
     else:

@@ -15,6 +15,12 @@ from skytool.render.volume.render import SKY_TABLE_WIDTH, CloudSettings, render_
 from skytool.sky.skyfit import FittedSky
 
 
+def traced_pixels(work: WorkTarget) -> np.ndarray:
+    """The work pixels a render traces: the cloud pixels and a ring of clear ones around them (the
+    volume's blur reaches there)."""
+    return np.asarray(binary_dilation(work.cloud, iterations=2) & work.valid)
+
+
 class Renderer:
     """Path-traces a volume from the camera onto the work grid, lit by the fitted sky and sun."""
 
@@ -24,19 +30,24 @@ class Renderer:
         self.clear = clear_render(work, sky, sun)
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
-        # Trace the cloud pixels and a ring of clear ones around them (the volume's blur reaches there).
-        self.only = binary_dilation(work.cloud, iterations=2) & work.valid
+        self.only = traced_pixels(work)
 
     def render(self, volumes: list[CloudVolume], spp: int, seed: int, sunlight: bool = True) -> np.ndarray:
         """The work grid with the clouds; without ``sunlight``, lit by the sky alone."""
+        return self.render_with_transmittance(volumes, spp, seed, sunlight)[0]
+
+    def render_with_transmittance(
+        self, volumes: list[CloudVolume], spp: int, seed: int, sunlight: bool = True
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """:meth:`render`, and the primary rays' transmittance (H, W) (1 where nothing is traced)."""
         if all(v.is_empty() for v in volumes):
-            return np.array(self.clear, dtype=np.float64)
+            return np.array(self.clear, dtype=np.float64), np.ones(self.clear.shape[:2], dtype=np.float32)
         settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
         out = render_clouds(
             self.clear, self.work.projection, volumes, self.table, self.sun, self.dni if sunlight else None,
             self.sky.turbidity, 0.0, settings, only=self.only,
         )  # fmt: skip
-        return out.pixels.astype(np.float64)
+        return out.pixels.astype(np.float64), out.transmittance
 
 
 def _bracket(levels: np.ndarray, u: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
