@@ -404,6 +404,26 @@ def test_work_grid_averages_and_conserves_irradiance():
     assert not work.cloud.any() and work.valid[: work.projection.height // 2].all()
 
 
+def test_an_undetermined_turbidity_is_the_fallback_whatever_pixels_the_fit_draws():
+    """The clear-sky fit draws 6000 of the clear pixels at random (by seed). A Hosek-Wilkie sky of
+    turbidity 5 with 10 % pixel noise keeps its own turbidity for every seed. With noise of 1 in ln L
+    the turbidities fit about equally well, and the seed used to pick among them (5, 6.5, 5, 5, 5, 4 for
+    seeds 0-5): the fit now keeps the fallback turbidity 3 for every seed."""
+    from skytool.sky.skyfit import FALLBACK_TURBIDITY, fit_clear_sky, pick_turbidity
+
+    assert pick_turbidity([(2.0, 0.0, 0.300), (3.0, 0.0, 0.302), (8.0, 0.0, 0.299)])[0] == FALLBACK_TURBIDITY
+    assert pick_turbidity([(2.0, 0.0, 0.02), (3.0, 0.0, 0.05), (8.0, 0.0, 0.30)])[0] == 2.0
+    sun = sun_from_angles(8.0, 200.0)
+    sky = make_sky("hosek", turbidity=5.0, albedo=0.2, sun_elevation_deg=8.0)
+    base = render_sky(sky, LatLong(256), sun, sun_disk=False).pixels
+    for sigma, want in ((0.1, 5.0), (1.0, FALLBACK_TURBIDITY)):
+        noise = np.random.default_rng(1).lognormal(0.0, sigma, (128, 256, 1))
+        image = sky_image((base * noise).astype(np.float32), sun)
+        clear = image.theta < np.radians(85.0)
+        fits = [fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, seed=seed) for seed in range(6)]
+        assert {f.turbidity for f in fits} == {want}, [f.turbidity for f in fits]
+
+
 def test_labels_take_the_majority_and_a_cloud_share():
     sun = sun_from_angles(35.0, 100.0)
     image = sky_image(hosek_image(256, sun), sun)

@@ -102,6 +102,26 @@ def clear_candidates(
     return ok & (blue >= cut) & (blue > 0.05)
 
 
+#: Turbidities whose residual lies within this share of the best one's (plus TURBIDITY_TOLERANCE_ABS)
+#: fit the clear pixels equally well; among them the one nearest FALLBACK_TURBIDITY is taken.
+TURBIDITY_TOLERANCE, TURBIDITY_TOLERANCE_ABS = 0.02, 0.002
+
+
+def pick_turbidity(tried: list[tuple[float, float, float]]) -> tuple[float, float, float]:
+    """The (turbidity, log scale, residual) to keep of those ``tried``: the best residual, unless others
+    are as good within the tolerance, when the one nearest the fallback turbidity (in log) is kept.
+
+    The clear sky alone can leave the turbidity undetermined. Wasteland's clear pixels (sun 7.7 deg)
+    give median residuals of 0.232-0.243 from turbidity 1.5 to 8, with a second minimum at 8; which
+    turbidity won then depended on the random 6000 pixels the fit draws (seeds 0-5: 2.5, 8, 2.5, 2.5,
+    1.5, 2), and with the sun that low the direct sunlight differs fourfold between them. A Hosek-Wilkie
+    sky's own curve is sharp (0.02 to 0.05 at the neighbouring turbidities), so its turbidity stays."""
+    low = min(r for _, _, r in tried)
+    tolerance = TURBIDITY_TOLERANCE * low + TURBIDITY_TOLERANCE_ABS
+    near = [row for row in tried if row[2] <= low + tolerance]
+    return min(near, key=lambda row: (abs(np.log(row[0] / FALLBACK_TURBIDITY)), row[2]))
+
+
 def fit_clear_sky(
     rgb: np.ndarray,
     clear: np.ndarray,
@@ -138,14 +158,12 @@ def fit_clear_sky(
         idx = np.random.default_rng(seed).choice(idx, MAX_FIT_PIXELS, replace=False)
     obs = np.log(rgb.reshape(-1, 3)[idx].astype(np.float64))
     th, ph = theta.ravel()[idx], phi.ravel()[idx]
-    best: tuple[float, float, float] | None = None
+    tried = []
     for t in TURBIDITY_GRID:
         ratio = obs - np.log(_model_rgb(t, sun, th, ph))
         log_scale = float(np.median(ratio))
-        resid = float(np.median(np.abs(ratio - log_scale)))
-        if best is None or resid < best[2]:
-            best = (t, log_scale, resid)
-    assert best is not None
+        tried.append((t, log_scale, float(np.median(np.abs(ratio - log_scale)))))
+    best = pick_turbidity(tried)
     # The camera's colour balance: per-channel gains that make the fitted sky's colour the clear pixels'.
     ratio = obs - np.log(_model_rgb(best[0], sun, th, ph)) - best[1]
     wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
