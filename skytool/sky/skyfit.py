@@ -2,7 +2,8 @@
 
 The fit uses the pixels that are most likely clear (given ones, or the bluest part of the sky away from
 the sun) and is robust: the scale is the median log ratio of observed to model radiance, and the
-turbidity minimises the median absolute residual over a grid. Per-channel gains then match the model's
+turbidity minimises the median absolute residual over a grid (where several fit within 2 %, the one
+nearest the fallback turbidity: see :func:`pick_turbidity`). Per-channel gains then match the model's
 colour to the clear pixels': cameras and their processing do not share Hosek-Wilkie's linear sRGB
 (real captures here are up to 5x lower in red than the model's sky). When too few candidate pixels exist (an
 overcast sky) it falls back to a turbidity of 3 and the median of the whole sky, and says so.
