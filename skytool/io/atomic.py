@@ -95,6 +95,7 @@ def atomic_path(path: str | os.PathLike[str]) -> Iterator[Path]:
                 tmp = None
                 raise SkytoolError(f"{target}: cannot write in {folder} ({exc.strerror or exc})") from None
         else:
+            tmp = None  # the last name tried is not ours to remove
             raise SkytoolError(f"{target}: cannot find a free temporary name in {folder}")
         yield tmp
         os.chmod(tmp, 0o666 & ~_umask())

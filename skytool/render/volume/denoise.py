@@ -22,6 +22,7 @@ import numpy as np
 
 from skytool.geometry.projection import Projection
 from skytool.metrics import horizontal_irradiance, smooth_within
+from skytool.photo.channels import channel_max
 from skytool.sky.colour import LUMA
 
 #: The scale [px] below which the denoiser may move light around, and the most it may scale a region.
@@ -32,7 +33,7 @@ def albedo_guide(transmittance: np.ndarray, clear: np.ndarray) -> np.ndarray:
     """OIDN's albedo (H, W, 3) float32 in [0, 1]: white cloud over the clear sky's colour, by transmittance."""
     t = np.clip(np.nan_to_num(transmittance, nan=1.0), 0.0, 1.0)[..., None].astype(np.float64)
     sky = np.maximum(np.nan_to_num(clear[..., :3].astype(np.float64), nan=0.0, posinf=0.0), 0.0)
-    top = sky.max(axis=-1, keepdims=True)
+    top = channel_max(sky)[..., None]
     chroma = np.where(top > 0.0, sky / np.where(top > 0.0, top, 1.0), 1.0)
     return np.ascontiguousarray(t * chroma + (1.0 - t), dtype=np.float32)
 
