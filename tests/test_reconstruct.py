@@ -725,9 +725,13 @@ def test_cli_reconstructs_and_relights(tmp_path, runner, cumulus_scene):
     assert (tmp_path / "p.png").is_file() and (tmp_path / "s.json").is_file()
     # The shape prior is recorded; the solve before it stays selectable, and its volume is a superset.
     assert rec["shape_prior"] == "heaps"
+    # An EXR without skytool's metadata is a photograph: the air in front of its clouds is rendered.
+    assert rec["aerial_perspective"] == {"on": True, "source": "image"}
     hull = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "h.npz", *extra[:4],
-                           "--shape", "hull")  # fmt: skip
+                           "--shape", "hull", "--no-aerial")  # fmt: skip
     assert hull.exit_code == 0, hull.output
+    assert load_volumes(tmp_path / "h.npz")[0].header["reconstruction"]["aerial_perspective"] == {
+        "on": False, "source": "option"}  # fmt: skip
     rec_hull = load_volumes(tmp_path / "h.npz")[0].header["reconstruction"]
     assert rec_hull["shape_prior"] == "hull" and rec_hull["occupied_voxels"] > rec["occupied_voxels"]
     bad = reconstruct_cli(runner, tmp_path / "sky.exr", tmp_path / "labels.npz", tmp_path / "x.npz", "--shape", "blob")

@@ -914,3 +914,20 @@ def test_the_denoiser_smooths_dense_cloud_too():
     unbiased = spread(renders[0].extra["unbiased.G"], renders[1].extra["unbiased.G"])
     denoised = spread(renders[0].pixels[..., 1], renders[1].pixels[..., 1])
     assert denoised < 0.4 * unbiased, (denoised, unbiased)
+
+
+def test_the_air_in_front_of_the_clouds_is_on_by_default_and_switched_off_by_name(tmp_path, runner, cumulus):
+    from skytool.io.exr import read_image
+
+    base = ["render-envmap", "--width", "32", "--sun-elevation", "35", "--clouds", str(cumulus), "--spp", "1"]
+    for flag, on in (([], True), (["--no-aerial"], False)):
+        out = tmp_path / f"air_{on}.exr"
+        assert invoke(runner, [*base, *flag, "-o", str(out)]).exit_code == 0
+        meta = read_image(out).metadata
+        assert ("aerial_perspective" in meta["effects"].split(",")) == on and meta["cloud_aerial_perspective"] == on
+    a, b = (read_image(tmp_path / f"air_{on}.exr").pixels for on in (True, False))
+    assert not np.array_equal(a, b)
+    # Without clouds there is no air to leave out: the option would do nothing, so it is refused.
+    clear = ["render-envmap", "--width", "32", "--sun-elevation", "35", "--no-aerial", "-o", str(tmp_path / "c.exr")]
+    result = invoke(runner, clear)
+    assert result.exit_code == 2 and "--no-aerial" in result.output and not (tmp_path / "c.exr").exists()

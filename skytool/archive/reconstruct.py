@@ -27,6 +27,7 @@ class Settings:
     image_options: dict[str, Any] = field(default_factory=dict)
     camera: str | None = None
     shape: str = SHAPE_DEFAULT
+    aerial: bool | None = None  # the air in front of the clouds (None: as each image says)
 
     def key(self) -> str:
         return digest({k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")})
@@ -61,7 +62,8 @@ def reconstruct_chunk(items: list[Item], settings: Settings) -> list[dict[str, A
         try:
             sky = load_sky_image(item.path, **settings.image_options)
             labels_map = read_label_map(labels, sky)
-            result = reconstruct(sky, labels_map, QUALITIES[settings.quality], seed=settings.seed, shape=settings.shape)
+            result = reconstruct(sky, labels_map, QUALITIES[settings.quality], seed=settings.seed, shape=settings.shape,
+                                 aerial=settings.aerial)  # fmt: skip
             summary = result.summary
             error = summary.get("error", {})
             sun = summary.get("sun", {})
@@ -100,6 +102,7 @@ def reconstruct_archive(
     chunk: int | None = None,
     progress: bool = True,
     retry_failed: bool = False,
+    aerial: bool | None = None,
 ) -> dict[str, Any]:
     """Reconstruct every image of ``inputs`` (its labels in ``labels_dir``) into ``out_dir``."""
     from skytool.archive.inputs import expand_inputs
@@ -117,7 +120,7 @@ def reconstruct_archive(
     folder = Path(out_dir) if out_dir else Path(table).with_name(f"{Path(table).stem}_clouds")
     folder.mkdir(parents=True, exist_ok=True)
     targets = result_paths(files, folder, "_clouds.npz")
-    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera, shape)
+    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera, shape, aerial)
     skey = settings.key()
     items = [
         Item(f, t, identity_key([f, labels_for(f, labels_dir)], skey)) for f, t in zip(files, targets, strict=True)

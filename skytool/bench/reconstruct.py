@@ -57,6 +57,9 @@ SUN_EXCLUDE_DEG = 3.0
 INPUT_WIDTH = 512
 INPUT_SPP = 64
 TURBIDITY = 3.0
+#: The synthetic scenes have no air in front of their clouds: the classifier's training skies have none
+#: (:mod:`skytool.datasets.synth`), and the reconstruction reads the switch from the input's effects.
+AERIAL = False
 #: The solves before the default shape prior, run beside it at the default preset.
 OTHER_SHAPES = tuple(s for s in SHAPES if s != SHAPE_DEFAULT)
 CAPTURES = ("kloofendal_48d_partly_cloudy_puresky_1k.hdr", "wasteland_clouds_puresky_1k.hdr")
@@ -70,7 +73,9 @@ def _classifier() -> Any:
 def _renders(sky: Any, volumes: list[Any], sun: Any, seed: int, width: int, spp: int) -> list[Any]:
     proj = LatLong(width)
     return [
-        render_cloudy(sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k), channels=("transmittance",))
+        render_cloudy(
+            sky, proj, sun, volumes, CloudSettings(spp=spp, seed=seed + k, aerial=AERIAL), channels=("transmittance",)
+        )
         for k in (0, 1)
     ]
 
@@ -142,7 +147,7 @@ def round_trip(
     sky = make_sky("hosek", turbidity=TURBIDITY, albedo=0.2, sun_elevation_deg=elevation)
     path = workdir / f"{scene}.exr"
     if not path.is_file():
-        settings = CloudSettings(spp=INPUT_SPP, seed=scene_seed)
+        settings = CloudSettings(spp=INPUT_SPP, seed=scene_seed, aerial=AERIAL)
         result = render_cloudy(sky, LatLong(INPUT_WIDTH), sun, [volume], settings, channels=("label",))
         write_envmap(result, str(path))
     image = load_sky_image(str(path))

@@ -103,6 +103,8 @@ def export_clouds(
             else "none: give --sun-elevation (or --time --lat --lon) for a scene with the sun, sky, ground and camera"
         )
     report["curved_earth_ignored"] = any(v.curved for v in volumes)
+    # Mitsuba's sunsky has no air in front of the clouds (render-envmap's aerial perspective).
+    report["aerial_perspective_ignored"] = True
     emit_json(report, None, indent=None)
 
 

@@ -49,6 +49,12 @@ from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, SHAPES
     show_default=True,
     help="Shape prior: heaps (cumulus as flat-based domes half as deep as wide) or hull (all the view allows).",
 )
+@click.option(
+    "--aerial/--no-aerial",
+    default=None,
+    help="Render the air in front of the clouds (its haze and extinction) while fitting. Default: on for "
+    "photographs, and for skytool renders as their effects say.",
+)
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the path tracer.")
 @click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
 @json_option("the summary")
@@ -67,6 +73,7 @@ def reconstruct_clouds(
     retry_failed: bool,
     quality: str,
     shape: str,
+    aerial: bool | None,
     seed: int,
     preview: str | None,
     json_path: str | None,
@@ -92,7 +99,7 @@ def reconstruct_clouds(
 
     if len(images) > 1 or Path(images[0]).is_dir() or table is not None:
         _many(images, table, labels_dir, out_dir, output, labels_path, preview, quality, shape, seed, workers,
-              scheduler, retry_failed, progress, json_path, sun, opts)  # fmt: skip
+              scheduler, retry_failed, progress, json_path, sun, opts, aerial)  # fmt: skip
         return
     image = images[0]
     for name, value in (("--labels-dir", labels_dir), ("--out-dir", out_dir), ("--workers", workers),
@@ -115,7 +122,8 @@ def reconstruct_clouds(
             bar.set_postfix_str(status)
             bar.update(i - bar.n)
 
-        result = reconstruct(sky, labels, preset, seed=seed, shape=shape, progress=step if bar is not None else None)
+        result = reconstruct(sky, labels, preset, seed=seed, shape=shape, aerial=aerial,
+                             progress=step if bar is not None else None)  # fmt: skip
     summary = result.summary
     summary["labels"] = str(labels_path)
     with deferred_interrupts():  # a second Ctrl-C waits until the best volume is written
@@ -148,6 +156,7 @@ def _many(
     json_path: str | None,
     sun: SunPosition | None,
     opts: dict[str, Any],
+    aerial: bool | None = None,
 ) -> None:
     """Many images, on Dask: one volume each, one table row each."""
     from skytool.archive.reconstruct import reconstruct_archive
@@ -163,7 +172,8 @@ def _many(
     refuse_place_without_time(opts)
     summary = reconstruct_archive(list(images), labels_dir, table, quality=quality, shape=shape, seed=seed,
                                   out_dir=out_dir, image_options=image_load_options(opts), workers=workers,
-                                  scheduler=scheduler, progress=progress, retry_failed=retry_failed)  # fmt: skip
+                                  scheduler=scheduler, progress=progress, retry_failed=retry_failed,
+                                  aerial=aerial)  # fmt: skip
     emit_json(summary, json_path)
     if summary["failed"]:
         click.echo(

@@ -159,6 +159,12 @@ def _exposure(text: str | None) -> float | str | None:
 @click.option("--sun-light/--no-sun-light", default=True, show_default=True, help="Light the clouds with the sun.")
 @click.option("--curved/--flat-earth", "curved", default=True, show_default=True, help="Clouds over a curved Earth.")
 @click.option(
+    "--aerial/--no-aerial",
+    default=True,
+    show_default=True,
+    help="Clouds: the air in front of them dims their light and adds its own haze (far clouds fade into the sky).",
+)
+@click.option(
     "--forward-peak",
     type=click.Choice(["delta", "exact"]),
     default="delta",
@@ -346,7 +352,8 @@ def _request(p: dict[str, Any], from_time: bool) -> Any:
 def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
     """The cloud volumes of ``--clouds`` (each file's parts), their names, and the tracer's settings."""
     if not p["clouds"]:
-        given = [n for n, v in (("--denoise", p["denoise"]), ("--target-error", p["target_error"])) if v]
+        given = [n for n, v in (("--denoise", p["denoise"]), ("--target-error", p["target_error"]),
+                                ("--no-aerial", not p["aerial"])) if v]  # fmt: skip
         if given:
             raise click.UsageError(f"{given[0]} works on clouds: give --clouds (or a scene with clouds)")
         return [], [], None
@@ -381,6 +388,7 @@ def _clouds(p: dict[str, Any]) -> tuple[list[Any], list[str], Any]:
         seed=p["seed"],
         sun_light=p["sun_light"],
         curved=p["curved"],
+        aerial=p["aerial"],
         forward_peak=p["forward_peak"],
         allow_large=p["allow_large"],
     )

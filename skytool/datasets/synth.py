@@ -129,7 +129,8 @@ def render_scene(
     sun = sun_from_angles(scene.sun_elevation_deg, scene.sun_azimuth_deg)
     sky = make_sky("hosek", turbidity=scene.turbidity, albedo=scene.albedo, sun_elevation_deg=sun.elevation_deg)
     projection = Fisheye(width, width) if scene.projection == "fisheye" else LatLong(2 * width)
-    settings = CloudSettings(spp=spp, seed=scene.index + SPLIT_SEEDS[scene.split])
+    # Without the air in front of the clouds: the shipped classifier was fitted to such renders.
+    settings = CloudSettings(spp=spp, seed=scene.index + SPLIT_SEEDS[scene.split], aerial=False)
     result = render_cloudy(
         sky, projection, sun, volumes, settings, names=[k for k, *_ in scene.layers], channels=("label",)
     )
@@ -175,7 +176,17 @@ def make_set(
 
     with atomic_path(manifest) as tmp:
         tmp.write_text(
-            json.dumps({"split": split, "seed": seed, "width": width, "spp": spp, "images": records}, indent=1)
+            json.dumps(
+                {
+                    "split": split,
+                    "seed": seed,
+                    "width": width,
+                    "spp": spp,
+                    "aerial_perspective": False,
+                    "images": records,
+                },
+                indent=1,
+            )
         )
     return paths
 

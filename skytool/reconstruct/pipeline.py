@@ -63,6 +63,8 @@ class Reconstruction:
     interrupted: bool = False
     #: Per-channel gains on the sunlight, of unit luminance: its colour as the clouds show it.
     sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
+    #: Whether the renders had the air in front of the clouds (:func:`air_in_image`).
+    aerial: bool = True
 
     @property
     def sky(self) -> FittedSky:
@@ -242,6 +244,17 @@ def sunlight_colour(setup: Setup, renderer: Renderer, volumes: list[CloudVolume]
     return fit_sun_colour(full, sky_lit, work.rgb[cloud], solid)
 
 
+def air_in_image(image: SkyImage) -> bool:
+    """Whether the image holds the air in front of its clouds: every photograph does; a cloudy skytool
+    render does where its effects say ``aerial_perspective`` (``render-envmap --no-aerial`` leaves it
+    out, and the synthetic bench's scenes and training skies are rendered without it)."""
+    meta = image.metadata
+    effects = str(meta.get("effects", "")).split(",")
+    if meta.get("kind") == "envmap" and "clouds" in effects:
+        return "aerial_perspective" in effects
+    return True
+
+
 def reconstruct(
     image: SkyImage,
     labels: np.ndarray,
@@ -251,16 +264,19 @@ def reconstruct(
     progress: ProgressFn | None = None,
     final_renders: bool = True,
     shape: str = SHAPE_DEFAULT,
+    aerial: bool | None = None,
 ) -> Reconstruction:
-    """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size)."""
+    """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size),
+    rendering the air in front of the clouds where ``aerial`` (None: as :func:`air_in_image` says)."""
     t_start = time.perf_counter()
+    air, air_source = (air_in_image(image), "image") if aerial is None else (bool(aerial), "option")
     setup = prepare(image, labels, quality, seed, shape)
     n_cloud, layout = setup.n_cloud, setup.layout
     best_u, interrupted, history = np.zeros(n_cloud), False, []
     renderer: Renderer | None = None
     colour = (1.0, 1.0, 1.0)
     if layout.occupied_voxels and n_cloud:
-        renderer = Renderer(setup.work, setup.sky, setup.sun)
+        renderer = Renderer(setup.work, setup.sky, setup.sun, aerial=air)
         optimiser = Optimiser(setup, renderer, seed, progress)
         best_u, interrupted = optimiser.run()
         history = optimiser.history
@@ -284,10 +300,11 @@ def reconstruct(
     tell(2, "final renders")
     setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
     summary = _summary(setup, history, interrupted, colour)
+    summary["aerial_perspective"] = {"on": air, "source": air_source}
     # What the volume implies for the direct sunlight: its transmittance over the solar disc.
     summary["sun"]["volume_transmittance"] = sun_transmittance(volumes, setup.sun, SOLAR_RADIUS_RAD, seed=seed)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
-                            interrupted=interrupted, sun_colour=colour)  # fmt: skip
+                            interrupted=interrupted, sun_colour=colour, aerial=air)  # fmt: skip
     if renderer is not None and final_renders and not interrupted:
         t0 = time.perf_counter()
         try:

@@ -22,11 +22,11 @@ def traced_pixels(work: WorkTarget) -> np.ndarray:
 
 
 class Renderer:
-    """Path-traces a volume from the camera onto the work grid, lit by the fitted sky and sun."""
+    """Path-traces a volume from the camera onto the work grid, lit by the fitted sky and sun, with the
+    air in front of the clouds (``aerial``, :mod:`skytool.render.volume.aerial`) or without."""
 
-    def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition) -> None:
-
-        self.work, self.sky, self.sun = work, sky, sun
+    def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition, aerial: bool = True) -> None:
+        self.work, self.sky, self.sun, self.aerial = work, sky, sun, aerial
         self.clear = clear_render(work, sky, sun)
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
@@ -42,7 +42,7 @@ class Renderer:
         """:meth:`render`, and the primary rays' transmittance (H, W) (1 where nothing is traced)."""
         if all(v.is_empty() for v in volumes):
             return np.array(self.clear, dtype=np.float64), np.ones(self.clear.shape[:2], dtype=np.float32)
-        settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M)
+        settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M, aerial=self.aerial)
         out = render_clouds(
             self.clear, self.work.projection, volumes, self.table, self.sun, self.dni if sunlight else None,
             self.sky.turbidity, 0.0, settings, only=self.only,

@@ -124,6 +124,7 @@ def render_cloudy(
         cloud_max_bounces=settings.max_bounces,
         cloud_seed=settings.seed,
         cloud_curved_earth=settings.curved,
+        cloud_aerial_perspective=settings.aerial,
         cloud_forward_peak=settings.forward_peak,
         cloud_traced_pixels=clouds.traced_pixels,
         cloud_labels={str(k): v for k, v in {**LABEL_NAMES, MASKED: "masked"}.items()},

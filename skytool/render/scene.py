@@ -16,6 +16,7 @@ Example::
     [clouds]
     files = ["cumulus.npz", "cirrus.npz"]   # relative to this file
     curved = true            # heights above the curved Earth
+    aerial = true            # the air in front of the clouds: far clouds fade into the sky's haze
     spp = 16                 # samples per pixel (the quality knob; also render.spp)
     max_bounces = 32         # 1: single scattering
     seed = 0
@@ -61,6 +62,7 @@ SCHEMA: dict[str, dict[str, tuple[tuple[type, ...], str]]] = {
     "clouds": {
         "files": ((list,), "clouds"),
         "curved": ((bool,), "curved"),
+        "aerial": ((bool,), "aerial"),
         "spp": ((int,), "spp"),  # samples per pixel (render.spp is the same setting)
         "max_bounces": ((int,), "max_bounces"),
         "seed": ((int,), "seed"),

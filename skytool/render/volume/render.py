@@ -27,6 +27,7 @@ from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition
 from skytool.io.limits import MAX_SPP
 from skytool.render.envmap import disc_pixels
+from skytool.render.volume.aerial import aerial_terms
 from skytool.render.volume.columns import SUN_ON
 from skytool.render.volume.integrator import Light, Rays, Traced, ray_transmittances, render_pixels
 from skytool.render.volume.packing import ground_row, pack, sun_vector
@@ -57,6 +58,8 @@ class CloudSettings:
     max_spp: int = 1024  # with target_error: the most samples per pixel any tile gets
     max_time: float | None = None  # with target_error: stop after this many seconds [s] (None: no limit)
     denoise: bool = False  # denoise the traced pixels with Intel Open Image Denoise (the unbiased image kept)
+    #: The air between the camera and the clouds: its extinction and air light (:mod:`.aerial`).
+    aerial: bool = True
 
     def __post_init__(self) -> None:
         if self.spp < 1:
@@ -195,7 +198,11 @@ def render_clouds(
             _trace(packed.medium, light, rays, settings, traced_out, progress)
             radiance, tr, di, lab = traced_out
             timings["trace"] = time.perf_counter() - t1
-            out[todo] = radiance + tr[:, None] * out[todo]
+            if settings.aerial:
+                t_air, held = aerial_terms(centre[todo], di, sun_row, settings.camera_height)
+                out[todo] = t_air * radiance + ((1.0 - tr)[:, None] * held + tr[:, None]) * out[todo]
+            else:
+                out[todo] = radiance + tr[:, None] * out[todo]
             trans[todo] = tr
             dist[todo] = di
             opacity = 1.0 - tr
@@ -205,6 +212,8 @@ def render_clouds(
             effects.append("cloud_sun_light")
         if bounce:
             effects.append("cloud_ground_bounce")
+        if settings.aerial:
+            effects.append("aerial_perspective")
     disc_t = None
     if disc is not None:
         t2 = time.perf_counter()
