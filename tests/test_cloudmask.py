@@ -424,15 +424,42 @@ def test_kloofendal_fair_weather_cumulus_is_cumulus(classifier):
 def test_rustig_koppie_nearly_clear_capture_aureole_is_sky(shared, classifier):
     """Two small clouds near the horizon, a bright aureole round the sun (28 deg up): the aureole is
     smooth sky fading from the sun, not cirrus (the classifier read 9.6 % cloud before the aureole rule).
-    The default picks ``adaptive`` for this capture (its sky is not a Hosek-Wilkie sky), which reads
-    the hazy last few degrees above the horizon as cloud: 4.1 %, over the issue's 3 % goal."""
+    The default picks ``adaptive`` for this capture (its sky is not a Hosek-Wilkie sky); the hazy last
+    few degrees above the horizon, which it read as cloud (4.1 %), need twice the contrast now."""
     image = load_sky_image(str(shared / "datasets" / "hdr_skies" / "rustig_koppie_puresky_1k.hdr"))
     kmeans = classify_image(image, classifier, method="kmeans")
     assert 1.0 - kmeans.fractions["clear"] < 0.03
     default = classify_image(image, classifier)
     assert default.method == "adaptive"
     assert default.dominant == "clear"
-    assert 1.0 - default.fractions["clear"] < 0.05
+    assert 1.0 - default.fractions["clear"] < 0.03
+
+
+def test_a_hazy_horizon_band_is_sky_and_a_cloud_in_it_is_cloud(tmp_path, classifier):
+    """The last 3 deg above the horizon whitened by haze over half the horizon (ln B/R 0.3 below the
+    sky's trend, more than the 0.2 contrast of cloud elsewhere, and not round the whole horizon, so the
+    smooth surface cannot follow it): sky. A white cloud in the same band, and one higher up with
+    the haze's own colour offset, are cloud."""
+    from skytool.io.exr import write_exr
+
+    pix, labels, proj = _latlong_sky()
+    theta = np.broadcast_to(proj.angles()[0], labels.shape)
+    elevation = 90.0 - np.degrees(theta)
+    haze = (elevation > 0) & (elevation < 3.0)
+    haze[:, 128:] = False
+    pix[haze] *= np.array([1.1, 1.0, 0.8], dtype=np.float32)  # ln(B/R) down by 0.32
+    cloud = (slice(62, 64), slice(100, 130))  # 0-3 deg up, 42 deg wide
+    pix[cloud] = 0.6
+    labels[cloud] = 1
+    high = (slice(36, 48), slice(170, 230))  # 22-39 deg up, as off the sky's colour as the haze
+    pix[high] *= np.array([1.1, 1.0, 0.8], dtype=np.float32)
+    labels[high] = 1
+    write_exr(tmp_path / "haze.exr", np.ascontiguousarray(pix), {"projection": "latlong"})
+    image = load_sky_image(str(tmp_path / "haze.exr"), sun=SUN)
+    result = classify_image(image, classifier, method="adaptive")
+    said = (result.labels != CLEAR) & (result.labels != MASKED)
+    assert np.mean(said[haze & (labels == CLEAR)]) < 0.05
+    assert np.mean(said[cloud]) > 0.9 and np.mean(said[high]) > 0.8  # (its rim blurs into the sky)
 
 
 def test_auto_keeps_the_classifier_for_a_hosek_sky_and_not_for_a_real_capture(tmp_path, classifier):
