@@ -897,3 +897,66 @@ def test_a_tiny_image_and_a_sun_at_3_deg_reconstruct(tmp_path, runner, width, el
     assert 0.0 <= summary["sun"]["volume_transmittance"] <= 1.0
     assert all(np.isfinite(v) for v in summary["error"].values() if isinstance(v, float))
     assert load_volumes(tmp_path / "c.npz")
+
+
+# -- dense stratocumulus is cumulus ------------------------------------------------------------------
+
+
+def test_only_a_large_stratocumulus_region_denser_than_its_layer_allows_is_retyped():
+    from skytool.reconstruct.target import WorkTarget
+    from skytool.reconstruct.thicken import MIN_REGION_PIXELS, THICK_LOG_DENSITY, relabel_thick, thick_regions
+
+    proj = LatLong(64)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_to(theta, (32, 64)), np.broadcast_to(phi, (32, 64))
+    labels = np.where(theta < np.pi / 2, CLEAR, MASKED).astype(np.uint8)
+    dense, thin, speck, cu = (
+        (slice(4, 10), slice(2, 14)),
+        (slice(4, 10), slice(30, 42)),
+        (20, 50),
+        (slice(20, 26), slice(2, 8)),
+    )
+    for region in (dense, thin, speck):
+        labels[region] = STRATOCUMULUS
+    labels[cu] = CUMULUS
+    work = WorkTarget(proj, np.ones((32, 64, 3)), labels, theta < np.pi / 2, theta, phi)
+    u_map = np.zeros((32, 64))
+    u_map[dense] = THICK_LOG_DENSITY + 0.4
+    u_map[thin] = THICK_LOG_DENSITY - 0.4
+    u_map[speck] = 2.0  # dense, but one pixel: a dark cell edge
+    u_map[cu] = 2.0  # already cumulus
+    thick = thick_regions(work, u_map[work.cloud])
+    assert MIN_REGION_PIXELS <= 72
+    expected = np.zeros((32, 64), dtype=bool)
+    expected[dense] = True
+    np.testing.assert_array_equal(thick, expected)
+    # On an image of another projection and size, the pixels that fall in the thick region change.
+    big = LatLong(256)
+    bt, bp, _ = big.angles()
+    bt, bp = np.broadcast_to(bt, (128, 256)), np.broadcast_to(bp, (128, 256))
+    image = sky_image(np.ones((128, 256, 3), np.float32), sun_from_angles(40.0, 100.0))
+    x, y, _ = proj.pixel_of(bt, bp)
+    big_labels = labels[y.astype(int).clip(0, 31), x.astype(int).clip(0, 63)]
+    out = relabel_thick(image, big_labels, work, thick)
+    changed = out != big_labels
+    assert changed.any() and np.all(out[changed] == CUMULUS) and np.all(big_labels[changed] == STRATOCUMULUS)
+    np.testing.assert_array_equal(changed, thick[y.astype(int).clip(0, 31), x.astype(int).clip(0, 63)])
+
+
+def test_a_cumulus_field_read_as_stratocumulus_is_solved_again_as_deep_cumulus(cumulus_scene):
+    """The classifier reads a covered cumulus sky as stratocumulus: its heaps then stand in a 400-m
+    layer, and the solve needs them several times the type's density to be as dark. Those regions are
+    retyped cumulus and solved again, reaching above the stratocumulus layer; ``retype=False`` keeps
+    the first solve."""
+    image, labels, _ = cumulus_scene
+    as_sc = np.where((labels != CLEAR) & (labels != MASKED), STRATOCUMULUS, labels).astype(np.uint8)
+    first = reconstruct(image, as_sc, TINY, seed=0, final_renders=False, retype=False)
+    assert first.summary["retyped_as_cumulus"] == "off (--no-retype)"
+    top = max(v.height_range[1] for v in first.volumes if not v.is_empty())
+    assert top <= 1500.0 + 400.0 + 1.0
+    again = reconstruct(image, as_sc, TINY, seed=0, final_renders=False)
+    info = again.summary["retyped_as_cumulus"]
+    assert info is not None and info["kept"] and info["image_pixels"] > 0.5 * np.count_nonzero(as_sc == STRATOCUMULUS)
+    assert max(v.height_range[1] for v in again.volumes if not v.is_empty()) > 2000.0
+    assert len(again.history) == 2 * len(first.history)
+    assert any(h.get("solve") == "retyped" for h in again.history)

@@ -28,6 +28,7 @@ class Settings:
     camera: str | None = None
     shape: str = SHAPE_DEFAULT
     aerial: bool | None = None  # the air in front of the clouds (None: as each image says)
+    retype: bool = True  # dense stratocumulus becomes cumulus, solved again
 
     def key(self) -> str:
         return digest({k: v for k, v in vars(self).items() if k not in ("camera", "labels_dir")})
@@ -63,7 +64,7 @@ def reconstruct_chunk(items: list[Item], settings: Settings) -> list[dict[str, A
             sky = load_sky_image(item.path, **settings.image_options)
             labels_map = read_label_map(labels, sky)
             result = reconstruct(sky, labels_map, QUALITIES[settings.quality], seed=settings.seed, shape=settings.shape,
-                                 aerial=settings.aerial)  # fmt: skip
+                                 aerial=settings.aerial, retype=settings.retype)  # fmt: skip
             summary = result.summary
             error = summary.get("error", {})
             sun = summary.get("sun", {})
@@ -103,6 +104,7 @@ def reconstruct_archive(
     progress: bool = True,
     retry_failed: bool = False,
     aerial: bool | None = None,
+    retype: bool = True,
 ) -> dict[str, Any]:
     """Reconstruct every image of ``inputs`` (its labels in ``labels_dir``) into ``out_dir``."""
     from skytool.archive.inputs import expand_inputs
@@ -120,7 +122,7 @@ def reconstruct_archive(
     folder = Path(out_dir) if out_dir else Path(table).with_name(f"{Path(table).stem}_clouds")
     folder.mkdir(parents=True, exist_ok=True)
     targets = result_paths(files, folder, "_clouds.npz")
-    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera, shape, aerial)
+    settings = Settings(quality, seed, labels_dir, dict(image_options or {}), camera, shape, aerial, retype)
     skey = settings.key()
     items = [
         Item(f, t, identity_key([f, labels_for(f, labels_dir)], skey)) for f, t in zip(files, targets, strict=True)

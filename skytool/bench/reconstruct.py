@@ -60,8 +60,9 @@ TURBIDITY = 3.0
 #: The synthetic scenes have no air in front of their clouds: the classifier's training skies have none
 #: (:mod:`skytool.datasets.synth`), and the reconstruction reads the switch from the input's effects.
 AERIAL = False
-#: The solves before the default shape prior, run beside it at the default preset.
-OTHER_SHAPES = tuple(s for s in SHAPES if s != SHAPE_DEFAULT)
+#: The solves before today's, run beside it at the default preset: (shape prior, retyping of dense
+#: stratocumulus): the solve before the shape prior, and the one before the retyping.
+OTHER_SOLVES = (*((s, True) for s in SHAPES if s != SHAPE_DEFAULT), (SHAPE_DEFAULT, False))
 CAPTURES = ("kloofendal_48d_partly_cloudy_puresky_1k.hdr", "wasteland_clouds_puresky_1k.hdr")
 
 
@@ -135,7 +136,13 @@ _EVAL_CACHE: dict[Any, list[Any]] = {}
 
 
 def round_trip(
-    scene: str, preset: str, workdir: Path, classifier: Any = None, seed: int = 0, shape: str = SHAPE_DEFAULT
+    scene: str,
+    preset: str,
+    workdir: Path,
+    classifier: Any = None,
+    seed: int = 0,
+    shape: str = SHAPE_DEFAULT,
+    retype: bool = True,
 ) -> dict[str, Any]:
     """Render, classify, reconstruct (with the path tracer's ``seed``) and compare one synthetic scene at
     one preset (with the renderer's true labels when ``classifier`` is None)."""
@@ -158,10 +165,10 @@ def round_trip(
         labels = image.extra["label"].astype(np.uint8)
         label_source = "truth"
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False, shape=shape)
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, final_renders=False, shape=shape, retype=retype)
     seconds = time.perf_counter() - t0
     row: dict[str, Any] = {"scene": scene, "quality": preset, "labels": label_source, "shape": shape, "seed": seed,
-                           "seconds": seconds}  # fmt: skip
+                           "retype": retype, "seconds": seconds}  # fmt: skip
     fitted = rec.sky
     row["original_sun"] = evaluate_pair([volume], rec.volumes, sky, fitted, sun, cache=_EVAL_CACHE)
     relit = sun_from_angles(*RELIT_SUN)
@@ -172,17 +179,23 @@ def round_trip(
 
 
 def capture(
-    path: Path, classifier: Any, preset: str = "default", seed: int = 0, shape: str = SHAPE_DEFAULT
+    path: Path,
+    classifier: Any,
+    preset: str = "default",
+    seed: int = 0,
+    shape: str = SHAPE_DEFAULT,
+    retype: bool = True,
 ) -> dict[str, Any]:
     """Reconstruct a real capture from the shipped classifier's labels; the error against the capture."""
     image = load_sky_image(str(path))
     labels = classify_image(image, classifier).labels
     t0 = time.perf_counter()
-    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, shape=shape)
+    rec = reconstruct(image, labels, QUALITIES[preset], seed=seed, shape=shape, retype=retype)
     return {
         "capture": path.name,
         "quality": preset,
         "shape": shape,
+        "retype": retype,
         "seed": seed,
         "seconds": time.perf_counter() - t0,
         "sun_elevation_deg": rec.sun.elevation_deg,
@@ -190,6 +203,11 @@ def capture(
         "cloud_pixels": rec.summary["work_grid"]["cloud_pixels"],
         **rec.summary["error"],
     }
+
+
+def _solve_name(shape: str, retype: bool) -> str:
+    """A row's solve, after its scene's name: nothing for today's."""
+    return ("" if shape == SHAPE_DEFAULT else f" ({shape})") + ("" if retype else " (no retype)")
 
 
 def combine_seeds(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -251,19 +269,20 @@ def run(
     )
     # With the classifier's labels, as a user would run it; at the default preset also with the true
     # labels, which separates the classification's share of the error from the reconstruction's.
-    # Today's solve beside the one before the shape priors (``hull``), at the default preset.
-    runs = [(s, p, classifier, SHAPE_DEFAULT) for s in scenes for p in presets]
+    # Today's solve beside the one before the shape priors (``hull``) and the one before the retyping of
+    # dense stratocumulus (``no retype``), at the default preset.
+    runs = [(s, p, classifier, SHAPE_DEFAULT, True) for s in scenes for p in presets]
     if "default" in presets and classifier is not None:
-        runs += [(s, "default", None, SHAPE_DEFAULT) for s in scenes]
-        runs += [(s, "default", classifier, shape) for s in scenes for shape in OTHER_SHAPES]
+        runs += [(s, "default", None, SHAPE_DEFAULT, True) for s in scenes]
+        runs += [(s, "default", classifier, shape, retype) for s in scenes for shape, retype in OTHER_SOLVES]
     metrics = ("rel_rmse_cloud", "rel_rmse_cloud_coarse", "irradiance_rel")
     errors = [(sun, m) for sun in ("original_sun", "relit") for m in metrics]
     names = ["RMSE", coarse, "irradiance", "relit RMSE", f"relit {coarse}", "relit irradiance"]
-    for scene, preset, clf, shape in runs:
-        r = combine_seeds([round_trip(scene, preset, work, clf, seed, shape) for seed in seeds])
+    for scene, preset, clf, shape, retype in runs:
+        r = combine_seeds([round_trip(scene, preset, work, clf, seed, shape, retype) for seed in seeds])
         rows.append(r)
         o, rl = r["original_sun"], r["relit"]
-        name = scene + ("" if clf is not None else " (true)") + ("" if shape == SHAPE_DEFAULT else f" ({shape})")
+        name = scene + ("" if clf is not None else " (true)") + _solve_name(shape, retype)
         print(
             f"{name:<20} {preset:<8} {r['seconds']:9.1f} {100 * o['rel_rmse_cloud']:8.1f}% "
             f"{100 * o['rel_rmse_cloud_coarse']:7.1f}% {100 * o['irradiance_rel']:+7.1f}% "
@@ -277,18 +296,18 @@ def run(
     print("  T sun, T relit: the transmittance over the solar disc of the original volume -> the reconstruction")
     base = rows[0]["seconds"] if rows else 1.0
     for r in rows:
-        shape = "" if r["shape"] == SHAPE_DEFAULT else f", {r['shape']}"
-        what = f"{r['scene']} {r['quality']} ({r['labels']} labels{shape})"
+        what = f"{r['scene']} {r['quality']} ({r['labels']} labels{_solve_name(r['shape'], r['retype'])})"
         print(f"  {what}: time x{r['seconds'] / base:.2f} of the first row")
     if captures and classifier is not None:
         present = [name for name in CAPTURES if (Path(captures) / name).is_file()]
         if not present:
             raise ParameterError("captures", f"{captures}: holds none of {', '.join(CAPTURES)}")
         print(f"\n{'capture':<46} {'time [s]':>9} {'rel RMSE':>9} {coarse:>8} {'irrad.':>8}")
-        for name, shape in ((n, s) for n in present for s in (SHAPE_DEFAULT, *OTHER_SHAPES)):
-            c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed, shape=shape) for seed in seeds])
+        for name, (shape, retype) in ((n, v) for n in present for v in ((SHAPE_DEFAULT, True), *OTHER_SOLVES)):
+            c = combine_seeds([capture(Path(captures) / name, classifier, seed=seed, shape=shape, retype=retype)
+                               for seed in seeds])  # fmt: skip
             rows.append(c)
-            label = name if shape == SHAPE_DEFAULT else f"{name} ({shape})"
+            label = name + _solve_name(shape, retype)
             print(
                 f"{label:<46} {c['seconds']:9.1f} {100 * c['rel_rmse_cloud']:8.1f}% "
                 f"{100 * c['rel_rmse_cloud_coarse']:7.1f}% {100 * c['irradiance_rel']:+7.1f}%"
@@ -311,11 +330,13 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
         mine = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
-        pts = [r for r in mine if r["shape"] == SHAPE_DEFAULT]
-        for r in (r for r in mine if r["shape"] != SHAPE_DEFAULT):  # the solve before the shape priors
+        today = [r for r in mine if r["shape"] == SHAPE_DEFAULT and r.get("retype", True)]
+        pts = today
+        for j, r in enumerate(r for r in mine if r not in today):  # the solves before today's
             for k, sun in enumerate(("original_sun", "relit")):
-                axes[0].plot(r["seconds"], 100 * r[sun]["rel_rmse_cloud"], "x", c=f"C{i}", ms=8,
-                             label=f"{scene}, {r['shape']}" + (", relit" if k else ""))  # fmt: skip
+                axes[0].plot(r["seconds"], 100 * r[sun]["rel_rmse_cloud"], "x+"[j % 2], c=f"C{i}", ms=8,
+                             label=f"{scene},{_solve_name(r['shape'], r.get('retype', True))}"
+                             + (", relit" if k else ""))  # fmt: skip
                 axes[1].plot(r["seconds"], 100 * abs(r[sun]["irradiance_rel"]), "x", c=f"C{i}", ms=8)
         t = [r["seconds"] for r in pts]
         c = f"C{i}"  # one colour per scene

@@ -55,6 +55,13 @@ from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, SHAPES
     help="Render the air in front of the clouds (its haze and extinction) while fitting. Default: on for "
     "photographs, and for skytool renders as their effects say.",
 )
+@click.option(
+    "--retype/--no-retype",
+    default=True,
+    show_default=True,
+    help="Stratocumulus regions that the solve finds too dense for a 400-m layer become cumulus (deep heaps), "
+    "solved again.",
+)
 @click.option("--seed", type=SEED, default=0, show_default=True, help="Seed of the path tracer.")
 @click.option("--preview", help="Write a PNG: the image, the re-rendering and the labels on the work grid.")
 @json_option("the summary")
@@ -74,6 +81,7 @@ def reconstruct_clouds(
     quality: str,
     shape: str,
     aerial: bool | None,
+    retype: bool,
     seed: int,
     preview: str | None,
     json_path: str | None,
@@ -99,7 +107,7 @@ def reconstruct_clouds(
 
     if len(images) > 1 or Path(images[0]).is_dir() or table is not None:
         _many(images, table, labels_dir, out_dir, output, labels_path, preview, quality, shape, seed, workers,
-              scheduler, retry_failed, progress, json_path, sun, opts, aerial)  # fmt: skip
+              scheduler, retry_failed, progress, json_path, sun, opts, aerial, retype)  # fmt: skip
         return
     image = images[0]
     for name, value in (("--labels-dir", labels_dir), ("--out-dir", out_dir), ("--workers", workers),
@@ -122,7 +130,7 @@ def reconstruct_clouds(
             bar.set_postfix_str(status)
             bar.update(i - bar.n)
 
-        result = reconstruct(sky, labels, preset, seed=seed, shape=shape, aerial=aerial,
+        result = reconstruct(sky, labels, preset, seed=seed, shape=shape, aerial=aerial, retype=retype,
                              progress=step if bar is not None else None)  # fmt: skip
     summary = result.summary
     summary["labels"] = str(labels_path)
@@ -157,6 +165,7 @@ def _many(
     sun: SunPosition | None,
     opts: dict[str, Any],
     aerial: bool | None = None,
+    retype: bool = True,
 ) -> None:
     """Many images, on Dask: one volume each, one table row each."""
     from skytool.archive.reconstruct import reconstruct_archive
@@ -173,7 +182,7 @@ def _many(
     summary = reconstruct_archive(list(images), labels_dir, table, quality=quality, shape=shape, seed=seed,
                                   out_dir=out_dir, image_options=image_load_options(opts), workers=workers,
                                   scheduler=scheduler, progress=progress, retry_failed=retry_failed,
-                                  aerial=aerial)  # fmt: skip
+                                  aerial=aerial, retype=retype)  # fmt: skip
     emit_json(summary, json_path)
     if summary["failed"]:
         click.echo(

@@ -29,6 +29,7 @@ from skytool.reconstruct.solve import (
 )
 from skytool.reconstruct.sun import clear_sun_ray, disc_core, disc_transmittance, fit_sun_colour, sun_visible
 from skytool.reconstruct.target import WorkTarget, to_work_grid
+from skytool.reconstruct.thicken import THICK_LOG_DENSITY, relabel_thick, thick_regions
 from skytool.render.volume.render import sun_transmittance
 from skytool.sky.colour import LUMA
 from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
@@ -265,9 +266,12 @@ def reconstruct(
     final_renders: bool = True,
     shape: str = SHAPE_DEFAULT,
     aerial: bool | None = None,
+    retype: bool = True,
 ) -> Reconstruction:
     """Reconstruct the clouds of ``image`` (a loaded sky image with its sun) from ``labels`` (its size),
-    rendering the air in front of the clouds where ``aerial`` (None: as :func:`air_in_image` says)."""
+    rendering the air in front of the clouds where ``aerial`` (None: as :func:`air_in_image` says).
+    With ``retype``, stratocumulus that the solve finds too dense for its layer is made cumulus and
+    solved again (:mod:`skytool.reconstruct.thicken`)."""
     t_start = time.perf_counter()
     air, air_source = (air_in_image(image), "image") if aerial is None else (bool(aerial), "option")
     setup = prepare(image, labels, quality, seed, shape)
@@ -275,13 +279,37 @@ def reconstruct(
     best_u, interrupted, history = np.zeros(n_cloud), False, []
     renderer: Renderer | None = None
     colour = (1.0, 1.0, 1.0)
+    total = total_renders(quality)
+    retyped: dict[str, Any] | None = None
     if layout.occupied_voxels and n_cloud:
         renderer = Renderer(setup.work, setup.sky, setup.sun, aerial=air)
         optimiser = Optimiser(setup, renderer, seed, progress)
         best_u, interrupted = optimiser.run()
         history = optimiser.history
+        thick = thick_regions(setup.work, best_u) if retype and not interrupted else None
+        if thick is not None and thick.any():
+            t0 = time.perf_counter()
+            new_labels = relabel_thick(image, labels, setup.work, thick)
+            again = prepare(image, new_labels, quality, seed, shape)
+            second_renderer = Renderer(again.work, again.sky, again.sun, aerial=air)
+            second = Optimiser(again, second_renderer, seed, progress)
+            total += second.total - AFTER_SOLVE
+            second.done, second.total = len(history), total
+            u, stopped = second.run()
+            history = history + [{**h, "solve": "retyped"} for h in second.history]
+            retyped = {
+                "work_pixels": int(np.count_nonzero(thick)),
+                "image_pixels": int(np.count_nonzero(new_labels != labels)),
+                "threshold_log_density": THICK_LOG_DENSITY,
+                "seconds": round(time.perf_counter() - t0, 3),
+                "kept": not stopped,
+            }
+            if stopped:  # Ctrl-C in the second solve keeps the first one's finished volume
+                interrupted = True
+            else:
+                setup, renderer, best_u, layout = again, second_renderer, u, again.layout
     volumes = make_volume(layout, setup.volume_field(best_u) if n_cloud else np.zeros(setup.spread.size))
-    total, done = total_renders(quality), len(history)
+    done = len(history)
 
     def tell(count: int, status: str) -> None:
         nonlocal done
@@ -301,6 +329,7 @@ def reconstruct(
     setup.timings["optimise"] = time.perf_counter() - t_start - sum(setup.timings.values())
     summary = _summary(setup, history, interrupted, colour)
     summary["aerial_perspective"] = {"on": air, "source": air_source}
+    summary["retyped_as_cumulus"] = retyped if retype else "off (--no-retype)"
     # What the volume implies for the direct sunlight: its transmittance over the solar disc.
     summary["sun"]["volume_transmittance"] = sun_transmittance(volumes, setup.sun, SOLAR_RADIUS_RAD, seed=seed)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
