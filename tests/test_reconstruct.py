@@ -948,14 +948,21 @@ def test_a_cumulus_field_read_as_stratocumulus_is_solved_again_as_deep_cumulus(c
     layer, and the solve needs them several times the type's density to be as dark. Those regions are
     retyped cumulus and solved again, reaching above the stratocumulus layer; ``retype=False`` keeps
     the first solve."""
+    from skytool.reconstruct.pipeline import total_renders
+
     image, labels, _ = cumulus_scene
     as_sc = np.where((labels != CLEAR) & (labels != MASKED), STRATOCUMULUS, labels).astype(np.uint8)
     first = reconstruct(image, as_sc, TINY, seed=0, final_renders=False, retype=False)
     assert first.summary["retyped_as_cumulus"] == "off (--no-retype)"
     top = max(v.height_range[1] for v in first.volumes if not v.is_empty())
     assert top <= 1500.0 + 400.0 + 1.0
-    again = reconstruct(image, as_sc, TINY, seed=0, final_renders=False)
+    calls = []
+    again = reconstruct(image, as_sc, TINY, seed=0, progress=lambda i, n, status: calls.append((i, n, status)))
     info = again.summary["retyped_as_cumulus"]
+    # The bar's total grows by the second solve, and it ends full on the final error.
+    solve = len(TINY.levels) + TINY.iterations
+    assert calls[-1][0] == calls[-1][1] == total_renders(TINY) + solve
+    assert [i for i, _, _ in calls] == sorted(i for i, _, _ in calls) and calls[-1][2].startswith("final")
     assert info is not None and info["kept"] and info["image_pixels"] > 0.5 * np.count_nonzero(as_sc == STRATOCUMULUS)
     assert max(v.height_range[1] for v in again.volumes if not v.is_empty()) > 2000.0
     assert len(again.history) == 2 * len(first.history)

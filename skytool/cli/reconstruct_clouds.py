@@ -127,6 +127,8 @@ def reconstruct_clouds(
     with progress_bar(progress, total_renders(preset), "reconstruct", "render") as bar:
 
         def step(i: int, n: int, status: str) -> None:
+            if bar.total != n:  # a second solve (the retyping) adds its renders
+                bar.total = n
             bar.set_postfix_str(status)
             bar.update(i - bar.n)
 
