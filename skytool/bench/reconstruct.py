@@ -330,9 +330,8 @@ def _plot(rows: list[dict[str, Any]], path: str) -> None:
     fig, axes = plt.subplots(1, 2, figsize=(10, 4))
     for i, scene in enumerate(dict.fromkeys(r["scene"] for r in rows)):
         mine = [r for r in rows if r["scene"] == scene and r["labels"] == "classifier"]
-        today = [r for r in mine if r["shape"] == SHAPE_DEFAULT and r.get("retype", True)]
-        pts = today
-        for j, r in enumerate(r for r in mine if r not in today):  # the solves before today's
+        pts = [r for r in mine if r["shape"] == SHAPE_DEFAULT and r.get("retype", True)]
+        for j, r in enumerate(r for r in mine if r not in pts):  # the solves before today's
             for k, sun in enumerate(("original_sun", "relit")):
                 axes[0].plot(r["seconds"], 100 * r[sun]["rel_rmse_cloud"], "x+"[j % 2], c=f"C{i}", ms=8,
                              label=f"{scene},{_solve_name(r['shape'], r.get('retype', True))}"

@@ -32,6 +32,17 @@ from skytool.io.artefacts import read_npz, write_npz
 
 KIND = "clouds"
 EARTH_RADIUS_M = 6371.0e3
+
+
+def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float) -> np.ndarray:
+    """Distance [m] along a ray of ``elevation_rad`` from ``camera_m`` up to ``height_m`` above the curved
+    Earth: the root of |c + t d| = R + h, t = -r0 sin(e) + sqrt(r0^2 sin^2(e) + (R + h)^2 - r0^2)."""
+    r0 = EARTH_RADIUS_M + camera_m
+    rh = EARTH_RADIUS_M + np.asarray(height_m, dtype=np.float64)
+    s = np.sin(np.asarray(elevation_rad, dtype=np.float64))
+    return -r0 * s + np.sqrt((r0 * s) ** 2 + rh**2 - r0**2)
+
+
 INTERPOLATIONS = ("trilinear", "nearest")
 #: Extinction at most [m-1]: 50 times the densest cloud, and a bound on the path tracer's events per metre.
 MAX_EXTINCTION = 10.0

@@ -11,18 +11,15 @@ import numpy as np
 
 from skytool.clouds.types import CUMULUS, LABEL_NAMES, STRATOCUMULUS, STRATUS, Optics, cloud_type
 from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
+from skytool.clouds.volume import distance_to_height as _distance_to_height
 from skytool.geometry.frames import angles_from_direction
 from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SHAPE_DEFAULT, SHAPES, SLANT_FLOOR, Quality
 from skytool.reconstruct.target import WorkTarget
 
 
 def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
-    """Distance [m] along a ray of ``elevation_rad`` from ``camera_m`` up to ``height_m`` above the curved
-    Earth: the root of |c + t d| = R + h, t = -r0 sin(e) + sqrt(r0^2 sin^2(e) + (R + h)^2 - r0^2)."""
-    r0 = EARTH_RADIUS_M + camera_m
-    rh = EARTH_RADIUS_M + np.asarray(height_m, dtype=np.float64)
-    s = np.sin(np.asarray(elevation_rad, dtype=np.float64))
-    return -r0 * s + np.sqrt((r0 * s) ** 2 + rh**2 - r0**2)
+    """:func:`skytool.clouds.volume.distance_to_height` from the reconstruction's camera by default."""
+    return _distance_to_height(elevation_rad, height_m, camera_m)
 
 
 @dataclass

@@ -64,8 +64,6 @@ class Reconstruction:
     interrupted: bool = False
     #: Per-channel gains on the sunlight, of unit luminance: its colour as the clouds show it.
     sun_colour: tuple[float, float, float] = (1.0, 1.0, 1.0)
-    #: Whether the renders had the air in front of the clouds (:func:`air_in_image`).
-    aerial: bool = True
 
     @property
     def sky(self) -> FittedSky:
@@ -118,8 +116,16 @@ class Setup:
         return out
 
 
-def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int, shape: str = SHAPE_DEFAULT) -> Setup:
-    """The clear sky behind the clouds, the work grid, the clixels' layout, and the disc's core."""
+def prepare(
+    image: SkyImage,
+    labels: np.ndarray,
+    quality: Quality,
+    seed: int,
+    shape: str = SHAPE_DEFAULT,
+    fit: ClearSkyFit | None = None,
+) -> Setup:
+    """The clear sky behind the clouds (``fit``, where it was fitted to these labels' clear pixels
+    already), the work grid, the clixels' layout, and the disc's core."""
     if image.sun is None:
         raise ParameterError(
             "sun-elevation", f"{image.path}: no sun position in the metadata and none found in the image; give one"
@@ -129,9 +135,11 @@ def prepare(image: SkyImage, labels: np.ndarray, quality: Quality, seed: int, sh
         raise ParameterError("labels", f"labels are {labels.shape}, the image {image.shape}")
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
-    good = ~image.masked
-    clear = good & (labels == CLEAR)
-    fit = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, valid=good & (labels != MASKED), seed=seed)
+    if fit is None:
+        good = ~image.masked
+        clear = good & (labels == CLEAR)
+        fit = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, valid=good & (labels != MASKED),
+                            seed=seed)  # fmt: skip
     timings["sky_fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sky = FittedSky(fit, sun)
@@ -290,9 +298,10 @@ def reconstruct(
         if thick is not None and thick.any():
             t0 = time.perf_counter()
             new_labels = relabel_thick(image, labels, setup.work, thick)
-            again = prepare(image, new_labels, quality, seed, shape)
-            second_renderer = Renderer(again.work, again.sky, again.sun, aerial=air)
-            second = Optimiser(again, second_renderer, seed, progress)
+            # Only cloud types changed: the clear pixels, the sky fit, the work grid's cloud pixels and
+            # so the renderer (its clear render, sky table and traced pixels) are the first solve's.
+            again = prepare(image, new_labels, quality, seed, shape, fit=setup.fit)
+            second = Optimiser(again, renderer, seed, progress)
             total += second.total - AFTER_SOLVE
             second.done, second.total = len(history), total
             u, stopped = second.run()
@@ -307,7 +316,7 @@ def reconstruct(
             if stopped:  # Ctrl-C in the second solve keeps the first one's finished volume
                 interrupted = True
             else:
-                setup, renderer, best_u, layout = again, second_renderer, u, again.layout
+                setup, best_u, layout = again, u, again.layout
     volumes = make_volume(layout, setup.volume_field(best_u) if n_cloud else np.zeros(setup.spread.size))
     done = len(history)
 
@@ -333,7 +342,7 @@ def reconstruct(
     # What the volume implies for the direct sunlight: its transmittance over the solar disc.
     summary["sun"]["volume_transmittance"] = sun_transmittance(volumes, setup.sun, SOLAR_RADIUS_RAD, seed=seed)
     result = Reconstruction(volumes, setup.work, setup.fit, setup.sun, layout, best_u, history, summary,
-                            interrupted=interrupted, sun_colour=colour, aerial=air)  # fmt: skip
+                            interrupted=interrupted, sun_colour=colour)  # fmt: skip
     if renderer is not None and final_renders and not interrupted:
         t0 = time.perf_counter()
         try:

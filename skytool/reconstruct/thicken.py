@@ -14,7 +14,7 @@ from __future__ import annotations
 import numpy as np
 from scipy import ndimage
 
-from skytool.clouds.types import CUMULUS, MASKED, STRATOCUMULUS
+from skytool.clouds.types import CUMULUS, STRATOCUMULUS
 from skytool.photo.image import SkyImage
 from skytool.reconstruct.target import WorkTarget
 
@@ -32,23 +32,19 @@ def thick_regions(work: WorkTarget, log_density: np.ndarray) -> np.ndarray:
     u[work.cloud] = log_density
     sc = work.cloud & (work.labels == STRATOCUMULUS)
     regions, n = ndimage.label(sc, structure=np.ones((3, 3), dtype=bool))
-    out = np.zeros(sc.shape, dtype=bool)
     if n == 0:
-        return out
+        return np.zeros(sc.shape, dtype=bool)
     index = np.arange(1, n + 1)
     sizes = ndimage.sum_labels(sc, regions, index)
     medians = ndimage.median(u, regions, index)
-    for k, size, median in zip(index, sizes, medians, strict=True):
-        if size >= MIN_REGION_PIXELS and median > THICK_LOG_DENSITY:
-            out |= regions == k
-    return out
+    return np.isin(regions, index[(sizes >= MIN_REGION_PIXELS) & (medians > THICK_LOG_DENSITY)])
 
 
 def relabel_thick(image: SkyImage, labels: np.ndarray, work: WorkTarget, thick: np.ndarray) -> np.ndarray:
     """``labels`` (the image's size) with the stratocumulus pixels that fall in ``thick`` work pixels
     made cumulus."""
     out = labels.copy()
-    sc = (labels == STRATOCUMULUS) & (labels != MASKED)
+    sc = labels == STRATOCUMULUS
     if not sc.any() or not thick.any():
         return out
     theta = np.broadcast_to(image.theta, labels.shape)[sc]

@@ -19,6 +19,7 @@ from __future__ import annotations
 
 import numpy as np
 
+from skytool.clouds.volume import distance_to_height
 from skytool.render.volume.columns import SUN_H_AEROSOL, SUN_H_RAYLEIGH, SUN_TAU_A, SUN_TAU_R
 from skytool.render.volume.tracking import R_EARTH
 
@@ -28,13 +29,6 @@ NODES = 32
 SCALE_HEIGHTS = 14.0
 
 _X, _W = np.polynomial.legendre.leggauss(NODES)
-
-
-def _distance_to_height(mu: np.ndarray, camera_m: float, height_m: float) -> np.ndarray:
-    """Distance along a ray of direction cosine ``mu`` from a camera ``camera_m`` above the ground
-    until the ray is ``height_m`` above the curved Earth."""
-    rc, rz = R_EARTH + camera_m, R_EARTH + height_m
-    return -rc * mu + np.sqrt(np.maximum(rc * rc * mu * mu + rz * rz - rc * rc, 0.0))
 
 
 def _column(mu: np.ndarray, s: np.ndarray, camera_m: float, scale_m: float) -> np.ndarray:
@@ -58,13 +52,14 @@ def aerial_terms(directions: np.ndarray, distance: np.ndarray, sun_row: np.ndarr
     transmittance to the cloud and the share of the clear sky's light that the air in front of it
     holds, both (N, 3) in [0, 1]."""
     mu = np.clip(np.asarray(directions, dtype=np.float64)[:, 2], -1.0, 1.0)
+    elevation = np.arcsin(mu)
     s = np.maximum(np.asarray(distance, dtype=np.float64), 0.0)
     tau_s = np.zeros((mu.size, 3))
     tau_inf = np.zeros((mu.size, 3))
     for first, column in ((SUN_TAU_R, SUN_H_RAYLEIGH), (SUN_TAU_A, SUN_H_AEROSOL)):
         scale = float(sun_row[column])
         tau = np.asarray(sun_row[first : first + 3], dtype=np.float64) / scale  # extinction at the ground [m-1]
-        far = _distance_to_height(mu, camera_m, SCALE_HEIGHTS * scale)
+        far = distance_to_height(elevation, SCALE_HEIGHTS * scale, camera_m)
         tau_s += _column(mu, np.minimum(s, far), camera_m, scale)[:, None] * tau[None, :]
         tau_inf += _column(mu, far, camera_m, scale)[:, None] * tau[None, :]
     transmit = np.exp(-tau_s)
