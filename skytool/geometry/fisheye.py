@@ -25,19 +25,35 @@ MAPPINGS = ("equidistant", "equisolid")
 _SUBSAMPLES = 4
 
 
+def wrap_two_pi(phi: np.ndarray) -> np.ndarray:
+    """``np.mod(phi, 2 pi)`` at a third of its cost where every angle lies in [-2 pi, 4 pi) (an azimuth
+    offset by a rotation): there one exact subtraction or rounded addition gives the same value, bit
+    for bit, except that a tiny negative angle comes out 0 where ``np.mod`` rounds it up to 2 pi."""
+    two_pi = 2.0 * np.pi
+    lo, hi = float(phi.min(initial=0.0)), float(phi.max(initial=0.0))
+    if lo < -two_pi or hi >= 2.0 * two_pi:
+        return np.mod(phi, two_pi)
+    out = np.where(phi < 0.0, phi + two_pi, phi)
+    return np.where(out >= two_pi, out - two_pi, out)
+
+
 @functools.lru_cache(maxsize=4)
 def _solid_angles(fisheye: Fisheye) -> np.ndarray:
     """Centre density x 1 px inside the circle; pixels the horizon circle cuts are integrated 4x4."""
-    x, y = fisheye._offsets(0.5, 0.5)
-    total = fisheye._density(x, y)
-    rim = np.abs(np.hypot(x, y) - fisheye.horizon_radius) < 0.75
-    xr, yr = x[rim], y[rim]
+    h, w = fisheye.shape
+    cx, cy = fisheye.centre
+    x = np.arange(w, dtype=np.float64)[None, :] + 0.5 - cx
+    y = np.arange(h, dtype=np.float64)[:, None] + 0.5 - cy
+    r = np.sqrt(x * x + y * y)
+    total = fisheye._radial_density(r)
+    iy, ix = np.nonzero(np.abs(r - fisheye.horizon_radius) < 0.75)
+    xr, yr = x[0, ix], y[iy, 0]
     n = _SUBSAMPLES
     acc = np.zeros(xr.size)
     for i in range(n):
         for j in range(n):
             acc += fisheye._density(xr + (i + 0.5) / n - 0.5, yr + (j + 0.5) / n - 0.5)
-    total[rim] = acc / (n * n)
+    total[iy, ix] = acc / (n * n)
     total.setflags(write=False)
     return total
 
@@ -106,14 +122,17 @@ class Fisheye:
         return bx, by
 
     def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        x, y = self._offsets(dx, dy)
-        rho = np.hypot(x, y) / self.horizon_radius
+        h, w = self.shape
+        cx, cy = self.centre
+        x = np.arange(w, dtype=np.float64)[None, :] + dx - cx
+        y = np.arange(h, dtype=np.float64)[:, None] + dy - cy
+        rho = np.sqrt(x * x + y * y) / self.horizon_radius
         valid = rho <= 1.0
         theta = self._theta(np.minimum(rho, 1.0))
         alpha = np.arctan2(x, -y)  # clockwise from image-up
         rot = np.radians(self.rotation_deg)
         phi = alpha - rot if self.flip_east_west else rot - alpha
-        return theta, np.mod(phi, 2.0 * np.pi), valid
+        return theta, wrap_two_pi(phi), valid
 
     def pixel_of(self, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
         theta = np.asarray(theta, dtype=np.float64)
@@ -133,16 +152,21 @@ class Fisheye:
 
     def _density(self, x: np.ndarray, y: np.ndarray) -> np.ndarray:
         """d(omega)/d(area) [sr px-2] at offsets (x, y) [px] from the centre; 0 beyond the horizon."""
+        return self._radial_density(np.hypot(x, y))
+
+    def _radial_density(self, r: np.ndarray) -> np.ndarray:
+        """d(omega)/d(area) [sr px-2] at ``r`` [px] from the centre (evaluated inside the circle only)."""
         radius = self.horizon_radius
-        rho = np.hypot(x, y) / radius
+        density = np.zeros(r.shape)
+        inside = r <= radius
         if self.mapping == "equisolid":
-            density = np.full(rho.shape, 2.0 / radius**2)
-        else:
-            k = 2.0 * radius / np.pi
-            theta = rho * (np.pi / 2.0)
-            with np.errstate(invalid="ignore", divide="ignore"):
-                density = np.where(theta > 1e-12, np.sin(theta) / (k * k * theta), 1.0 / (k * k))
-        return np.where(rho <= 1.0, density, 0.0)
+            density[inside] = 2.0 / radius**2
+            return density
+        k = 2.0 * radius / np.pi
+        theta = r[inside] * (np.pi / (2.0 * radius))
+        with np.errstate(invalid="ignore", divide="ignore"):
+            density[inside] = np.where(theta > 1e-12, np.sin(theta) / (k * k * theta), 1.0 / (k * k))
+        return density
 
     def solid_angles(self) -> np.ndarray:
         """Pixel solid angles [sr], integrated over 4x4 sub-positions so that rim pixels are partial."""

@@ -7,6 +7,7 @@ low dynamic range, 8/16-bit PNG, JPEG and TIFF (sRGB-decoded to linear).
 
 from __future__ import annotations
 
+import functools
 import json
 import os
 import warnings
@@ -153,13 +154,17 @@ def _srgb_decode(v: np.ndarray) -> np.ndarray:
     return np.where(v <= 0.04045, v / 12.92, ((v + 0.055) / 1.055) ** 2.4).astype(np.float32)
 
 
-def _srgb_decode_levels(v: np.ndarray, levels: int) -> np.ndarray:
-    """:func:`_srgb_decode` of an image of ``levels`` code values (read as float), through a table:
-    each code's own float value is decoded once, so the result is the same, bit for bit."""
-    code = np.rint(v * np.float32(levels - 1)).astype(np.uint16 if levels > 256 else np.uint8)
-    table = np.zeros(levels, dtype=np.float32)
-    table[code.ravel()] = v.ravel()
-    return _srgb_decode(table)[code]
+@functools.cache
+def _srgb_table(basetype: Any) -> np.ndarray:
+    """:func:`_srgb_decode` of every code of an 8- or 16-bit channel, from the float that OpenImageIO
+    makes of each code (so a frame decoded through the table is the same, bit for bit, as one read as
+    float and decoded)."""
+    dtype, levels = (np.uint8, 256) if basetype == oiio.UINT8 else (np.uint16, 65536)
+    buf = oiio.ImageBuf(oiio.ImageSpec(levels, 1, 1, basetype))
+    buf.set_pixels(oiio.ROI(0, levels, 0, 1, 0, 1, 0, 1), np.arange(levels, dtype=dtype).reshape(1, levels, 1))
+    table = _srgb_decode(np.asarray(buf.get_pixels(oiio.FLOAT), dtype=np.float32).ravel())
+    table.flags.writeable = False
+    return table
 
 
 def read_image(
@@ -190,25 +195,24 @@ def read_image(
     try:
         spec = inp.spec()
         fmt = inp.format_name()
-        pixels = inp.read_image(0, 0, 0, spec.nchannels, oiio.FLOAT)
+        basetype = spec.format.basetype
+        # The content decides, not the suffix: a PNG renamed .exr is still 8-bit sRGB.
+        ldr = basetype in (oiio.UINT8, oiio.UINT16) and fmt not in HDR_FORMATS
+        # 8/16-bit codes are read as they are and decoded through a table.
+        pixels = inp.read_image(0, 0, 0, spec.nchannels, basetype if ldr else oiio.FLOAT)
         if pixels is None:
             raise ArtefactError(f"{p}: truncated or corrupt image data ({_oiio_error(inp)})")
         metadata = _metadata(spec, p)
-        basetype = spec.format.basetype
     except (UnicodeDecodeError, ValueError, TypeError, RuntimeError) as exc:  # corrupt attributes
         raise ArtefactError(f"{p}: corrupt image metadata ({_one_line(str(exc))[:160]})") from None
     finally:
         inp.close()
-    arr = np.asarray(pixels, dtype=np.float32)
+    arr = np.take(_srgb_table(basetype), pixels.astype(np.intp)) if ldr else np.asarray(pixels, dtype=np.float32)
     if arr.ndim == 2:
         arr = arr[:, :, None]
-    # The content decides, not the suffix: a PNG renamed .exr is still 8-bit sRGB.
-    ldr = basetype in (oiio.UINT8, oiio.UINT16) and fmt not in HDR_FORMATS
     expected = SUFFIX_FORMATS.get(ext)
     if expected is not None and fmt != expected:
         warnings.warn(f"{p}: holds a {fmt} image, not what its {ext} name says; read as {fmt}", stacklevel=2)
-    if ldr:
-        arr = _srgb_decode_levels(arr, 256 if basetype == oiio.UINT8 else 65536)
     image = Image(str(p), arr, list(spec.channelnames), metadata, fmt, ldr)
     if expected_kind is not None:
         check_header(metadata, str(p), expected_kind)

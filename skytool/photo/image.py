@@ -24,8 +24,10 @@ from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.projection import Projection
 from skytool.geometry.sun import SunPosition, sun_from_angles
 from skytool.io.exr import read_image
+from skytool.photo.box import box3
 from skytool.photo.channels import channel_max, channel_min, channel_nanmax, channel_nanmin
 from skytool.photo.sun import detect_sun_position
+from skytool.photo.threads import one_blas_thread
 from skytool.sky.colour import LUMA
 
 #: Glare: always within ``GLARE_CORE_DEG`` of the sun; out to ``GLARE_MAX_DEG`` where the luminance
@@ -106,24 +108,30 @@ def projection_from_metadata(meta: dict[str, Any], width: int, height: int) -> P
 
 def detect_fisheye_circle(lum: np.ndarray) -> tuple[float, float, float]:
     """Centre and radius [px] of the lit circle of a fisheye frame (dark outside the lens)."""
-    finite = np.where(np.isfinite(lum), lum, 0.0)
-    inner = finite[finite > 0]
+    finite = np.where(np.isfinite(lum), lum, np.float32(0.0)).astype(np.float32, copy=False)
+    # The rough circle from blocks of f x f pixels (a frame of 1024 px or more; a quarter of the work),
+    # which the refinement then fits to the full frame's lens edge.
+    f = max(1, min(finite.shape) // _ROUGH_SIZE)
+    small = _block_mean(finite, f) if f > 1 else finite
+    inner = small[small > 0]
     if inner.size == 0:
         raise ArtefactError("the image is black; no fisheye circle to find")
     level = 0.02 * float(np.median(inner))
-    lit = ndimage.binary_fill_holes(ndimage.binary_opening(finite > level, iterations=2))
+    lit = ndimage.binary_fill_holes(ndimage.binary_opening(small > level, iterations=2))
     labels, n = ndimage.label(lit)
     if n == 0:
         raise ArtefactError("no lit fisheye circle found")
-    sizes = ndimage.sum_labels(lit, labels, index=np.arange(1, n + 1))
+    sizes = np.bincount(labels.ravel(), minlength=n + 1)[1:]
     disc = labels == (1 + int(np.argmax(sizes)))
     ys, xs = np.nonzero(disc)
-    cy, cx = float(ys.mean()) + 0.5, float(xs.mean()) + 0.5
-    radius = float(np.sqrt(disc.sum() / np.pi))
+    cy, cx = f * (float(ys.mean()) + 0.5), f * (float(xs.mean()) + 0.5)
+    radius = f * float(np.sqrt(ys.size / np.pi))
     refined = _refine_circle(finite, cx, cy, radius)
     return refined if refined is not None else (cx, cy, radius)
 
 
+#: The rough circle is found on a frame of about this many pixels across (blocks of the input).
+_ROUGH_SIZE = 512
 #: Circle refinement: rays cast from the rough centre, searched from this fraction of the rough radius
 #: to that one, and the fraction of the rays that must agree on one circle.
 _RAY_COUNT = 180
@@ -148,7 +156,7 @@ def _refine_circle(lum: np.ndarray, cx: float, cy: float, radius: float) -> tupl
     xs = cx + np.cos(angles)[:, None] * steps[None, :]
     ys = cy + np.sin(angles)[:, None] * steps[None, :]
     inside = (xs >= 0) & (xs < w) & (ys >= 0) & (ys < h)
-    smooth = ndimage.uniform_filter(lum.astype(np.float32), 3)
+    smooth = box3(lum, mode="reflect")
     prof = ndimage.map_coordinates(smooth, [ys.ravel() - 0.5, xs.ravel() - 0.5], order=1, mode="constant")
     prof = np.where(inside, prof.reshape(xs.shape), 0.0)
     drop = prof[:, :-4] - prof[:, 4:]  # fall over 2 px
@@ -249,6 +257,7 @@ def resolve_projection(
     return proj, source
 
 
+@one_blas_thread
 def load_sky_image(
     path: str,
     *,
@@ -262,10 +271,13 @@ def load_sky_image(
     the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
-    finite_values = arr[..., :3][np.isfinite(arr[..., :3])]
-    if finite_values.size == 0:
+    # (8/16-bit codes decode to finite values of 0 to 1: nothing to check or to mend in them.)
+    colour = arr[..., :3]
+    finite_any = np.ones((), dtype=bool) if img.low_dynamic_range else np.isfinite(colour)
+    if not finite_any.any():
         raise ArtefactError(f"{path}: holds no finite pixel (every value is NaN or Inf); there is no sky to read")
-    if float(finite_values.max()) <= 0.0:
+    top = float(colour.max() if finite_any.all() else colour[finite_any].max())
+    if top <= 0.0:
         raise ArtefactError(
             f"{path}: is black (no pixel above 0); nothing tells cloud from sky: check the exposure or the file"
         )
@@ -280,11 +292,15 @@ def load_sky_image(
             "classify needs RGB colour, which separates cloud from sky"
         )
     rgb = np.ascontiguousarray(arr[..., :3], dtype=np.float32)
-    finite = np.isfinite(rgb[..., 0] + rgb[..., 1] + rgb[..., 2])  # NaN or +-Inf in any channel
-    negative = finite & (channel_min(rgb) < 0)
-    bad = ~finite | negative
-    rgb[bad] = 0.0
     h, w = rgb.shape[:2]
+    if img.low_dynamic_range:
+        finite, negative = np.ones((h, w), dtype=bool), np.zeros((h, w), dtype=bool)
+    else:
+        finite = np.isfinite(rgb[..., 0] + rgb[..., 1] + rgb[..., 2])  # NaN or +-Inf in any channel
+        negative = finite & (channel_min(rgb) < 0)
+    bad = ~finite | negative
+    if bad.any():
+        rgb[bad] = 0.0
     lum = luminance(rgb)
     proj, source = resolve_projection(img.metadata, w, h, lum, **projection_options)
     theta, phi, inside = proj.angles()
@@ -339,6 +355,10 @@ def load_sky_image(
 
 def _all_clipped(rgb: np.ndarray) -> bool:
     """Every pixel is black (outside a lens) or white at the 8-bit ceiling."""
+    # One lit pixel below the ceiling answers no: look for it in a sparse sample first.
+    sample = rgb[::7, ::7]
+    if np.any((channel_nanmax(sample) > 0.02) & (channel_nanmin(sample) < LDR_SATURATION)):
+        return False
     lo = channel_nanmin(rgb)
     lit = channel_nanmax(rgb) > 0.02
     return bool(lit.any() and np.all(lo[lit] >= LDR_SATURATION))
@@ -348,12 +368,14 @@ def _is_grey(arr: np.ndarray) -> bool:
     if arr.shape[2] < 3:
         return True
     rgb = arr[..., :3]
-    ok = np.isfinite(rgb).all(axis=2)
+    r, g, b = rgb[..., 0], rgb[..., 1], rgb[..., 2]
+    ok = np.isfinite(r) & np.isfinite(g) & np.isfinite(b)
     if not ok.any():
         return False
-    v = rgb[ok]
-    spread = np.abs(v[:, 0] - v[:, 1]) + np.abs(v[:, 2] - v[:, 1])
-    return bool(spread.max() <= 1e-6 * max(float(np.abs(v).mean()), 1e-30))
+    spread = np.abs(r - g) + np.abs(b - g)
+    if not ok.all():
+        spread, rgb = spread[ok], rgb[ok]
+    return bool(spread.max() <= 1e-6 * max(float(np.abs(rgb).mean()), 1e-30))
 
 
 def _saturated(rgb: np.ndarray, good: np.ndarray, ldr: bool, level: float | None) -> np.ndarray:
@@ -387,12 +409,15 @@ def _glare(
         return np.zeros_like(good)
     # Only pixels within GLARE_MAX_DEG of the sun's zenith angle can be within that angle of the sun.
     sun_theta = np.radians(90.0 - sun.elevation_deg)
-    band = good & (np.abs(theta - sun_theta) < np.radians(GLARE_MAX_DEG))
+    off = np.abs(theta - sun_theta)
+    median = float(np.median(lum[good][::5]))
+    # Only a pixel within the core's angle of the sun's zenith angle, or bright, can be glare.
+    bright = lum > GLARE_FACTOR * median
+    band = good & (off < np.radians(GLARE_MAX_DEG)) & ((off < np.radians(GLARE_CORE_DEG)) | bright)
     out = np.zeros_like(good)
     if not band.any():
         return out
     gamma = np.degrees(angle_to_sun(theta[band], phi[band], sun))
-    median = float(np.median(lum[good][::5]))
     out[band] = (gamma < GLARE_CORE_DEG) | ((gamma < GLARE_MAX_DEG) & (lum[band] > GLARE_FACTOR * median))
     return out
 
@@ -436,42 +461,85 @@ def input_pixel_scale(projection: Projection, size: int) -> float:
 def to_work(image: SkyImage, size: int, use: tuple[str, ...] = ()) -> WorkImage:
     """Resample ``image`` (its unmasked pixels only, and those masked only for the reasons ``use``)
     onto the working grid of ``size``."""
+    return to_works(image, size, (use,))[0]
+
+
+def to_works(image: SkyImage, size: int, uses: tuple[tuple[str, ...], ...]) -> list[WorkImage]:
+    """:func:`to_work` for each of ``uses`` at once: the grid's directions, the input's block means
+    and the cells of every input pixel are worked out once (the block means over the pixels every use
+    keeps, and each use's further pixels added to their blocks)."""
     grid = WorkGrid(size)
     wt, wp, winside = grid.angles()
-    keep = ~image.masked_except(use)
-    rgb = np.where(keep[..., None], image.pixels, 0.0).astype(np.float32)
-    weight = keep.astype(np.float32)
     f = input_pixel_scale(image.projection, size)
     k = round(f)
     h, w = image.shape
     x, y, inside = image.projection.pixel_of(wt, wp)
     x, y = np.asarray(x, dtype=np.float64), np.asarray(y, dtype=np.float64)
-    if k >= 2 and h >= 2 * k and w >= 2 * k:
+    pool = k >= 2 and h >= 2 * k and w >= 2 * k
+    if pool:
         # Area-average k x k blocks first (the input is finer than the grid), then interpolate.
-        hk, wk = h // k, w // k
-        rgb = rgb[: hk * k, : wk * k].reshape(hk, k, wk, k, 3).sum(axis=3).sum(axis=1) / np.float32(k * k)
-        weight = weight[: hk * k, : wk * k].reshape(hk, k, wk, k).sum(axis=3).sum(axis=1) / np.float32(k * k)
         x, y = x / k, y / k
     coords = np.stack([y - 0.5, x - 0.5])
     wrap = "grid-wrap" if isinstance(image.projection, LatLong) else "nearest"
-    wsum = ndimage.map_coordinates(weight, coords, order=1, mode=wrap)
-    out = np.empty((size, size, 3), dtype=np.float32)
-    for c in range(3):
-        out[..., c] = ndimage.map_coordinates(rgb[..., c], coords, order=1, mode=wrap)
-    valid = winside & np.asarray(inside) & (wsum > 0.5)
-    with np.errstate(invalid="ignore", divide="ignore"):
-        out = np.where(valid[..., None], out / np.maximum(wsum, 1e-6)[..., None], 0.0).astype(np.float32)
     index, binside = grid_index(image, size)
-    back = np.where(binside & keep, index, -1)
-    assert back.shape == (h, w)
-    return WorkImage(out, valid, wt, wp, back)
+    strict = ~image.masked_except(())
+    if pool:
+        base_rgb = _block_mean(np.where(strict[..., None], image.pixels, np.float32(0.0)), k)
+        base_weight = _block_mean(strict.astype(np.float32), k)
+    out: list[WorkImage] = []
+    for use in uses:
+        keep = ~image.masked_except(use) if use else strict
+        if pool:
+            rgb, weight = base_rgb, base_weight
+            extra = keep & ~strict
+            if extra.any():
+                hk, wk = rgb.shape[:2]
+                ey, ex = np.nonzero(extra[: hk * k, : wk * k])
+                block = (ey // k) * wk + ex // k
+                add = [np.bincount(block, weights=image.pixels[ey, ex, c], minlength=hk * wk) for c in range(3)]
+                rgb = rgb + (np.stack(add, axis=-1) / (k * k)).reshape(hk, wk, 3).astype(np.float32)
+                weight = weight + (np.bincount(block, minlength=hk * wk) / (k * k)).reshape(hk, wk).astype(np.float32)
+        else:
+            rgb = np.where(keep[..., None], image.pixels, np.float32(0.0)).astype(np.float32)
+            weight = keep.astype(np.float32)
+        wsum = ndimage.map_coordinates(weight, coords, order=1, mode=wrap)
+        planes = np.ascontiguousarray(np.moveaxis(rgb, 2, 0))  # (one contiguous plane per channel)
+        res = np.stack([ndimage.map_coordinates(p, coords, order=1, mode=wrap) for p in planes], axis=-1)
+        valid = winside & np.asarray(inside) & (wsum > 0.5)
+        with np.errstate(invalid="ignore", divide="ignore"):
+            res = np.where(valid[..., None], res / np.maximum(wsum, 1e-6)[..., None], 0.0).astype(np.float32)
+        back = np.where(binside & keep, index, -1)
+        assert back.shape == (h, w)
+        out.append(WorkImage(res, valid, wt, wp, back))
+    return out
+
+
+def _block_mean(values: np.ndarray, k: int) -> np.ndarray:
+    """The mean of each whole k x k block of an (H, W, ...) float array: k strided sums down, then k
+    across (numpy's sum over a short axis of a reshaped array is several times slower)."""
+    h, w = values.shape[0] // k, values.shape[1] // k
+    v = values[: h * k, : w * k]
+    rows = v[0::k].copy()
+    for i in range(1, k):
+        rows += v[i::k]
+    out = rows[:, 0::k].copy()
+    for j in range(1, k):
+        out += rows[:, j::k]
+    out /= np.float32(k * k)
+    return out
 
 
 def grid_index(image: SkyImage, size: int) -> tuple[np.ndarray, np.ndarray]:
     """(H, W) flat working-grid index of every input pixel's direction, and whether it lies on the grid
     (worked out once per image and size; the arrays are read-only)."""
     if size not in image._grid:
-        bx, by, inside = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
+        if input_pixel_scale(image.projection, size) >= 2.0:
+            bx, by, inside = _work_pixel_of(image.theta, image.phi, size)
+        else:
+            # A grid about as fine as the input or finer: input pixel centres fall on cell edges
+            # (a 192-px render on 256 cells: every third one), and float32 would break those ties
+            # otherwise than float64 always has.
+            bx, by, inside = WorkGrid(size).fisheye.pixel_of(image.theta, image.phi)
         ix = np.clip(np.asarray(bx).astype(np.int64), 0, size - 1)
         iy = np.clip(np.asarray(by).astype(np.int64), 0, size - 1)
         index, ok = iy * size + ix, np.array(inside, dtype=bool)
@@ -479,6 +547,20 @@ def grid_index(image: SkyImage, size: int) -> tuple[np.ndarray, np.ndarray]:
         ok.flags.writeable = False
         image._grid[size] = (index, ok)
     return image._grid[size]
+
+
+def _work_pixel_of(theta: np.ndarray, phi: np.ndarray, size: int) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+    """``WorkGrid(size).fisheye.pixel_of`` (equidistant, centred, north up) in float32: a megapixel
+    frame's cells in a third of the time; a position moves by under 1e-4 px (on a 1024 px frame, 3 of
+    its million pixels change cell)."""
+    t = np.clip(np.asarray(theta, dtype=np.float32), np.float32(0.0), np.float32(np.pi / 2.0))
+    p = np.asarray(phi, dtype=np.float32)
+    r = t * np.float32(size / np.pi)
+    half = np.float32(size / 2.0)
+    x = half - r * np.sin(p)
+    y = half - r * np.cos(p)
+    inside = (np.asarray(theta) <= np.pi / 2.0) & (x >= 0) & (x < size) & (y >= 0) & (y < size)
+    return x, y, inside
 
 
 def labels_to_work(labels: np.ndarray, image: SkyImage, size: int, masked: int = 255) -> np.ndarray:

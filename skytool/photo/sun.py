@@ -12,6 +12,7 @@ from scipy import ndimage
 
 from skytool.geometry.frames import direction_from_angles
 from skytool.geometry.sun import SunPosition, sun_from_angles
+from skytool.photo.box import box3
 
 #: An 8-bit frame's sun: clipped pixels (at this fraction of the top level or above) ...
 SUN_CLIP_LEVEL = 0.97
@@ -35,9 +36,7 @@ def detect_sun_position(
         if found is not None:
             return found
     values = np.where(good, lum, 0.0)
-    smooth = ndimage.uniform_filter(values, 3, mode="constant") / np.maximum(
-        ndimage.uniform_filter(good.astype(np.float32), 3, mode="constant"), 1e-6
-    )
+    smooth = box3(values) / np.maximum(box3(good.astype(np.float32)), np.float32(1e-6))
     smooth = np.where(good, smooth, -1.0)
     iy, ix = np.unravel_index(int(np.argmax(smooth)), smooth.shape)
     median = float(np.median(lum[good]))

@@ -64,12 +64,24 @@ class ClearSkyFit:
         }
 
 
-def _model_rgb(turbidity: float, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+def _model_rgb(
+    turbidity: float,
+    sun: SunPosition,
+    theta: np.ndarray,
+    phi: np.ndarray,
+    cos_angles: tuple[np.ndarray, np.ndarray] | None = None,
+) -> np.ndarray:
+    """The Hosek-Wilkie sky at ``turbidity`` in the directions (``cos_angles``: their cos(theta) as the
+    model takes it and cos(gamma), where the caller evaluates several turbidities at the same ones)."""
     elevation = min(max(sun.elevation_deg, 0.0), 90.0)
     sky = make_sky("hosek", turbidity=turbidity, albedo=ALBEDO, sun_elevation_deg=elevation)
-    cos_gamma = cos_angle_to(theta, phi, sun.direction)
-    out = np.asarray(sky.radiance(np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), cos_gamma))
+    cos_theta, cos_gamma = cos_angles if cos_angles is not None else _cos_angles(sun, theta, phi)
+    out = np.asarray(sky.radiance(cos_theta, cos_gamma))
     return np.maximum(out, 1e-12)
+
+
+def _cos_angles(sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    return np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), cos_angle_to(theta, phi, sun.direction)
 
 
 def shape_basis(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndarray:
@@ -159,14 +171,15 @@ def fit_clear_sky(
         idx = np.random.default_rng(seed).choice(idx, MAX_FIT_PIXELS, replace=False)
     obs = np.log(rgb.reshape(-1, 3)[idx].astype(np.float64))
     th, ph = theta.ravel()[idx], phi.ravel()[idx]
+    at = _cos_angles(sun, th, ph)
     tried = []
     for t in TURBIDITY_GRID:
-        ratio = obs - np.log(_model_rgb(t, sun, th, ph))
+        ratio = obs - np.log(_model_rgb(t, sun, th, ph, at))
         log_scale = float(np.median(ratio))
         tried.append((t, log_scale, float(np.median(np.abs(ratio - log_scale)))))
     best = pick_turbidity(tried)
     # The camera's colour balance: per-channel gains that make the fitted sky's colour the clear pixels'.
-    ratio = obs - np.log(_model_rgb(best[0], sun, th, ph)) - best[1]
+    ratio = obs - np.log(_model_rgb(best[0], sun, th, ph, at)) - best[1]
     wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
     wb = wb / float(np.exp(np.mean(np.log(wb))))
     # Real clear skies differ from any analytic model smoothly (aerosol layers, lens fall-off,

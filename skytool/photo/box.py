@@ -1,0 +1,40 @@
+"""The 3x3 box mean of an image, by shifted sums: the values of ``scipy.ndimage.uniform_filter(v, 3)``
+to float32 rounding, about ten times faster on a megapixel frame (the filter's pass down the columns
+strides through memory)."""
+
+from __future__ import annotations
+
+import numpy as np
+
+
+def box3(values: np.ndarray, mode: str = "constant") -> np.ndarray:
+    """(H, W) float32: the mean of each pixel's 3x3 neighbourhood; beyond the edge the image is 0
+    (``mode="constant"``) or mirrored (``"reflect"``, the edge pixel repeated, as scipy's ``reflect``)."""
+    v = np.asarray(values, dtype=np.float32)
+    if v.ndim != 2:
+        raise ValueError(f"box3 takes a 2-D array, got shape {v.shape}")
+    if mode == "constant":
+        p = np.zeros((v.shape[0] + 2, v.shape[1] + 2), dtype=np.float32)
+        p[1:-1, 1:-1] = v
+    elif mode == "reflect":
+        p = np.pad(v, 1, mode="symmetric")
+    else:
+        raise ValueError(f"box3 mode must be 'constant' or 'reflect', got {mode!r}")
+    rows = p[:-2] + p[1:-1]
+    rows += p[2:]
+    out = rows[:, :-2] + rows[:, 1:-1]
+    out += rows[:, 2:]
+    out *= np.float32(1.0 / 9.0)
+    return out
+
+
+def masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = None) -> np.ndarray:
+    """The 3x3 mean of ``values`` over the ``mask`` pixels; where no mask pixel is near, ``outside``
+    (None: the value itself)."""
+    out = box3(np.where(mask, values, np.float32(0.0)))
+    den = box3(mask.astype(np.float32))
+    empty = den <= 1e-6
+    out /= np.maximum(den, np.float32(1e-6))
+    if empty.any():
+        out[empty] = np.asarray(values)[empty] if outside is None else np.float32(outside)
+    return out
