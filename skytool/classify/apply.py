@@ -29,7 +29,8 @@ from skytool.clouds.types import CIRRUS, CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.io.metadata import check_header
-from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index
+from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index, to_works
+from skytool.photo.threads import one_blas_thread
 from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import model_radiance
 
@@ -73,6 +74,7 @@ class ClassifyResult:
         }
 
 
+@one_blas_thread
 def classify_image(
     image: SkyImage, clf: Classifier, *, filtering: bool = True, method: str = DEFAULT_METHOD
 ) -> ClassifyResult:
@@ -166,13 +168,23 @@ def _classify_two_stage(
     image: SkyImage, clf: Classifier, filtering: bool, method: str, feats: ImageFeatures | None = None
 ) -> ClassifyResult:
     """Cloud or sky per input pixel by ``method``, then the cloud type by the classifier."""
-    cloud, decision, timings = cloud_mask(image, clf.config.work_size, method)
+    s = clf.config.work_size
+    decided: WorkImage | None = None
+    plain: WorkImage | None = None
+    resample = time.perf_counter()
+    if method not in ("nbr", "threshold"):  # (they decide on the input's pixels alone)
+        # The grid with the sun's masks kept (the decision labels them) and, for the features, without.
+        decided, *rest = to_works(image, s, (DECIDED_MASKS, ()) if feats is None else (DECIDED_MASKS,))
+        plain = rest[0] if rest else None
+    resample = time.perf_counter() - resample
+    cloud, decision, timings = cloud_mask(image, s, method, work=decided)
     if feats is None:
-        feats = image_features(image, clf.config)
+        feats = image_features(image, clf.config, work=plain)
     timings.update(feats.timings)
+    if decided is not None:
+        timings["resample"] = resample + timings.get("resample", 0.0)
     t0 = time.perf_counter()
     work = feats.work
-    s = clf.config.work_size
     types = _work_predictions(feats, s, clf.predict_cloud_type)
     if decision is not None and decision.dark is not None and decision.dark.any():
         # Cloud a quarter darker than the clear sky is thick: water, not a thin ice veil (which adds

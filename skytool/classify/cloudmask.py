@@ -49,8 +49,9 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.errors import ParameterError
-from skytool.photo.channels import channel_min
-from skytool.photo.image import SkyImage, angle_to_sun, grid_index, luminance, to_work
+from skytool.photo.box import masked_mean3
+from skytool.photo.channels import channel_max, channel_min
+from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index, luminance, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"
@@ -164,6 +165,15 @@ class Decision:
         }
 
 
+def least_squares(a_t: np.ndarray, b: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """argmin |a x - b| over the ``rows`` (N,) bool of a tall float64 ``a`` given transposed, (K, N),
+    through the K x K normal equations: for the smooth surfaces here (K <= 7, condition numbers of
+    order 100) as exact as an SVD of ``a[rows]``, and a few times faster (singular values below 1e-12
+    of the largest of the normal matrix are cut); the rows are weighted 0 or 1, not gathered."""
+    weighted = a_t * rows
+    return np.linalg.lstsq(weighted @ a_t.T, weighted @ b, rcond=1e-12)[0]
+
+
 def fit_clear_surface(b: np.ndarray, design: np.ndarray, start: np.ndarray) -> tuple[np.ndarray, float, np.ndarray]:
     """Trimmed least squares of ``b`` (N,) on ``design`` (N, K), from the rows ``start``: each round
     drops the rows far below the surface (cloud). Returns the coefficients, the robust sigma of the
@@ -171,10 +181,11 @@ def fit_clear_surface(b: np.ndarray, design: np.ndarray, start: np.ndarray) -> t
     keep = start.copy()
     coef = np.zeros(design.shape[1], dtype=np.float64)
     sigma = MIN_SIGMA
+    design_t, b64 = np.ascontiguousarray(design.T, dtype=np.float64), b.astype(np.float64)
     for _ in range(8):
         if np.count_nonzero(keep) < design.shape[1] * 4:
             break
-        coef, *_ = np.linalg.lstsq(design[keep].astype(np.float64), b[keep].astype(np.float64), rcond=None)
+        coef = least_squares(design_t, b64, keep)
         resid = b - (design @ coef).astype(np.float32)
         sigma = max(1.4826 * float(np.median(np.abs(resid[keep]))), MIN_SIGMA)
         new = resid > -TRIM_SIGMAS * sigma
@@ -225,8 +236,11 @@ def decide(
 DECIDED_MASKS = ("saturated", "glare")
 
 
-def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray, Decision | None, dict[str, float]]:
-    """(H, W) bool: cloud, for every input pixel of the sky (masked ones are False), by ``method``."""
+def cloud_mask(
+    image: SkyImage, work_size: int, method: str, work: WorkImage | None = None
+) -> tuple[np.ndarray, Decision | None, dict[str, float]]:
+    """(H, W) bool: cloud, for every input pixel of the sky (masked ones are False), by ``method``
+    (``work``: the image on the working grid with the sun's masks kept, where the caller has it)."""
     timings: dict[str, float] = {}
     t0 = time.perf_counter()
     sky = (image.theta < np.pi / 2) & ~image.masked_except(DECIDED_MASKS)
@@ -244,18 +258,19 @@ def cloud_mask(image: SkyImage, work_size: int, method: str) -> tuple[np.ndarray
     # White: every channel clipped (a clipped blue sky keeps its red, and its colour decides).
     clipped_in = saturated.copy()
     if clipped_in.any():
-        level = float(image.pixels[clipped_in].max(axis=1).min())
+        level = float(channel_max(image.pixels[clipped_in]).min())
         clipped_in &= channel_min(image.pixels) >= np.float32(0.97 * level)
     # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise.
-    b_in = _masked_mean3(log_blue_red(image.pixels), sky)
-    work = to_work(image, work_size, use=DECIDED_MASKS)
+    b_in = masked_mean3(log_blue_red(image.pixels), sky)
+    if work is None:
+        work = to_work(image, work_size, use=DECIDED_MASKS)
     valid = work.valid
     clip_work = grid_majority(work.back_index, clipped_in, work_size)
     if clipped_in.any():
         # A working grid finer than the input has pixels that no input pixel lands on: those are white
         # where the resampled colour is.
         clip_work |= channel_min(work.rgb) >= np.float32(0.97 * level)
-    b_work = _masked_mean3(log_blue_red(work.rgb), valid, outside=0.0)
+    b_work = masked_mean3(log_blue_red(work.rgb), valid, outside=0.0)
     gamma = angle_to_sun(work.theta, work.phi, image.sun) if image.sun is not None else None
     dec = decide(b_work, valid, work.theta, gamma, clip_work & valid)
     # The smooth threshold at every input pixel: from its nearest working pixel, filled out to the rim.
@@ -294,8 +309,9 @@ def _darker_than_clear(
     rows, values = design[clear], lum[clear]
     coef = np.zeros(design.shape[1])
     keep = np.ones(values.size, dtype=bool)
+    rows_t, values64 = np.ascontiguousarray(rows.T, dtype=np.float64), values.astype(np.float64)
     for _ in range(5):
-        coef, *_ = np.linalg.lstsq(rows[keep].astype(np.float64), values[keep].astype(np.float64), rcond=None)
+        coef = least_squares(rows_t, values64, keep)
         resid = values - (rows @ coef).astype(np.float32)
         centre = float(np.median(resid[keep]))
         sigma = max(1.4826 * float(np.median(np.abs(resid[keep] - centre))), MIN_SIGMA)
@@ -305,7 +321,7 @@ def _darker_than_clear(
         keep = new
     surface = (design @ coef).astype(np.float32)
     surface = np.clip(surface, surface[clear].min(), surface[clear].max())
-    lum_in = _masked_mean3(np.log(np.maximum(luminance(image.pixels), np.float32(1e-30))), sky)
+    lum_in = masked_mean3(np.log(np.maximum(luminance(image.pixels), np.float32(1e-30))), sky)
     level = fill_nearest(surface, work.valid).ravel()[grid_index(image, size)[0]]
     dark = sky & (lum_in < level - np.float32(DARK_CONTRAST))
     added = int(np.count_nonzero(dark & ~cloud))
@@ -318,8 +334,8 @@ def grid_majority(back: np.ndarray, flags: np.ndarray, size: int) -> np.ndarray:
     none) are ``flags``."""
     hit = back >= 0
     total = np.bincount(back[hit], minlength=size * size)
-    flagged = np.bincount(back[hit], weights=flags[hit].astype(np.float64), minlength=size * size)
-    return (flagged > 0.5 * np.maximum(total, 1)).reshape(size, size)
+    flagged = np.bincount(back[hit & np.asarray(flags, dtype=bool)], minlength=size * size)
+    return (2 * flagged > np.maximum(total, 1)).reshape(size, size)
 
 
 def fill_nearest(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
@@ -328,15 +344,6 @@ def fill_nearest(values: np.ndarray, valid: np.ndarray) -> np.ndarray:
         return values
     _, (iy, ix) = ndimage.distance_transform_edt(~valid, return_indices=True)
     return values[iy, ix]
-
-
-def _masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = None) -> np.ndarray:
-    """The 3x3 mean of ``values`` over the ``mask`` pixels; elsewhere ``outside`` (None: the value)."""
-    m = mask.astype(np.float32)
-    num = ndimage.uniform_filter(np.where(mask, values, 0.0).astype(np.float32), 3, mode="constant")
-    den = ndimage.uniform_filter(m, 3, mode="constant")
-    rest = values if outside is None else np.float32(outside)
-    return np.where(den > 1e-6, num / np.maximum(den, 1e-6), rest).astype(np.float32)
 
 
 def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyImage, halo: bool = False) -> np.ndarray:
@@ -352,8 +359,24 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
     boxes = ndimage.find_objects(regions)
     h, w = clipped.shape
     sky_pixels = int(np.count_nonzero(sky))
+    # The angle to the sun of every clipped pixel at once, and each region's nearest and farthest:
+    # the regions that cannot be the bloom are passed over without a look (an 8-bit frame's JPEG
+    # speckle makes thousands of clipped specks).
+    iy, ix = np.nonzero(regions)
+    lab = regions[iy, ix]
+    g_all = np.degrees(angle_to_sun(image.theta[iy, ix], image.phi[iy, ix], image.sun))
+    g_min = np.full(n + 1, np.inf)
+    g_max = np.full(n + 1, -np.inf)
+    np.minimum.at(g_min, lab, g_all)
+    np.maximum.at(g_max, lab, g_all)
+    size = np.bincount(lab, minlength=n + 1)
     for i, box in enumerate(boxes, start=1):
         if box is None:
+            continue
+        # The bloom: wholly near the sun, or holding the sun itself (a low sun's bloom runs into the
+        # bright horizon, and the two clip as one region) and not a large part of the sky.
+        holds_sun = g_min[i] <= BLOOM_HOLDS_SUN_DEG and size[i] <= BLOOM_HOLDS_MAX_SHARE * sky_pixels
+        if g_max[i] > BLOOM_MAX_DEG and not holds_sun:
             continue
         ys, xs = box
         region_full = regions[box] == i
@@ -364,12 +387,6 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
             slice(max(xs.start - pad, 0), min(xs.stop + pad, w)),
         )
         region = regions[sl] == i
-        gamma = np.degrees(angle_to_sun(image.theta[sl][region], image.phi[sl][region], image.sun))
-        # The bloom: wholly near the sun, or holding the sun itself (a low sun's bloom runs into the
-        # bright horizon, and the two clip as one region) and not a large part of the sky.
-        holds_sun = float(gamma.min()) <= BLOOM_HOLDS_SUN_DEG and gamma.size <= BLOOM_HOLDS_MAX_SHARE * sky_pixels
-        if not gamma.size or (float(gamma.max()) > BLOOM_MAX_DEG and not holds_sun):
-            continue
         # The sky in a ring clear of the glare's white halo: 1.5 to 3 times the region's radius.
         dist = ndimage.distance_transform_edt(~region)
         ring = (dist > RING_INNER * r_eq) & (dist <= RING_OUTER * r_eq) & ~clipped[sl] & sky[sl]

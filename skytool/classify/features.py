@@ -128,14 +128,16 @@ class ImageFeatures:
         return self.values[self.work.valid]
 
 
-def image_features(image: SkyImage, config: FeatureConfig) -> ImageFeatures:
-    """Resample ``image`` to the working grid, fit its clear sky and compute ``config``'s features."""
+def image_features(image: SkyImage, config: FeatureConfig, work: WorkImage | None = None) -> ImageFeatures:
+    """Resample ``image`` to the working grid (unless the caller gives it as ``work``), fit its clear
+    sky and compute ``config``'s features."""
     import time
 
     timings: dict[str, float] = {}
-    t0 = time.perf_counter()
-    work = to_work(image, config.work_size)
-    timings["resample"] = time.perf_counter() - t0
+    if work is None:
+        t0 = time.perf_counter()
+        work = to_work(image, config.work_size)
+        timings["resample"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     valid = work.valid
     rgb = work.rgb
@@ -219,7 +221,8 @@ def compute_features(
         out += [np.full(valid.shape, scene[n], dtype=np.float32) for n in config.scene]
     values = np.stack([np.asarray(a, dtype=np.float32) for a in out], axis=2)
     values[~valid] = 0.0
-    return np.nan_to_num(values, nan=0.0, posinf=0.0, neginf=0.0)
+    values[~np.isfinite(values)] = 0.0
+    return values
 
 
 def _scene(
