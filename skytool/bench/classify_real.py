@@ -13,6 +13,7 @@ these captures (the k-means classifier is fitted on synthetic renders), so every
 from __future__ import annotations
 
 import tempfile
+import time
 from pathlib import Path
 from typing import Any
 
@@ -98,9 +99,60 @@ def run_real(
                     acc, masked = cloud_sky_scores(result.labels, truth)
                     row["methods"][method] = {"accuracy": acc, "masked": masked, "dominant": result.dominant}
                 rows.append(row)
-    summary = _summary(rows, methods)
-    _print(rows, methods, summary)
-    return {"rows": rows, "summary": summary}
+        summary = _summary(rows, methods)
+        _print(rows, methods, summary)
+        speed = time_frames(sets, clf, Path(tmp))
+    return {"rows": rows, "summary": summary, "speed": speed}
+
+
+#: The speed goal's frame: 1024 x 1024 8-bit, as a sky camera writes it.
+SPEED_SIZE = 1024
+#: ... simulated cameras per capture, each its own lens circle, exposure and sun (no cache carries over).
+SPEED_FRAMES_PER_CAPTURE = 2
+
+
+def time_frames(sets: list[tuple[str, Path, Path]], clf: Classifier, folder: Path) -> dict[str, Any]:
+    """CPU-s to read and classify each of ``SPEED_FRAMES_PER_CAPTURE`` simulated 1024x1024 8-bit frames
+    per capture with no options (``auto``), beside the blue-red baseline (``nbr``) on the same frames in
+    the same run: each the fastest of 3 passes (a shared machine's noise only ever adds), after one
+    warm-up; the lens circle differs from frame to frame, so no frame reuses another's geometry."""
+    from skytool.datasets.camera import Camera, shoot
+    from skytool.geometry import fisheye
+    from skytool.io.preview import write_png
+
+    paths = []
+    for stem, capture, lab in sets:
+        image = load_sky_image(str(capture))
+        truth = read_label_map(lab, image)
+        for k in range(SPEED_FRAMES_PER_CAPTURE):
+            seed = 7 + 100 * k + len(stem)
+            cam = Camera.draw(np.random.default_rng(seed), SPEED_SIZE, SPEED_SIZE)
+            img, _ = shoot(image.pixels, truth, image.projection, image.sun, cam, seed=seed)
+            paths.append(folder / f"{stem}_speed{k}.png")
+            write_png(paths[-1], img)
+
+    def cpu(path: Path, method: str) -> float:
+        best = float("inf")
+        for _ in range(3):
+            fisheye._solid_angles.cache_clear()
+            t0 = time.process_time()
+            classify_image(load_sky_image(str(path)), clf, method=method)
+            best = min(best, time.process_time() - t0)
+        return best
+
+    cpu(paths[0], "auto")
+    auto = [cpu(p, "auto") for p in paths]
+    nbr = [cpu(p, "nbr") for p in paths]
+    a = {"median": float(np.median(auto)), "min": float(min(auto)), "max": float(max(auto))}
+    b = {"median": float(np.median(nbr)), "min": float(min(nbr)), "max": float(max(nbr))}
+    out = {"frames": len(paths), "size": SPEED_SIZE, "auto_cpu_s": a, "nbr_cpu_s": b,
+           "ratio_auto_over_nbr": a["median"] / b["median"]}  # fmt: skip
+    print(
+        f"\nread and classify one {SPEED_SIZE}x{SPEED_SIZE} 8-bit frame, no options ({len(paths)} frames, CPU-s, "
+        f"fastest of 3 each): auto {a['median']:.3f} (range {a['min']:.3f}-{a['max']:.3f}; goal < 0.5), "
+        f"nbr {b['median']:.3f} ({b['min']:.3f}-{b['max']:.3f}); auto / nbr {out['ratio_auto_over_nbr']:.2f}"
+    )
+    return out
 
 
 def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, Any]:
