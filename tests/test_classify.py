@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import dataclasses
 import json
+import re
 from pathlib import Path
 
 import numpy as np
@@ -562,6 +563,10 @@ def test_cli_fit_and_evaluate_on_label_channels(tmp_path, runner):
     assert conf.shape == (5, 5)
     assert data["pixel_accuracy"] == pytest.approx(np.trace(conf) / conf.sum())
     assert "whole-sky accuracy" in result.output
+    # The printed figures are the report's (the pixel accuracy was printed as its format string).
+    printed = re.search(r"pixel accuracy ([0-9.]+) %", result.output)
+    assert printed is not None, result.output
+    assert float(printed.group(1)) == pytest.approx(100 * data["pixel_accuracy"], abs=0.05)
 
 
 def test_cli_fit_base_adds_a_sun_stage_and_keeps_the_clusters(tmp_path, runner):

@@ -338,7 +338,7 @@ def evaluate_cmd(
         write_json(json_path, report, indent=1)
     click.echo(
         f"images: {len(images)}; method {method}; cloud-vs-sky {100 * ev.cloud_sky_accuracy:.1f} % "
-        "(masked counts as wrong); pixel accuracy {100 * ev.pixel_accuracy:.1f} %; "
+        f"(masked counts as wrong); pixel accuracy {100 * ev.pixel_accuracy:.1f} %; "
         f"whole-sky accuracy {100 * ev.whole_sky_accuracy:.1f} %; "
         f"masked {100 * ev.masked_fraction:.1f} % of the sky; {ev.seconds_per_image:.3f} s per image"
     )
