@@ -11,7 +11,7 @@ from conftest import REPO, invoke
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.cloudmask import LBR_THRESHOLD, NBR_THRESHOLD, cloud_mask, resolve_method
 from skytool.classify.model import load_classifier
-from skytool.clouds.types import CLEAR, MASKED
+from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED
 from skytool.datasets.camera import Camera, shoot
 from skytool.errors import SkytoolError
 from skytool.geometry import LatLong
@@ -272,6 +272,30 @@ def test_kloofendal_through_sky_cameras_adaptive_beats_the_baseline_by_more_than
         assert said["auto"][0] >= said["nbr"][0] + 0.05, name
         assert said["auto"][0] >= 0.88, name
         assert said["auto"][1] < 0.02, name  # the masked share
+
+
+def test_type_accuracy_counts_the_pixels_both_call_cloud_and_names_the_labels_dominant_type():
+    from skytool.bench.classify_real import type_scores
+
+    truth = np.full((4, 10), CLEAR, dtype=np.uint8)
+    truth[:, :6] = CUMULUS
+    truth[0, 6:8] = CIRRUS
+    truth[3, 9] = MASKED
+    pred = truth.copy()
+    pred[1, :3] = CIRRUS  # 3 of the cumulus typed wrong
+    pred[2, :6] = CLEAR  # 6 missed: cloud-vs-sky's error, not the type's
+    pred[0, 6] = MASKED
+    share, dominant = type_scores(pred, truth, np.ones(truth.shape))
+    # Both call cloud: 24 + 2 labelled cloud, less the 6 missed and the masked one: 19, of which 16 right.
+    assert share == pytest.approx(16 / 19)
+    assert dominant == LABEL_NAMES[CUMULUS]
+    # A nearly clear sky (one cloud pixel in 40, under the 5 % of the whole-sky rule) is clear as a whole.
+    sparse = np.full((4, 10), CLEAR, dtype=np.uint8)
+    sparse[0, 0] = CUMULUS
+    share, dominant = type_scores(sparse, sparse, np.ones(sparse.shape))
+    assert share == 1.0 and dominant == LABEL_NAMES[CLEAR]
+    share, dominant = type_scores(sparse, np.full_like(sparse, CLEAR), np.ones(sparse.shape))
+    assert np.isnan(share)
 
 
 @pytest.mark.parametrize("cast", [(0.7, 1.45), (1.3, 0.8)])

@@ -21,9 +21,10 @@ import numpy as np
 
 from skytool.classify.apply import classify_image, read_label_map
 from skytool.classify.cloudmask import METHODS
+from skytool.classify.filtering import coverage, dominant
 from skytool.classify.model import Classifier
 from skytool.classify.train import cloud_sky_counts
-from skytool.clouds.types import LABEL_NAMES
+from skytool.clouds.types import CLEAR, LABEL_NAMES
 from skytool.errors import ParameterError
 from skytool.photo.image import SkyImage, load_sky_image
 
@@ -55,6 +56,21 @@ def cloud_sky_scores(pred: np.ndarray, truth: np.ndarray) -> tuple[float, float]
     """Cloud-vs-sky accuracy over the labelled pixels (masked counts wrong), and the masked share."""
     right, masked, labelled = cloud_sky_counts(pred, truth)
     return right / max(labelled, 1), masked / max(labelled, 1)
+
+
+#: Captures whose label map holds one cloud id for clouds of several types (tests/data/labels/hdr_skies/
+#: PROVENANCE.md: wasteland's layer, cumulus and wisps are "not separated"): no type accuracy there.
+TYPES_NOT_SEPARATED = ("wasteland_clouds",)
+
+
+def type_scores(pred: np.ndarray, truth: np.ndarray, solid_angles: np.ndarray) -> tuple[float, str]:
+    """Of the pixels that both ``truth`` and ``pred`` call cloud, the share typed as ``truth`` types them
+    (NaN where there is none), and the whole-sky type of ``truth`` by the rule ``classify`` reports
+    (clear under ``CLEAR_SKY_BELOW``, 5 %, of the sky's solid angle, else the most common cloud type)."""
+    cloud_ids = [c for c in LABEL_NAMES if c != CLEAR]
+    both = np.isin(truth, cloud_ids) & np.isin(pred, cloud_ids)
+    share = float(np.mean(pred[both] == truth[both])) if both.any() else float("nan")
+    return share, dominant(coverage(truth, solid_angles))
 
 
 def camera_frames(
@@ -98,11 +114,15 @@ def run_real(
                     result = classify_image(image, clf, method=method)
                     acc, masked = cloud_sky_scores(result.labels, truth)
                     row["methods"][method] = {"accuracy": acc, "masked": masked, "dominant": result.dominant}
+                    if method == methods[-1]:
+                        row["type_accuracy"], row["true_dominant"] = type_scores(
+                            result.labels, truth, image.projection.solid_angles()
+                        )
                 rows.append(row)
         summary = _summary(rows, methods)
         _print(rows, methods, summary)
         speed = time_frames(sets, clf, Path(tmp))
-    return {"rows": rows, "summary": summary, "speed": speed}
+    return {"rows": rows, "summary": summary, "types": _type_summary(rows, methods[-1]), "speed": speed}
 
 
 #: The speed goal's frame: 1024 x 1024 8-bit, as a sky camera writes it.
@@ -155,6 +175,37 @@ def time_frames(sets: list[tuple[str, Path, Path]], clf: Classifier, folder: Pat
     return out
 
 
+def _type_summary(rows: list[dict[str, Any]], method: str) -> dict[str, Any]:
+    """Per set: the type accuracy of ``method`` on the capture (HDR) and its cameras (mean), and on how
+    many frames the dominant type is the labels' one."""
+    out: dict[str, Any] = {}
+    for stem in dict.fromkeys(r["set"] for r in rows if r["set"] not in TYPES_NOT_SEPARATED):
+        mine = [r for r in rows if r["set"] == stem]
+        cams = [r["type_accuracy"] for r in mine if r["frame"] != "HDR" and r["type_accuracy"] == r["type_accuracy"]]
+        hdr = [r["type_accuracy"] for r in mine if r["frame"] == "HDR"]
+        out[stem] = {
+            "true_dominant": mine[0]["true_dominant"],
+            "hdr": hdr[0] if hdr else float("nan"),
+            "cameras_mean": float(np.mean(cams)) if cams else float("nan"),
+            "dominant_right": sum(r["methods"][method]["dominant"] == r["true_dominant"] for r in mine),
+            "frames": len(mine),
+        }
+    return out
+
+
+def _print_types(rows: list[dict[str, Any]], method: str) -> None:
+    print(
+        f"\ncloud types by {method} (of the pixels that labels and {method} both call cloud; one type per capture; "
+        f"not separated in the labels of {', '.join(TYPES_NOT_SEPARATED)})"
+    )
+    print(f"{'set':<30}{'labels':>14}{'HDR':>8}{'cameras':>9}  dominant right")
+    for stem, t in _type_summary(rows, method).items():
+        print(
+            f"{stem:<30}{t['true_dominant']:>14}{100 * t['hdr']:>7.1f}%{100 * t['cameras_mean']:>8.1f}%"
+            f"  {t['dominant_right']}/{t['frames']}"
+        )
+
+
 def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, Any]:
     out: dict[str, Any] = {}
     for m in methods:
@@ -190,5 +241,6 @@ def _print(rows: list[dict[str, Any]], methods: tuple[str, ...], summ: dict[str,
             f"{'frames >= nbr + 1 point':<37}"
             + "".join(f"{summ[m]['frames_over_baseline_plus_1']:>7d}/{n:<2d}" for m in methods)
         )
+    _print_types(rows, methods[-1])
     names = ", ".join(f"{k} {v}" for k, v in sorted(LABEL_NAMES.items()))
     print(f"(masked: the share masked by the best method of the row; dominant: by {methods[-1]}; ids {names})")
