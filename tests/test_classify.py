@@ -21,7 +21,8 @@ from skytool.errors import ArtefactError
 from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import write_exr
-from skytool.photo.image import detect_fisheye_circle, load_sky_image, to_work
+from skytool.photo.image import detect_fisheye_circle, load_sky_image
+from skytool.photo.work import to_work
 from skytool.render.envmap import render_sky, write_envmap
 from skytool.sky import make_sky
 from skytool.sky.skyfit import fit_clear_sky

@@ -17,19 +17,9 @@ from skytool.geometry.sun import sun_from_angles
 from skytool.io.exr import read_image
 from skytool.io.preview import write_png
 from skytool.photo.box import box3, masked_mean3
-from skytool.photo.image import (
-    WorkGrid,
-    _all_clipped,
-    _glare,
-    angle_to_sun,
-    detect_fisheye_circle,
-    grid_index,
-    load_sky_image,
-    luminance,
-    to_work,
-    to_works,
-)
+from skytool.photo.image import _all_clipped, _glare, angle_to_sun, detect_fisheye_circle, load_sky_image, luminance
 from skytool.photo.threads import _controller, one_blas_thread
+from skytool.photo.work import WorkGrid, grid_index, to_work, to_works
 
 RNG = np.random.default_rng(11)
 

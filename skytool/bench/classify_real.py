@@ -73,23 +73,32 @@ def type_scores(pred: np.ndarray, truth: np.ndarray, solid_angles: np.ndarray) -
     return share, dominant(coverage(truth, solid_angles))
 
 
+def _shoot(
+    image: SkyImage, truth: np.ndarray, seed: int, path: Path, size: tuple[int, int] | None = None
+) -> np.ndarray:
+    """A simulated camera drawn from ``seed`` (``size``: width, height; the simulator's own by default)
+    takes ``image``; its 8-bit frame is written to ``path``; returns the labels in the frame."""
+    from skytool.datasets.camera import Camera, shoot
+    from skytool.io.preview import write_png
+
+    rng = np.random.default_rng(seed)
+    cam = Camera.draw(rng) if size is None else Camera.draw(rng, *size)
+    img, lab = shoot(image.pixels, truth, image.projection, image.sun, cam, seed=seed)
+    write_png(path, img)
+    return lab
+
+
 def camera_frames(
     stem: str, capture: Path, labels: Path, cameras: int, folder: Path
 ) -> list[tuple[str, SkyImage | str, np.ndarray]]:
     """The capture itself (as read) and its ``cameras`` simulated camera frames (the path of each PNG
     written to ``folder``), each as (name, image or path, label map)."""
-    from skytool.datasets.camera import Camera, shoot
-    from skytool.io.preview import write_png
-
     image = load_sky_image(str(capture))
     truth = read_label_map(labels, image)
     frames: list[tuple[str, SkyImage | str, np.ndarray]] = [("HDR", image, truth)]
     for k in range(cameras):
-        seed = CAMERA_SEED_STEP * k + len(stem)
-        cam = Camera.draw(np.random.default_rng(seed))
-        img, lab = shoot(image.pixels, truth, image.projection, image.sun, cam, seed=seed)
         path = folder / f"{stem}_cam{k}.png"
-        write_png(path, img)
+        lab = _shoot(image, truth, CAMERA_SEED_STEP * k + len(stem), path)
         frames.append((f"cam{k}", str(path), lab))
     return frames
 
@@ -119,10 +128,10 @@ def run_real(
                             result.labels, truth, image.projection.solid_angles()
                         )
                 rows.append(row)
-        summary = _summary(rows, methods)
-        _print(rows, methods, summary)
+        summary, types = _summary(rows, methods), _type_summary(rows, methods[-1])
+        _print(rows, methods, summary, types)
         speed = time_frames(sets, clf, Path(tmp))
-    return {"rows": rows, "summary": summary, "types": _type_summary(rows, methods[-1]), "speed": speed}
+    return {"rows": rows, "summary": summary, "types": types, "speed": speed}
 
 
 #: The speed goal's frame: 1024 x 1024 8-bit, as a sky camera writes it.
@@ -136,20 +145,15 @@ def time_frames(sets: list[tuple[str, Path, Path]], clf: Classifier, folder: Pat
     per capture with no options (``auto``), beside the blue-red baseline (``nbr``) on the same frames in
     the same run: each the fastest of 3 passes (a shared machine's noise only ever adds), after one
     warm-up; the lens circle differs from frame to frame, so no frame reuses another's geometry."""
-    from skytool.datasets.camera import Camera, shoot
     from skytool.geometry import fisheye
-    from skytool.io.preview import write_png
 
     paths = []
     for stem, capture, lab in sets:
         image = load_sky_image(str(capture))
         truth = read_label_map(lab, image)
         for k in range(SPEED_FRAMES_PER_CAPTURE):
-            seed = 7 + 100 * k + len(stem)
-            cam = Camera.draw(np.random.default_rng(seed), SPEED_SIZE, SPEED_SIZE)
-            img, _ = shoot(image.pixels, truth, image.projection, image.sun, cam, seed=seed)
             paths.append(folder / f"{stem}_speed{k}.png")
-            write_png(paths[-1], img)
+            _shoot(image, truth, 7 + 100 * k + len(stem), paths[-1], (SPEED_SIZE, SPEED_SIZE))
 
     def cpu(path: Path, method: str) -> float:
         best = float("inf")
@@ -193,13 +197,13 @@ def _type_summary(rows: list[dict[str, Any]], method: str) -> dict[str, Any]:
     return out
 
 
-def _print_types(rows: list[dict[str, Any]], method: str) -> None:
+def _print_types(types: dict[str, Any], method: str) -> None:
     print(
         f"\ncloud types by {method} (of the pixels that labels and {method} both call cloud; one type per capture; "
         f"not separated in the labels of {', '.join(TYPES_NOT_SEPARATED)})"
     )
     print(f"{'set':<30}{'labels':>14}{'HDR':>8}{'cameras':>9}  dominant right")
-    for stem, t in _type_summary(rows, method).items():
+    for stem, t in types.items():
         print(
             f"{stem:<30}{t['true_dominant']:>14}{100 * t['hdr']:>7.1f}%{100 * t['cameras_mean']:>8.1f}%"
             f"  {t['dominant_right']}/{t['frames']}"
@@ -221,7 +225,7 @@ def _summary(rows: list[dict[str, Any]], methods: tuple[str, ...]) -> dict[str, 
     return out
 
 
-def _print(rows: list[dict[str, Any]], methods: tuple[str, ...], summ: dict[str, Any]) -> None:
+def _print(rows: list[dict[str, Any]], methods: tuple[str, ...], summ: dict[str, Any], types: dict[str, Any]) -> None:
     print("\nreal captures (cloud-vs-sky per labelled pixel, masked counted wrong; held out of every fit)")
     print(f"{'set':<30}{'frame':<7}" + "".join(f"{m:>10}" for m in methods) + f"{'masked':>8}  dominant")
     for r in rows:
@@ -241,6 +245,6 @@ def _print(rows: list[dict[str, Any]], methods: tuple[str, ...], summ: dict[str,
             f"{'frames >= nbr + 1 point':<37}"
             + "".join(f"{summ[m]['frames_over_baseline_plus_1']:>7d}/{n:<2d}" for m in methods)
         )
-    _print_types(rows, methods[-1])
+    _print_types(types, methods[-1])
     names = ", ".join(f"{k} {v}" for k, v in sorted(LABEL_NAMES.items()))
     print(f"(masked: the share masked by the best method of the row; dominant: by {methods[-1]}; ids {names})")

@@ -29,8 +29,9 @@ from skytool.clouds.types import CIRRUS, CLEAR, LABEL_NAMES, MASKED
 from skytool.errors import ArtefactError, ParameterError, SkytoolError
 from skytool.io.artefacts import HEADER_KEY
 from skytool.io.metadata import check_header
-from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index, to_works
+from skytool.photo.image import SkyImage, angle_to_sun
 from skytool.photo.threads import one_blas_thread
+from skytool.photo.work import WorkImage, grid_index, to_works
 from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import model_radiance
 

@@ -51,7 +51,8 @@ from scipy import ndimage
 from skytool.errors import ParameterError
 from skytool.photo.box import masked_mean3
 from skytool.photo.channels import channel_max, channel_min
-from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, grid_index, luminance, to_work
+from skytool.photo.image import SkyImage, angle_to_sun, luminance
+from skytool.photo.work import WorkImage, grid_index, to_work
 
 METHODS = ("auto", "threshold", "nbr", "adaptive", "kmeans")
 DEFAULT_METHOD = "auto"

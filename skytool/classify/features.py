@@ -29,7 +29,8 @@ from scipy import ndimage
 
 from skytool.geometry.frames import cos_angle_to
 from skytool.photo.channels import channel_max, channel_min
-from skytool.photo.image import SkyImage, WorkImage, angle_to_sun, to_work
+from skytool.photo.image import SkyImage, angle_to_sun
+from skytool.photo.work import WorkImage, to_work
 from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import ClearSkyFit, clear_candidates, fit_clear_sky, model_radiance
 

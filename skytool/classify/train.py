@@ -22,7 +22,8 @@ from skytool.errors import ArtefactError, ParameterError
 from skytool.geometry.frames import cos_angle_to
 from skytool.io.atomic import atomic_path
 from skytool.io.preview import auto_exposure, tonemap, write_png
-from skytool.photo.image import SkyImage, labels_to_work, load_sky_image
+from skytool.photo.image import SkyImage, load_sky_image
+from skytool.photo.work import labels_to_work
 
 Loader = Callable[[str], SkyImage]
 #: Training augmentation: the spread (log) of the random per-channel gains of a camera's colour balance,

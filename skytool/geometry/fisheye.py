@@ -40,10 +40,7 @@ def wrap_two_pi(phi: np.ndarray) -> np.ndarray:
 @functools.lru_cache(maxsize=4)
 def _solid_angles(fisheye: Fisheye) -> np.ndarray:
     """Centre density x 1 px inside the circle; pixels the horizon circle cuts are integrated 4x4."""
-    h, w = fisheye.shape
-    cx, cy = fisheye.centre
-    x = np.arange(w, dtype=np.float64)[None, :] + 0.5 - cx
-    y = np.arange(h, dtype=np.float64)[:, None] + 0.5 - cy
+    x, y = fisheye._offsets(0.5, 0.5)
     r = np.sqrt(x * x + y * y)
     total = fisheye._radial_density(r)
     iy, ix = np.nonzero(np.abs(r - fisheye.horizon_radius) < 0.75)
@@ -114,18 +111,14 @@ class Fisheye:
         return 2.0 * np.arcsin(np.clip(rho * np.sin(np.pi / 4.0), 0.0, 1.0))
 
     def _offsets(self, dx: float, dy: float) -> tuple[np.ndarray, np.ndarray]:
+        """Offsets [px] of the pixel positions (dx, dy within each pixel) from the centre, as an open
+        grid: x of shape (1, W), y of shape (H, 1) (arithmetic on both broadcasts to (H, W))."""
         h, w = self.shape
         cx, cy = self.centre
-        x = np.arange(w, dtype=np.float64)[None, :] + dx - cx
-        y = np.arange(h, dtype=np.float64)[:, None] + dy - cy
-        bx, by = np.broadcast_arrays(x, y)
-        return bx, by
+        return np.arange(w, dtype=np.float64)[None, :] + dx - cx, np.arange(h, dtype=np.float64)[:, None] + dy - cy
 
     def angles(self, dx: float = 0.5, dy: float = 0.5) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        h, w = self.shape
-        cx, cy = self.centre
-        x = np.arange(w, dtype=np.float64)[None, :] + dx - cx
-        y = np.arange(h, dtype=np.float64)[:, None] + dy - cy
+        x, y = self._offsets(dx, dy)
         rho = np.sqrt(x * x + y * y) / self.horizon_radius
         valid = rho <= 1.0
         theta = self._theta(np.minimum(rho, 1.0))

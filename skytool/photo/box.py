@@ -1,6 +1,6 @@
-"""The 3x3 box mean of an image, by shifted sums: the values of ``scipy.ndimage.uniform_filter(v, 3)``
-to float32 rounding, about ten times faster on a megapixel frame (the filter's pass down the columns
-strides through memory)."""
+"""Box means of an image by shifted and strided sums: the 3x3 mean, the values of
+``scipy.ndimage.uniform_filter(v, 3)`` to float32 rounding and about ten times faster on a megapixel
+frame (the filter's pass down the columns strides through memory), and the mean of k x k blocks."""
 
 from __future__ import annotations
 
@@ -37,4 +37,19 @@ def masked_mean3(values: np.ndarray, mask: np.ndarray, outside: float | None = N
     out /= np.maximum(den, np.float32(1e-6))
     if empty.any():
         out[empty] = np.asarray(values)[empty] if outside is None else np.float32(outside)
+    return out
+
+
+def block_mean(values: np.ndarray, k: int) -> np.ndarray:
+    """The mean of each whole k x k block of an (H, W, ...) float array: k strided sums down, then k
+    across (numpy's sum over a short axis of a reshaped array is several times slower)."""
+    h, w = values.shape[0] // k, values.shape[1] // k
+    v = values[: h * k, : w * k]
+    rows = v[0::k].copy()
+    for i in range(1, k):
+        rows += v[i::k]
+    out = rows[:, 0::k].copy()
+    for j in range(1, k):
+        out += rows[:, j::k]
+    out /= np.float32(k * k)
     return out

@@ -64,23 +64,16 @@ class ClearSkyFit:
         }
 
 
-def _model_rgb(
-    turbidity: float,
-    sun: SunPosition,
-    theta: np.ndarray,
-    phi: np.ndarray,
-    cos_angles: tuple[np.ndarray, np.ndarray] | None = None,
-) -> np.ndarray:
-    """The Hosek-Wilkie sky at ``turbidity`` in the directions (``cos_angles``: their cos(theta) as the
-    model takes it and cos(gamma), where the caller evaluates several turbidities at the same ones)."""
+def _model_rgb(turbidity: float, sun: SunPosition, cos_angles: tuple[np.ndarray, np.ndarray]) -> np.ndarray:
+    """The Hosek-Wilkie sky at ``turbidity`` in the directions of ``cos_angles`` (:func:`_cos_angles`;
+    worked out once where several turbidities are tried at the same directions)."""
     elevation = min(max(sun.elevation_deg, 0.0), 90.0)
     sky = make_sky("hosek", turbidity=turbidity, albedo=ALBEDO, sun_elevation_deg=elevation)
-    cos_theta, cos_gamma = cos_angles if cos_angles is not None else _cos_angles(sun, theta, phi)
-    out = np.asarray(sky.radiance(cos_theta, cos_gamma))
-    return np.maximum(out, 1e-12)
+    return np.maximum(np.asarray(sky.radiance(*cos_angles)), 1e-12)
 
 
 def _cos_angles(sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+    """cos(theta) as the model takes it (held off the horizon) and cos(gamma) to the sun."""
     return np.cos(np.minimum(theta, np.pi / 2 - 1e-3)), cos_angle_to(theta, phi, sun.direction)
 
 
@@ -93,7 +86,7 @@ def shape_basis(theta: np.ndarray, phi: np.ndarray, sun: SunPosition) -> np.ndar
 
 def model_radiance(fit: ClearSkyFit, sun: SunPosition, theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
     """The fitted clear sky (..., 3) at the given directions, in the image's units and colour balance."""
-    base = (fit.scale * np.asarray(fit.white_balance)) * _model_rgb(fit.turbidity, sun, theta, phi)
+    base = (fit.scale * np.asarray(fit.white_balance)) * _model_rgb(fit.turbidity, sun, _cos_angles(sun, theta, phi))
     if any(fit.shape):
         base = base * np.exp(shape_basis(theta, phi, sun) @ np.asarray(fit.shape))[..., None]
     return base
@@ -153,7 +146,9 @@ def fit_clear_sky(
         lum = rgb.reshape(-1, 3)[pool.ravel()] @ LUMA
         level = float(np.median(lum)) if lum.size else 1.0
         if sun is not None:
-            ref = _model_rgb(FALLBACK_TURBIDITY, sun, theta.ravel()[pool.ravel()], phi.ravel()[pool.ravel()])
+            ref = _model_rgb(
+                FALLBACK_TURBIDITY, sun, _cos_angles(sun, theta.ravel()[pool.ravel()], phi.ravel()[pool.ravel()])
+            )
             ref_lum = float(np.median(ref @ LUMA)) if ref.size else 1.0
         else:
             ref_lum = 1.0
@@ -174,12 +169,12 @@ def fit_clear_sky(
     at = _cos_angles(sun, th, ph)
     tried = []
     for t in TURBIDITY_GRID:
-        ratio = obs - np.log(_model_rgb(t, sun, th, ph, at))
+        ratio = obs - np.log(_model_rgb(t, sun, at))
         log_scale = float(np.median(ratio))
         tried.append((t, log_scale, float(np.median(np.abs(ratio - log_scale)))))
     best = pick_turbidity(tried)
     # The camera's colour balance: per-channel gains that make the fitted sky's colour the clear pixels'.
-    ratio = obs - np.log(_model_rgb(best[0], sun, th, ph, at)) - best[1]
+    ratio = obs - np.log(_model_rgb(best[0], sun, at)) - best[1]
     wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
     wb = wb / float(np.exp(np.mean(np.log(wb))))
     # Real clear skies differ from any analytic model smoothly (aerosol layers, lens fall-off,
