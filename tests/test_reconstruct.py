@@ -18,6 +18,7 @@ from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
 from skytool.photo.image import SkyImage
 from skytool.reconstruct.layout import (
+    NEST_FINEST,
     NEST_RATIO,
     build_layout,
     distance_to_height,
@@ -249,6 +250,35 @@ def test_heaps_lie_inside_the_true_cumulus_more_often_than_the_hull(cumulus_scen
     assert v_heaps < 0.5 * v_hull and v_heaps > 1.0
 
 
+def test_small_clouds_across_the_sky_cover_little_clear_sky_beside_them():
+    """Discs of 300 m radius on the cumulus base, 1.5 km apart out to 6 km, made opaque: the path
+    tracer's primary rays through the clear work pixels beside them meet cloud over 12 % of the clouds'
+    own solid angle (22 % with the voxels of a whole work pixel before 2026-12-23), and no ray passes
+    through a cloud pixel."""
+    sun = sun_from_angles(40.0, 150.0)
+    rgb = hosek_image(256, sun)
+    image = sky_image(rgb, sun)
+    up = np.cos(image.theta)
+    reach = 1200.0 / np.maximum(up, 1e-6) * np.sin(image.theta)
+    x, y = reach * np.cos(image.phi), reach * np.sin(image.phi)
+    g = np.arange(-6000.0, 6001.0, 1500.0)
+    cx, cy = np.meshgrid(g, g)
+    near = np.min(np.hypot(x[..., None] - cx.ravel(), y[..., None] - cy.ravel()), axis=-1)
+    labels = np.where((near < 300.0) & (up > 0.05), CUMULUS, CLEAR).astype(np.uint8)
+    labels[image.theta >= np.pi / 2] = MASKED
+    work = to_work_grid(image, labels, 128)
+    quality = Quality("q", work_width=128, columns=480, layers=40, iterations=0, spp=4, final_spp=4)
+    layout = build_layout(work, quality)
+    volumes = make_volume(layout, np.full(int(np.count_nonzero(work.cloud)), 4.0))
+    renderer = Renderer(work, FittedSky(ClearSkyFit(3.0, 1.0, 0.0, 1000, False, 40.0), sun), sun, aerial=False)
+    _, t = renderer.render_with_transmittance(volumes, 16, seed=1)
+    solid = work.projection.solid_angles() * np.ones(work.theta.shape)
+    clear = work.valid & (work.labels == CLEAR)
+    cloud_solid = float(solid[work.cloud].sum())
+    assert float((solid * (1.0 - t))[clear].sum()) < 0.16 * cloud_solid
+    assert float((solid * t)[work.cloud].sum()) < 0.01 * cloud_solid
+
+
 def test_an_unknown_shape_is_refused():
     work = _overhead_cumulus(600.0)
     with pytest.raises(ValueError, match="shape must be one of heaps, hull"):
@@ -276,10 +306,10 @@ def test_nested_boxes_tile_the_square_without_overlap(columns):
         assert overlap_x <= 1e-6 or overlap_y <= 1e-6
     assert all(nx % 4 == 0 and ny % 4 == 0 for _, _, nx, ny, _ in boxes)
     sizes = [s for *_, s in boxes]
-    # The outer level has `columns` voxels across the square; the inner one's voxels are about a work
-    # pixel at the base overhead (within the NEST_RATIO step), and each level is finer inwards.
+    # The outer level has `columns` voxels across the square; the inner one's voxels are NEST_FINEST of
+    # a work pixel at the base overhead (within the NEST_RATIO step), and each level is finer inwards.
     assert sizes[0] == pytest.approx(2 * half / (4 * math.ceil(columns / 4)))
-    assert finest / NEST_RATIO < sizes[-1] <= 1.5 * finest
+    assert NEST_FINEST * finest / NEST_RATIO < sizes[-1] <= NEST_FINEST * finest
     assert sizes == sorted(sizes, reverse=True)
     inner = boxes[-1]
     assert inner[0] == inner[1] == pytest.approx(-inner[2] * inner[4] / 2)  # centred on the camera

@@ -119,7 +119,7 @@ def build_layout(work: WorkTarget, quality: Quality, shape: str = SHAPE_DEFAULT)
         mine = np.isin(pix_labels, group)
         half = float(min(quality.max_extent_m, max(np.max(reach_top[mine]) * 1.02, 2.0 * dz)))
         dropped += int(np.count_nonzero(mine & (reach_base > half)))
-        # Voxels as wide as a work pixel seen straight up at the group's base, where the view is finest.
+        # A work pixel seen straight up at the group's base, where the view is finest (NEST_FINEST).
         finest = h_lo * np.pi / work.projection.height
         types = [cloud_type("overcast" if lab == STRATUS else LABEL_NAMES[lab]).optics() for lab in group]
         heaps = {}
@@ -158,13 +158,19 @@ def build_layout(work: WorkTarget, quality: Quality, shape: str = SHAPE_DEFAULT)
 
 #: Each level of :func:`nested_boxes` is this many times finer than the one around it.
 NEST_RATIO = 3
+#: The nesting stops at voxels this share of a work pixel or finer (seen straight up at the base). A
+#: ray near a cloud's edge crosses the voxels of every height of the layer, each of which can reach half
+#: a voxel past its centre's pixel, and a lat-long pixel at zenith angle theta is only sin(theta) of its
+#: height wide: at 1.5 (until 2026-12-23) Kloofendal's cumulus covered the clear pixels beside them with
+#: 1.7 % of the sky's irradiance that the capture shows as sky (0.5: 1.15 %).
+NEST_FINEST = 0.5
 
 
 def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, float, int, int, float]]:
     """Boxes (x0, y0, nx, ny, voxel) that tile the square [-half, half]^2 in nested levels: the outer
-    level has ``columns`` voxels across; while its voxels are coarser than 1.5 ``finest``, it keeps
-    only a ring (four boxes) and a level NEST_RATIO times finer fills the square inside. Nearby clouds,
-    seen large, get fine voxels and distant ones coarse, each about a work pixel across.
+    level has ``columns`` voxels across; while its voxels are coarser than NEST_FINEST ``finest``, it
+    keeps only a ring (four boxes) and a level NEST_RATIO times finer fills the square inside. Nearby
+    clouds, seen large, get fine voxels and distant ones coarse, each a fraction of a work pixel across.
 
     Every box is a whole number of the renderer's majorant cells (4 voxels) across."""
     n = 4 * max(2, math.ceil(columns / 4))
@@ -174,7 +180,7 @@ def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, 
     while True:
         s = 2 * h / n
         inner = h - ring * s
-        if s <= 1.5 * finest or inner <= 0:
+        if s <= NEST_FINEST * finest or inner <= 0:
             boxes.append((-h, -h, n, n, s))
             return boxes
         mid = n - 2 * ring
