@@ -146,6 +146,12 @@ def test_clouds_at_the_horizon_are_lifted_over_the_curved_earth():
     assert float(np.min(t[above & work.valid])) > 0.999
 
 
+def _on_base(theta, phi, base: float):
+    """Where each direction meets a flat cloud base ``base`` m up (x, y [m]; far off near the horizon)."""
+    reach = base / np.maximum(np.cos(theta), 1e-6) * np.sin(theta)  # horizontal distance at the base
+    return reach * np.cos(phi), reach * np.sin(phi)
+
+
 def _overhead_cumulus(radius_m: float, elevation_deg: float = 90.0):
     """The work grid of a round cumulus of ``radius_m`` on the 1.2 km base, its centre seen at
     ``elevation_deg`` (azimuth 0), every direction onto its base disc labelled cumulus."""
@@ -156,8 +162,7 @@ def _overhead_cumulus(radius_m: float, elevation_deg: float = 90.0):
     base = 1200.0
     centre = base / math.tan(math.radians(elevation_deg)) if elevation_deg < 90 else 0.0
     up = np.cos(theta)
-    reach = base / np.maximum(up, 1e-6) * np.sin(theta)  # horizontal distance at the base
-    x, y = reach * np.cos(phi), reach * np.sin(phi)
+    x, y = _on_base(theta, phi, base)
     labels = np.where((np.hypot(x - centre, y) < radius_m) & (up > 0.05), CUMULUS, CLEAR).astype(np.uint8)
     labels[theta >= np.pi / 2] = MASKED
     return to_work_grid(sky_image(rgb, sun), labels, 256)
@@ -259,8 +264,7 @@ def test_small_clouds_across_the_sky_cover_little_clear_sky_beside_them():
     rgb = hosek_image(256, sun)
     image = sky_image(rgb, sun)
     up = np.cos(image.theta)
-    reach = 1200.0 / np.maximum(up, 1e-6) * np.sin(image.theta)
-    x, y = reach * np.cos(image.phi), reach * np.sin(image.phi)
+    x, y = _on_base(image.theta, image.phi, 1200.0)
     g = np.arange(-6000.0, 6001.0, 1500.0)
     cx, cy = np.meshgrid(g, g)
     near = np.min(np.hypot(x[..., None] - cx.ravel(), y[..., None] - cy.ravel()), axis=-1)

@@ -380,8 +380,7 @@ def _bloom(cloud: np.ndarray, clipped: np.ndarray, sky: np.ndarray, image: SkyIm
         if g_max[i] > BLOOM_MAX_DEG and not holds_sun:
             continue
         ys, xs = box
-        region_full = regions[box] == i
-        r_eq = max(float(np.sqrt(np.count_nonzero(region_full) / np.pi)), 2.0)
+        r_eq = max(float(np.sqrt(size[i] / np.pi)), 2.0)
         pad = int(np.ceil(RING_OUTER * r_eq)) + 1
         sl = (
             slice(max(ys.start - pad, 0), min(ys.stop + pad, h)),

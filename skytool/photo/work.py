@@ -106,7 +106,6 @@ def to_works(image: SkyImage, size: int, uses: tuple[tuple[str, ...], ...]) -> l
         with np.errstate(invalid="ignore", divide="ignore"):
             res = np.where(valid[..., None], res / np.maximum(wsum, 1e-6)[..., None], 0.0).astype(np.float32)
         back = np.where(binside & keep, index, -1)
-        assert back.shape == (h, w)
         out.append(WorkImage(res, valid, wt, wp, back))
     return out
 
