@@ -409,6 +409,49 @@ def test_colour_tells_a_thin_cloud_from_a_thick_one_of_the_same_luminance():
     assert np.all(u_odd[odd] > -0.5)
 
 
+def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_nearby():
+    from skytool.reconstruct.solve import SKY_CAST_RING_PX, sky_cast
+    from skytool.reconstruct.target import WorkTarget
+
+    proj = LatLong(128)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_to(theta, (64, 128)), np.broadcast_to(phi, (64, 128))
+    upper = theta < np.pi / 2
+    fitted = np.stack([0.3, 0.5, 1.0], axis=-1) * (1.0 + np.cos(theta))[..., None]
+    # The capture's sky: whiter towards azimuth 0, bluer opposite, and 20 % brighter than the fit.
+    cast = np.stack([0.3 * np.cos(phi), np.zeros_like(phi), -0.3 * np.cos(phi)], axis=-1)
+    capture = 1.2 * fitted * np.exp(cast)
+    labels = np.where(upper, CLEAR, MASKED).astype(np.uint8)
+    cloud = (slice(10, 20), slice(30, 50))
+    labels[cloud] = CUMULUS
+    capture[cloud] = 5.0  # white cloud
+    ring = np.zeros((64, 128), dtype=bool)
+    ring[9:21, 29:51] = True
+    ring[cloud] = False
+    with_halo = capture.copy()
+    with_halo[ring] = 3.0  # the cloud's light in the clear pixels beside it
+
+    def work(rgb: np.ndarray, lab: np.ndarray = labels) -> WorkTarget:
+        return WorkTarget(proj, rgb, lab, upper, theta, phi)
+
+    gain = sky_cast(work(with_halo), fitted)
+    assert SKY_CAST_RING_PX >= 1
+    np.testing.assert_array_equal(gain, sky_cast(work(capture), fitted))  # the halo is left out
+    # The luminance is the fit's, everywhere; the colour the capture's, behind the cloud too.
+    np.testing.assert_allclose((fitted * gain) @ LUMA, fitted @ LUMA, rtol=1e-9)
+    got, want = chroma(fitted * gain), chroma(fitted * np.exp(cast))
+    near = np.zeros((64, 128), dtype=bool)
+    near[5:25, 25:55] = True
+    assert np.abs(got - want)[upper & ~near].max() < 0.05 and np.ptp(want[upper]) > 1.0
+    # Behind the cloud, the colour of the sky around it (which varies with azimuth across it).
+    assert want[near].min() - 0.02 < got[cloud].min() and got[cloud].max() < want[near].max() + 0.02
+    assert np.abs(got - want)[cloud].mean() < 0.05
+    # A capture in the fit's colour, or one with no clear sky, leaves the fit as it is.
+    np.testing.assert_allclose(sky_cast(work(np.where(labels[..., None] == CLEAR, 0.7 * fitted, 5.0)), fitted), 1.0)
+    overcast = np.where(upper, CUMULUS, MASKED).astype(np.uint8)
+    np.testing.assert_array_equal(sky_cast(work(capture, overcast), fitted), 1.0)
+
+
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     k, j, i = np.unravel_index(part.voxel_index, part.shape)
     return (
@@ -544,6 +587,8 @@ def test_reconstruction_matches_the_image_better_than_its_start(cumulus_scene):
     assert s["sky_fit"]["turbidity"] == pytest.approx(3.0, abs=0.6)
     assert s["sky_fit"]["scale"] == pytest.approx(1.0, rel=0.1)
     assert s["cloud_pixels_by_type"]["cumulus"] > 50
+    # The scene's sky is the model's: the colour of the sky behind its clouds stays the fit's.
+    assert max(abs(v) for v in s["sky_fit"]["colour_behind_clouds"]["ln_blue_red_shift_behind_clouds"]) < 0.1
     start = result.history[list(quality.levels).index(0.0)]["error"]  # the typical density everywhere
     assert s["error"]["rel_rmse_cloud_one_render"] < start
     assert abs(s["error"]["irradiance_rel"]) < 0.1

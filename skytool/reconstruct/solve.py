@@ -3,8 +3,9 @@
 from __future__ import annotations
 
 import numpy as np
-from scipy.ndimage import binary_dilation
+from scipy.ndimage import binary_dilation, distance_transform_edt, gaussian_filter
 
+from skytool.clouds.types import CLEAR
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry.sun import SunPosition
 from skytool.reconstruct.quality import CAMERA_HEIGHT_M
@@ -12,6 +13,7 @@ from skytool.reconstruct.target import WorkTarget
 from skytool.render.cloudy import sky_table
 from skytool.render.envmap import render_sky
 from skytool.render.volume.render import SKY_TABLE_WIDTH, CloudSettings, render_clouds
+from skytool.sky.colour import LUMA
 from skytool.sky.skyfit import FittedSky
 
 
@@ -27,7 +29,9 @@ class Renderer:
 
     def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition, aerial: bool = True) -> None:
         self.work, self.sky, self.sun, self.aerial = work, sky, sun, aerial
-        self.clear = clear_render(work, sky, sun)
+        self.fitted = fitted_render(work, sky, sun)
+        self.cast = sky_cast(work, self.fitted)  # the capture's colour of the sky behind the clouds
+        self.clear = self.fitted * self.cast
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
         self.only = traced_pixels(work)
@@ -120,7 +124,9 @@ def solve_densities(
     original passes more than half the sky, -0.08 where it is opaque; the luminance matched at both
     ends of the curve). The renderer's cloud colour need not be the camera's, so each group's (type's)
     median offset between the target and the luminance-only solution's colour is taken out first:
-    the colour picks between densities, it does not recolour the clouds."""
+    the colour picks between densities, it does not recolour the clouds. The colour of the sky behind
+    a thin cloud is the capture's (:func:`clear_render`), or a sky whiter than the fit's reads as
+    thick cloud."""
     grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
     log_t = np.log(np.maximum(target, 1e-9))
     scaled = curves * correction
@@ -137,5 +143,69 @@ def solve_densities(
     return grid[np.argmin(cost, axis=0)]
 
 
-def clear_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+#: Gaussian sigma [deg] over which the capture's clear pixels give their colour to the sky behind the
+#: clouds (:func:`sky_cast`), the ring of clear pixels [work px] left out beside each cloud, and the
+#: largest colour change a pixel may ask for, per channel in log terms.
+SKY_CAST_SIGMA_DEG = 5.0
+SKY_CAST_RING_PX = 2
+SKY_CAST_LIMIT = 1.0
+
+
+def sky_cast(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
+    """Per-pixel gains (H, W, 3) that give the fitted clear sky ``fitted`` the colour the capture's own
+    clear sky shows nearby, and keep each pixel's luminance.
+
+    The sky fit's colour is one gain per channel over the whole dome, and a real sky's colour varies
+    more than the model's: Kloofendal's clear sky is 0.3-0.5 whiter (ln B/R) than the fit within 40
+    deg of the sun and 0.3 bluer opposite it. A thin cloud shows the sky behind it, so the renderer
+    showed it in the fit's colour, and the colour term of the solve then read the capture's whiter
+    thin clouds as thick ones (30 % too bright). The log ratio of the capture's clear pixels to the fit,
+    less its luminance, of the clear pixels not within ``SKY_CAST_RING_PX`` of a cloud (those hold the
+    cloud's light) is given to every pixel from the nearest of them, and smoothed over the sky by a
+    Gaussian of ``SKY_CAST_SIGMA_DEG`` (wrapping in azimuth). Without such clear pixels the fit is
+    kept. Only the colour changes: the luminance, and so the irradiance, is the fit's."""
+    clear = work.valid & (work.labels == CLEAR) & ~binary_dilation(work.cloud, iterations=SKY_CAST_RING_PX)
+    if not clear.any():
+        return np.ones(fitted.shape)
+    with np.errstate(divide="ignore", invalid="ignore"):
+        ratio = np.log(np.maximum(work.rgb, 1e-9) / np.maximum(fitted, 1e-9))
+        luma = np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9))
+    ratio = np.clip(np.nan_to_num(ratio - luma[..., None]), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
+    # Every pixel takes the colour of the nearest clear pixel first (inside a large cloud too), then
+    # the field is smoothed over the sky.
+    _, (iy, ix) = distance_transform_edt(~clear, return_indices=True)
+    sky = work.theta < np.pi / 2
+    sigma = SKY_CAST_SIGMA_DEG / (360.0 / work.projection.width)
+    den = gaussian_filter(sky.astype(np.float64), sigma, mode=("nearest", "wrap"))
+    num = gaussian_filter(np.where(sky[..., None], ratio[iy, ix], 0.0), (sigma, sigma, 0.0),
+                          mode=("nearest", "wrap", "nearest"))  # fmt: skip
+    gain = np.exp(num / np.maximum(den, 1e-12)[..., None])
+    luminance = fitted @ LUMA
+    return gain * (luminance / np.maximum((fitted * gain) @ LUMA, 1e-30))[..., None]
+
+
+def fitted_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+    """The fitted clear sky on the work grid, without the disc."""
     return np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
+
+
+def clear_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
+    """The sky behind the clouds on the work grid: the fitted clear sky in the colour of the capture's
+    clear sky nearby (:func:`sky_cast`)."""
+    fitted = fitted_render(work, sky, sun)
+    return fitted * sky_cast(work, fitted)
+
+
+def describe_cast(work: WorkTarget, fitted: np.ndarray, gain: np.ndarray) -> dict[str, object]:
+    """The summary's account of :func:`sky_cast`: how far it moved the sky's colour behind the clouds."""
+    shift = (chroma(fitted * gain) - chroma(fitted))[work.cloud]
+    return {
+        "source": "the capture's clear pixels nearby (not those beside a cloud), smoothed",
+        "sigma_deg": SKY_CAST_SIGMA_DEG,
+        "ring_px": SKY_CAST_RING_PX,
+        "ln_blue_red_shift_behind_clouds": (
+            [round(float(v), 4) for v in np.percentile(shift, [5, 50, 95])] if shift.size else None
+        ),
+        "definition": "the fitted clear sky behind the clouds takes the colour of the capture's clear sky "
+        "nearby, at its own luminance; shift: 5th, 50th and 95th percentile over the cloud pixels",
+    }
