@@ -29,8 +29,7 @@ class Renderer:
 
     def __init__(self, work: WorkTarget, sky: FittedSky, sun: SunPosition, aerial: bool = True) -> None:
         self.work, self.sky, self.sun, self.aerial = work, sky, sun, aerial
-        self.fitted = fitted_render(work, sky, sun)
-        self.cast = sky_cast(work, self.fitted)  # the capture's colour of the sky behind the clouds
+        self.fitted, self.cast = backdrop(work, sky, sun)
         self.clear = self.fitted * self.cast
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
@@ -184,28 +183,28 @@ def sky_cast(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
     return gain * (luminance / np.maximum((fitted * gain) @ LUMA, 1e-30))[..., None]
 
 
-def fitted_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
-    """The fitted clear sky on the work grid, without the disc."""
-    return np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
+def backdrop(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> tuple[np.ndarray, np.ndarray]:
+    """The fitted clear sky on the work grid (without the disc), and its :func:`sky_cast` gains."""
+    fitted = np.asarray(render_sky(sky, work.projection, sun, sun_disk=False).pixels, dtype=np.float64)
+    return fitted, sky_cast(work, fitted)
 
 
 def clear_render(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> np.ndarray:
     """The sky behind the clouds on the work grid: the fitted clear sky in the colour of the capture's
     clear sky nearby (:func:`sky_cast`)."""
-    fitted = fitted_render(work, sky, sun)
-    return fitted * sky_cast(work, fitted)
+    fitted, gain = backdrop(work, sky, sun)
+    return fitted * gain
 
 
 def describe_cast(work: WorkTarget, fitted: np.ndarray, gain: np.ndarray) -> dict[str, object]:
-    """The summary's account of :func:`sky_cast`: how far it moved the sky's colour behind the clouds."""
+    """The summary's account of :func:`sky_cast`: how far it moved the sky's colour behind the clouds
+    (``work`` has cloud pixels: a reconstruction without them renders nothing)."""
     shift = (chroma(fitted * gain) - chroma(fitted))[work.cloud]
     return {
         "source": "the capture's clear pixels nearby (not those beside a cloud), smoothed",
         "sigma_deg": SKY_CAST_SIGMA_DEG,
         "ring_px": SKY_CAST_RING_PX,
-        "ln_blue_red_shift_behind_clouds": (
-            [round(float(v), 4) for v in np.percentile(shift, [5, 50, 95])] if shift.size else None
-        ),
+        "ln_blue_red_shift_behind_clouds": [round(float(v), 4) for v in np.percentile(shift, [5, 50, 95])],
         "definition": "the fitted clear sky behind the clouds takes the colour of the capture's clear sky "
         "nearby, at its own luminance; shift: 5th, 50th and 95th percentile over the cloud pixels",
     }
