@@ -101,6 +101,10 @@ def test_a_far_cloud_is_dimmed_by_the_air_and_takes_the_air_light_in_front_of_it
     for aerial in (False, True):
         renders[aerial] = render_clouds(clear, proj, [volume], table, sun, np.full(3, 1.0), 3.0, 0.0,
                                         CloudSettings(spp=4, seed=3, aerial=aerial))  # fmt: skip
+    # The air light can come from a sky other than the one behind the clouds (the reconstruction's is
+    # the capture's clear sky beside them).
+    half = render_clouds(clear, proj, [volume], table, sun, np.full(3, 1.0), 3.0, 0.0,
+                         CloudSettings(spp=4, seed=3), air=0.5 * clear)  # fmt: skip
     air, bare = renders[True], renders[False]
     assert "aerial_perspective" in air.effects and "aerial_perspective" not in bare.effects
     np.testing.assert_array_equal(air.transmittance, bare.transmittance)
@@ -118,6 +122,7 @@ def test_a_far_cloud_is_dimmed_by_the_air_and_takes_the_air_light_in_front_of_it
         scattered = bare.pixels[y, x] - tr * c
         expected = through * scattered + ((1.0 - tr) * held + tr) * c
         np.testing.assert_allclose(air.pixels[y, x], expected, rtol=2e-3)
+        np.testing.assert_allclose(half.pixels[y, x], expected - 0.5 * (1.0 - tr) * held * c, rtol=2e-3)
         assert np.all(np.abs(air.pixels[y, x] - c) < np.abs(bare.pixels[y, x] - c))
         assert np.all(through < 0.8)  # the test is in haze that matters
 

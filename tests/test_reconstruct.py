@@ -452,6 +452,49 @@ def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_ne
     np.testing.assert_array_equal(sky_cast(work(capture, overcast), fitted), 1.0)
 
 
+def test_the_air_in_front_of_the_clouds_shines_as_the_captures_clear_sky_beside_them_never_brighter():
+    """Near a low sun a real sky's horizon band is dimmer than the fit (wasteland: 0.5-1.0 ln in its
+    last 5 deg). The air light in front of a distant cloud takes the capture's clear luminance nearby,
+    over a narrow zenith; a clear sky brighter than the fit (a cloud's halo) does not brighten it."""
+    from skytool.reconstruct.solve import AIR_MAX_GAIN, air_gain
+    from skytool.reconstruct.target import WorkTarget
+
+    proj = LatLong(256)
+    theta, phi, _ = proj.angles()
+    theta, phi = np.broadcast_to(theta, (128, 256)), np.broadcast_to(phi, (128, 256))
+    upper = theta < np.pi / 2
+    zen = np.degrees(theta)
+    fitted = np.stack([0.3, 0.5, 1.0], axis=-1) * (1.0 + np.cos(theta))[..., None]
+    # The capture: 0.45 of the fit in the last 8 deg above the horizon, the fit above; 1.5 times
+    # brighter than the fit in a sector away from the cloud.
+    dim = np.where(zen > 82.0, 0.45, 1.0)
+    sector = (np.abs(np.degrees(phi) - 270.0) < 20.0) & (zen < 60.0)
+    capture = fitted * np.where(sector, 1.5, dim)[..., None]
+    labels = np.where(upper, CLEAR, MASKED).astype(np.uint8)
+    row = np.flatnonzero((zen[:, 0] > 86.0) & (zen[:, 0] < 89.0))
+    cloud = (slice(row[0], row[-1] + 1), slice(20, 40))  # a cloud bank low in the dim band
+    labels[cloud] = CUMULUS
+    capture[cloud] = 0.5 * fitted[cloud]
+    halo = capture.copy()
+    halo[row[0] - 2 : row[0], 20:40] *= 4.0  # cloud light in the clear pixels just above the bank
+
+    def work(rgb: np.ndarray, lab: np.ndarray = labels) -> WorkTarget:
+        return WorkTarget(proj, rgb, lab, upper, theta, phi)
+
+    gain = air_gain(work(capture), fitted)
+    np.testing.assert_array_equal(gain, air_gain(work(halo), fitted))  # the ring beside a cloud is left out
+    assert AIR_MAX_GAIN == 1.0 and gain.max() <= 1.0
+    # Behind the bank, the dim band's gain (within 10 %); 4 deg above the band, the fit's (within 3 %).
+    np.testing.assert_allclose(gain[cloud], 0.45, rtol=0.1)
+    high = (zen > 73.0) & (zen < 78.0)
+    assert np.all(np.abs(gain[high] - 1.0) < 0.03)
+    # The brighter sector is not taken as brighter air.
+    np.testing.assert_allclose(gain[sector & (zen < 50.0)], 1.0)
+    # A capture with no clear sky leaves the fit as it is.
+    overcast = np.where(upper, CUMULUS, MASKED).astype(np.uint8)
+    np.testing.assert_array_equal(air_gain(work(capture, overcast), fitted), 1.0)
+
+
 def _voxel_centres(part) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     k, j, i = np.unravel_index(part.voxel_index, part.shape)
     return (

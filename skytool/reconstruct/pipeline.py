@@ -24,6 +24,7 @@ from skytool.reconstruct.solve import (
     chroma,
     clear_render,
     curve_at,
+    describe_air,
     describe_cast,
     floor_curves,
     solve_densities,
@@ -341,6 +342,7 @@ def reconstruct(
     summary["aerial_perspective"] = {"on": air, "source": air_source}
     if renderer is not None:
         summary["sky_fit"]["colour_behind_clouds"] = describe_cast(setup.work, renderer.fitted, renderer.cast)
+        summary["sky_fit"]["air_in_front_of_clouds"] = describe_air(setup.work, renderer.air_gain)
     summary["retyped_as_cumulus"] = retyped if retype else "off (--no-retype)"
     # What the volume implies for the direct sunlight: its transmittance over the solar disc.
     summary["sun"]["volume_transmittance"] = sun_transmittance(volumes, setup.sun, SOLAR_RADIUS_RAD, seed=seed)

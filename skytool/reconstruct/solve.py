@@ -31,6 +31,9 @@ class Renderer:
         self.work, self.sky, self.sun, self.aerial = work, sky, sun, aerial
         self.fitted, self.cast = backdrop(work, sky, sun)
         self.clear = self.fitted * self.cast
+        # The air in front of a cloud shines as the capture's clear sky nearby (never brighter than the fit).
+        self.air_gain = air_gain(work, self.fitted)
+        self.air = self.clear * self.air_gain[..., None]
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
         self.only = traced_pixels(work)
@@ -48,7 +51,7 @@ class Renderer:
         settings = CloudSettings(spp=spp, seed=seed, camera_height=CAMERA_HEIGHT_M, aerial=self.aerial)
         out = render_clouds(
             self.clear, self.work.projection, volumes, self.table, self.sun, self.dni if sunlight else None,
-            self.sky.turbidity, 0.0, settings, only=self.only,
+            self.sky.turbidity, 0.0, settings, only=self.only, air=self.air,
         )  # fmt: skip
         return out.pixels.astype(np.float64), out.transmittance
 
@@ -159,28 +162,71 @@ def sky_cast(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
     deg of the sun and 0.3 bluer opposite it. A thin cloud shows the sky behind it, so the renderer
     showed it in the fit's colour, and the colour term of the solve then read the capture's whiter
     thin clouds as thick ones (30 % too bright). The log ratio of the capture's clear pixels to the fit,
-    less its luminance, of the clear pixels not within ``SKY_CAST_RING_PX`` of a cloud (those hold the
-    cloud's light) is given to every pixel from the nearest of them, and smoothed over the sky by a
-    Gaussian of ``SKY_CAST_SIGMA_DEG`` (wrapping in azimuth). Without such clear pixels the fit is
-    kept. Only the colour changes: the luminance, and so the irradiance, is the fit's."""
-    clear = work.valid & (work.labels == CLEAR) & ~binary_dilation(work.cloud, iterations=SKY_CAST_RING_PX)
-    if not clear.any():
-        return np.ones(fitted.shape)
+    less its luminance, is spread over the sky by :func:`_from_clear_sky` with a Gaussian of
+    ``SKY_CAST_SIGMA_DEG``. Without clear pixels the fit is kept. Only the colour changes: the
+    luminance, and so the irradiance, is the fit's."""
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.log(np.maximum(work.rgb, 1e-9) / np.maximum(fitted, 1e-9))
         luma = np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9))
     ratio = np.clip(np.nan_to_num(ratio - luma[..., None]), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
-    # Every pixel takes the colour of the nearest clear pixel first (inside a large cloud too), then
-    # the field is smoothed over the sky.
-    _, (iy, ix) = distance_transform_edt(~clear, return_indices=True)
-    sky = work.theta < np.pi / 2
     sigma = SKY_CAST_SIGMA_DEG / (360.0 / work.projection.width)
-    den = gaussian_filter(sky.astype(np.float64), sigma, mode=("nearest", "wrap"))
-    num = gaussian_filter(np.where(sky[..., None], ratio[iy, ix], 0.0), (sigma, sigma, 0.0),
-                          mode=("nearest", "wrap", "nearest"))  # fmt: skip
-    gain = np.exp(num / np.maximum(den, 1e-12)[..., None])
+    field = _from_clear_sky(work, ratio, (sigma, sigma))
+    if field is None:
+        return np.ones(fitted.shape)
+    gain = np.exp(field)
     luminance = fitted @ LUMA
     return gain * (luminance / np.maximum((fitted * gain) @ LUMA, 1e-30))[..., None]
+
+
+def _from_clear_sky(work: WorkTarget, values: np.ndarray, sigma_px: tuple[float, float]) -> np.ndarray | None:
+    """``values`` (H, W) or (H, W, 3) of the capture's clear pixels not within ``SKY_CAST_RING_PX`` of
+    a cloud (those hold the cloud's light), given to every pixel from the nearest of them (inside a
+    large cloud too) and smoothed over the sky by a Gaussian of ``sigma_px`` (zenith, azimuth; wrapping
+    in azimuth); None where the capture has no such pixel."""
+    clear = work.valid & (work.labels == CLEAR) & ~binary_dilation(work.cloud, iterations=SKY_CAST_RING_PX)
+    if not clear.any():
+        return None
+    _, (iy, ix) = distance_transform_edt(~clear, return_indices=True)
+    sky = work.theta < np.pi / 2
+    stacked = values if values.ndim == 3 else values[..., None]
+    den = gaussian_filter(sky.astype(np.float64), sigma_px, mode=("nearest", "wrap"))
+    num = gaussian_filter(np.where(sky[..., None], stacked[iy, ix], 0.0), (*sigma_px, 0.0),
+                          mode=("nearest", "wrap", "nearest"))  # fmt: skip
+    out = num / np.maximum(den, 1e-12)[..., None]
+    return out if values.ndim == 3 else out[..., 0]
+
+
+#: Gaussian sigmas [deg] in zenith and in azimuth over which the capture's clear sky gives its
+#: luminance to the air in front of the clouds (:func:`air_gain`), and the largest gain.
+AIR_SIGMA_ZENITH_DEG = 1.5
+AIR_SIGMA_AZIMUTH_DEG = 5.0
+AIR_MAX_GAIN = 1.0
+
+
+def air_gain(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
+    """Per-pixel luminance gains (H, W) that take the fitted clear sky ``fitted`` to the capture's
+    clear sky nearby, at most ``AIR_MAX_GAIN``: the air light in front of a cloud is that sky's share
+    of it (:mod:`skytool.render.volume.aerial`).
+
+    The air light in front of a distant cloud is nearly the whole clear sky of its direction, and the
+    sky fit is a smooth model of the dome. Near a low sun it is not the capture's sky: wasteland's
+    clear sky in the last 5 deg above the horizon, by the sun at 7.7 deg, is 0.5-1.0 (ln) dimmer than
+    the fit, and 4 deg higher it agrees within 0.1. The clouds there rendered as bright as the fit's
+    horizon, twice the capture's. So the capture's clear pixels give their luminance ratio to the fit,
+    as :func:`sky_cast` gives their colour, over a narrow zenith (the horizon band changes within a
+    few degrees) and a wider azimuth. A clear pixel brighter than the fit is not taken as brighter
+    air: beside a cloud it holds the cloud's light scattered by the haze, not the air in front of the
+    cloud (Kloofendal, whose clear sky beside its clouds is about 8 % brighter than the fit, read 15.2 %
+    at 4 deg with such gains and 14.3 % without them). The clear sky itself, and the sky seen
+    through a cloud, stay the fit's luminance."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        luma = np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9))
+    luma = np.clip(np.nan_to_num(luma), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
+    px = 360.0 / work.projection.width
+    field = _from_clear_sky(work, luma, (AIR_SIGMA_ZENITH_DEG / px, AIR_SIGMA_AZIMUTH_DEG / px))
+    if field is None:
+        return np.ones(fitted.shape[:2])
+    return np.asarray(np.minimum(np.exp(field), AIR_MAX_GAIN))
 
 
 def backdrop(work: WorkTarget, sky: FittedSky, sun: SunPosition) -> tuple[np.ndarray, np.ndarray]:
@@ -207,4 +253,17 @@ def describe_cast(work: WorkTarget, fitted: np.ndarray, gain: np.ndarray) -> dic
         "ln_blue_red_shift_behind_clouds": [round(float(v), 4) for v in np.percentile(shift, [5, 50, 95])],
         "definition": "the fitted clear sky behind the clouds takes the colour of the capture's clear sky "
         "nearby, at its own luminance; shift: 5th, 50th and 95th percentile over the cloud pixels",
+    }
+
+
+def describe_air(work: WorkTarget, gain: np.ndarray) -> dict[str, object]:
+    """The summary's account of :func:`air_gain`: how far it moved the air light in front of the clouds."""
+    return {
+        "source": "the capture's clear pixels nearby (not those beside a cloud), smoothed; never above the fit",
+        "sigma_deg": {"zenith": AIR_SIGMA_ZENITH_DEG, "azimuth": AIR_SIGMA_AZIMUTH_DEG},
+        "max_gain": AIR_MAX_GAIN,
+        "luminance_gain_on_cloud_pixels": [round(float(v), 4) for v in np.percentile(gain[work.cloud], [5, 50, 95])],
+        "definition": "the air in front of a cloud holds its share of the fitted clear sky times this gain "
+        "(the capture's clear sky nearby over the fit, in luminance, at most max_gain); 5th, 50th and "
+        "95th percentile over the cloud pixels",
     }

@@ -149,10 +149,13 @@ def render_clouds(
     disc: Any = None,
     progress: Callable[[int, int], None] | None = None,
     splat_disc: bool = True,
+    air: np.ndarray | None = None,
 ) -> CloudRender:
     """Composite the clouds over the clear render ``clear`` (H, W, 3).
 
     ``only`` (H, W) bool restricts the tracing to those pixels (the others keep ``clear``).
+    ``air`` (H, W, 3), with ``settings.aerial``, is the clear sky whose share the air in front of a
+    cloud holds (:mod:`.aerial`), where it is not ``clear`` (the reconstruction's is the capture's).
     ``progress(done, total)`` is called as the traced pixels are done, in chunks (the image is the same).
 
     ``disc`` (:class:`skytool.sky.sun_disc.DiscSamples`, or None) is the solar disc, not in ``clear``:
@@ -200,7 +203,8 @@ def render_clouds(
             timings["trace"] = time.perf_counter() - t1
             if settings.aerial:
                 t_air, held = aerial_terms(centre[todo], di, sun_row, settings.camera_height)
-                out[todo] = t_air * radiance + ((1.0 - tr)[:, None] * held + tr[:, None]) * out[todo]
+                lit = out[todo] if air is None else np.asarray(air, dtype=np.float32).reshape(-1, 3)[todo]
+                out[todo] = t_air * radiance + (1.0 - tr)[:, None] * held * lit + tr[:, None] * out[todo]
             else:
                 out[todo] = radiance + tr[:, None] * out[todo]
             trans[todo] = tr
