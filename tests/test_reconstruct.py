@@ -409,6 +409,44 @@ def test_colour_tells_a_thin_cloud_from_a_thick_one_of_the_same_luminance():
     assert np.all(u_odd[odd] > -0.5)
 
 
+def test_a_colour_cast_far_from_the_renderers_weakens_the_colour_term(monkeypatch):
+    """Kloofendal: its cumulus is 0.17 (ln B/R) bluer than the renderer's, and its thin cloud whiter
+    than the renderer's thin cloud of the same luminance. With the full colour weight the colour pulls
+    the thin pixels thicker than their luminance allows; a cast that large weakens the colour term, and
+    the luminance decides. A cast within CHROMA_TRUST keeps the full weight."""
+    import skytool.reconstruct.solve as solve
+    from skytool.reconstruct.solve import CHROMA_TRUST, CHROMA_WEIGHT
+
+    levels = np.linspace(-4.5, 2.0, 14)
+
+    def luminance(u: np.ndarray) -> np.ndarray:  # brighter as it thickens; flat where thin (the sky)
+        return 5.0 + 20.0 / (1.0 + np.exp(-2.0 * (u + 0.5)))
+
+    def blue(u: np.ndarray) -> np.ndarray:
+        return 0.8 / (1.0 + np.exp(2.0 * (u + 2.0)))
+
+    n = 300
+    u_true = np.where(np.arange(n) < 100, -3.0, 0.5)  # a third thin, the rest thick
+    thin = u_true < -1.0
+    curves = np.repeat(luminance(levels)[:, None], n, axis=1)
+    curve_chroma = np.repeat(blue(levels)[:, None], n, axis=1)
+    target = luminance(u_true)
+    # The camera's clouds 0.17 bluer than the renderer's; its thin ones 0.45 whiter than that.
+    target_chroma = blue(u_true) + 0.17 - np.where(thin, 0.45, 0.0)
+    colour = (curve_chroma, target_chroma, np.zeros(n))
+    u = solve_densities(levels, curves, target, np.ones(n), colour)
+    np.testing.assert_allclose(luminance(u), target, rtol=0.05)
+    # The full weight (as before 2026-12-23) takes the thin pixels more than 10 % too bright.
+    # A cast within CHROMA_TRUST keeps the full weight: the same solve as with no limit.
+    small = (curve_chroma, blue(u_true) + 0.8 * CHROMA_TRUST - np.where(thin, 0.45, 0.0), np.zeros(n))
+    shipped = solve_densities(levels, curves, target, np.ones(n), small)
+    monkeypatch.setattr(solve, "CHROMA_TRUST", np.inf)
+    full = solve_densities(levels, curves, target, np.ones(n), colour)
+    assert np.all(luminance(full[thin]) > 1.1 * target[thin])
+    np.testing.assert_array_equal(shipped, solve_densities(levels, curves, target, np.ones(n), small))
+    assert CHROMA_WEIGHT == 1.0 and 0.0 < CHROMA_TRUST <= 0.1
+
+
 def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_nearby():
     from skytool.reconstruct.solve import SKY_CAST_RING_PX, sky_cast
     from skytool.reconstruct.target import WorkTarget

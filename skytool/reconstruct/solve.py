@@ -96,6 +96,9 @@ SOLVE_PRIOR = 0.005
 #: +-20; the branches of a cloud differ by about 0.8).
 CHROMA_WEIGHT = 1.0
 CHROMA_CAP = 1.0
+#: The colour cast (log blue/red) between a type's rendered and captured clouds up to which the colour
+#: term keeps its full weight; beyond it the weight falls as this over the cast (:func:`solve_densities`).
+CHROMA_TRUST = 0.05
 
 
 def chroma(rgb: np.ndarray) -> np.ndarray:
@@ -128,7 +131,14 @@ def solve_densities(
     median offset between the target and the luminance-only solution's colour is taken out first:
     the colour picks between densities, it does not recolour the clouds. The colour of the sky behind
     a thin cloud is the capture's (:func:`clear_render`), or a sky whiter than the fit's reads as
-    thick cloud."""
+    thick cloud.
+
+    A large cast says that the renderer's clouds are not the camera's in colour, and then the colour
+    tells thin from thick less well: Kloofendal's cumulus is 0.17 bluer than the renderer's, and its
+    thin cloud overhead is whiter than the renderer's thin cloud at the same luminance (ln B/R 1.71
+    against about 1.9), so the colour read it as thick cloud, 11 % too bright. Each group's colour
+    weight is CHROMA_WEIGHT times min(1, CHROMA_TRUST / |cast|). The synthetic scenes' casts are at
+    most 0.047, so their solve keeps the full weight; Kloofendal's cumulus takes 0.29."""
     grid = np.linspace(levels[0], levels[-1], SOLVE_STEPS)
     log_t = np.log(np.maximum(target, 1e-9))
     scaled = curves * correction
@@ -138,10 +148,13 @@ def solve_densities(
         curve_chroma, target_chroma, groups = colour
         at = _interp_levels(levels, curve_chroma, grid)
         offset = target_chroma - at[np.argmin(cost, axis=0), np.arange(target.size)]
+        weight = np.empty(target.size)
         for g in np.unique(groups):
             mine = groups == g
-            offset[mine] = np.median(offset[mine])
-        cost += CHROMA_WEIGHT * np.minimum(np.abs(at - (target_chroma - offset)), CHROMA_CAP)
+            cast = float(np.median(offset[mine]))
+            offset[mine] = cast
+            weight[mine] = CHROMA_WEIGHT * min(1.0, CHROMA_TRUST / max(abs(cast), 1e-12))
+        cost += weight * np.minimum(np.abs(at - (target_chroma - offset)), CHROMA_CAP)
     return grid[np.argmin(cost, axis=0)]
 
 
