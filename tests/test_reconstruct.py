@@ -436,26 +436,39 @@ def test_a_colour_cast_far_from_the_renderers_weakens_the_colour_term(monkeypatc
     colour = (curve_chroma, target_chroma, np.zeros(n))
     u = solve_densities(levels, curves, target, np.ones(n), colour)
     np.testing.assert_allclose(luminance(u), target, rtol=0.05)
-    # The full weight (as before 2026-12-23) takes the thin pixels more than 10 % too bright.
-    # A cast within CHROMA_TRUST keeps the full weight: the same solve as with no limit.
+    # A cast within CHROMA_TRUST (solved here at the shipped trust, below with no limit).
     small = (curve_chroma, blue(u_true) + 0.8 * CHROMA_TRUST - np.where(thin, 0.45, 0.0), np.zeros(n))
     shipped = solve_densities(levels, curves, target, np.ones(n), small)
     monkeypatch.setattr(solve, "CHROMA_TRUST", np.inf)
+    # The full weight (as before 2026-12-24) takes the thin pixels more than 10 % too bright.
     full = solve_densities(levels, curves, target, np.ones(n), colour)
     assert np.all(luminance(full[thin]) > 1.1 * target[thin])
+    # Within CHROMA_TRUST the weight is full: the same solve as with no limit.
     np.testing.assert_array_equal(shipped, solve_densities(levels, curves, target, np.ones(n), small))
     assert CHROMA_WEIGHT == 1.0 and 0.0 < CHROMA_TRUST <= 0.1
 
 
-def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_nearby():
-    from skytool.reconstruct.solve import SKY_CAST_RING_PX, sky_cast
+def _clear_dome(width: int):
+    """A lat-long work grid of ``width`` with a smooth blue fitted sky: (theta, phi, the upper hemisphere,
+    the fitted sky, and ``work(rgb, labels)`` that makes a WorkTarget of it)."""
     from skytool.reconstruct.target import WorkTarget
 
-    proj = LatLong(128)
+    proj = LatLong(width)
     theta, phi, _ = proj.angles()
-    theta, phi = np.broadcast_to(theta, (64, 128)), np.broadcast_to(phi, (64, 128))
+    theta, phi = np.broadcast_to(theta, (width // 2, width)), np.broadcast_to(phi, (width // 2, width))
     upper = theta < np.pi / 2
     fitted = np.stack([0.3, 0.5, 1.0], axis=-1) * (1.0 + np.cos(theta))[..., None]
+
+    def work(rgb: np.ndarray, labels: np.ndarray) -> WorkTarget:
+        return WorkTarget(proj, rgb, labels, upper, theta, phi)
+
+    return theta, phi, upper, fitted, work
+
+
+def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_nearby():
+    from skytool.reconstruct.solve import SKY_CAST_RING_PX, sky_cast
+
+    _, phi, upper, fitted, make_work = _clear_dome(128)
     # The capture's sky: whiter towards azimuth 0, bluer opposite, and 20 % brighter than the fit.
     cast = np.stack([0.3 * np.cos(phi), np.zeros_like(phi), -0.3 * np.cos(phi)], axis=-1)
     capture = 1.2 * fitted * np.exp(cast)
@@ -469,8 +482,8 @@ def test_the_sky_behind_the_clouds_takes_the_colour_of_the_captures_clear_sky_ne
     with_halo = capture.copy()
     with_halo[ring] = 3.0  # the cloud's light in the clear pixels beside it
 
-    def work(rgb: np.ndarray, lab: np.ndarray = labels) -> WorkTarget:
-        return WorkTarget(proj, rgb, lab, upper, theta, phi)
+    def work(rgb: np.ndarray, lab: np.ndarray = labels):
+        return make_work(rgb, lab)
 
     gain = sky_cast(work(with_halo), fitted)
     assert SKY_CAST_RING_PX >= 1
@@ -495,14 +508,9 @@ def test_the_air_in_front_of_the_clouds_shines_as_the_captures_clear_sky_beside_
     last 5 deg). The air light in front of a distant cloud takes the capture's clear luminance nearby,
     over a narrow zenith; a clear sky brighter than the fit (a cloud's halo) does not brighten it."""
     from skytool.reconstruct.solve import AIR_MAX_GAIN, air_gain
-    from skytool.reconstruct.target import WorkTarget
 
-    proj = LatLong(256)
-    theta, phi, _ = proj.angles()
-    theta, phi = np.broadcast_to(theta, (128, 256)), np.broadcast_to(phi, (128, 256))
-    upper = theta < np.pi / 2
+    theta, phi, upper, fitted, make_work = _clear_dome(256)
     zen = np.degrees(theta)
-    fitted = np.stack([0.3, 0.5, 1.0], axis=-1) * (1.0 + np.cos(theta))[..., None]
     # The capture: 0.45 of the fit in the last 8 deg above the horizon, the fit above; 1.5 times
     # brighter than the fit in a sector away from the cloud.
     dim = np.where(zen > 82.0, 0.45, 1.0)
@@ -516,8 +524,8 @@ def test_the_air_in_front_of_the_clouds_shines_as_the_captures_clear_sky_beside_
     halo = capture.copy()
     halo[row[0] - 2 : row[0], 20:40] *= 4.0  # cloud light in the clear pixels just above the bank
 
-    def work(rgb: np.ndarray, lab: np.ndarray = labels) -> WorkTarget:
-        return WorkTarget(proj, rgb, lab, upper, theta, phi)
+    def work(rgb: np.ndarray, lab: np.ndarray = labels):
+        return make_work(rgb, lab)
 
     gain = air_gain(work(capture), fitted)
     np.testing.assert_array_equal(gain, air_gain(work(halo), fitted))  # the ring beside a cloud is left out

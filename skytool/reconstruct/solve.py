@@ -31,9 +31,10 @@ class Renderer:
         self.work, self.sky, self.sun, self.aerial = work, sky, sun, aerial
         self.fitted, self.cast = backdrop(work, sky, sun)
         self.clear = self.fitted * self.cast
-        # The air in front of a cloud shines as the capture's clear sky nearby (never brighter than the fit).
-        self.air_gain = air_gain(work, self.fitted)
-        self.air = self.clear * self.air_gain[..., None]
+        # The air in front of a cloud shines as the capture's clear sky nearby (never brighter than the
+        # fit); without the air (``aerial`` off) there is nothing to give it to.
+        self.air_gain = air_gain(work, self.fitted) if aerial else None
+        self.air = None if self.air_gain is None else self.clear * self.air_gain[..., None]
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
         self.only = traced_pixels(work)
@@ -180,8 +181,8 @@ def sky_cast(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
     luminance, and so the irradiance, is the fit's."""
     with np.errstate(divide="ignore", invalid="ignore"):
         ratio = np.log(np.maximum(work.rgb, 1e-9) / np.maximum(fitted, 1e-9))
-        luma = np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9))
-    ratio = np.clip(np.nan_to_num(ratio - luma[..., None]), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
+    ratio = np.clip(np.nan_to_num(ratio - _log_luminance_ratio(work, fitted)[..., None]), -SKY_CAST_LIMIT,
+                    SKY_CAST_LIMIT)  # fmt: skip
     sigma = SKY_CAST_SIGMA_DEG / (360.0 / work.projection.width)
     field = _from_clear_sky(work, ratio, (sigma, sigma))
     if field is None:
@@ -189,6 +190,12 @@ def sky_cast(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
     gain = np.exp(field)
     luminance = fitted @ LUMA
     return gain * (luminance / np.maximum((fitted * gain) @ LUMA, 1e-30))[..., None]
+
+
+def _log_luminance_ratio(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
+    """ln(capture / fit) of each pixel's luminance (H, W); NaN where the capture holds one."""
+    with np.errstate(divide="ignore", invalid="ignore"):
+        return np.asarray(np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9)))
 
 
 def _from_clear_sky(work: WorkTarget, values: np.ndarray, sigma_px: tuple[float, float]) -> np.ndarray | None:
@@ -232,9 +239,7 @@ def air_gain(work: WorkTarget, fitted: np.ndarray) -> np.ndarray:
     cloud (Kloofendal, whose clear sky beside its clouds is about 8 % brighter than the fit, read 15.2 %
     at 4 deg with such gains and 14.3 % without them). The clear sky itself, and the sky seen
     through a cloud, stay the fit's luminance."""
-    with np.errstate(divide="ignore", invalid="ignore"):
-        luma = np.log(np.maximum(work.rgb @ LUMA, 1e-9) / np.maximum(fitted @ LUMA, 1e-9))
-    luma = np.clip(np.nan_to_num(luma), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
+    luma = np.clip(np.nan_to_num(_log_luminance_ratio(work, fitted)), -SKY_CAST_LIMIT, SKY_CAST_LIMIT)
     px = 360.0 / work.projection.width
     field = _from_clear_sky(work, luma, (AIR_SIGMA_ZENITH_DEG / px, AIR_SIGMA_AZIMUTH_DEG / px))
     if field is None:
@@ -269,8 +274,11 @@ def describe_cast(work: WorkTarget, fitted: np.ndarray, gain: np.ndarray) -> dic
     }
 
 
-def describe_air(work: WorkTarget, gain: np.ndarray) -> dict[str, object]:
-    """The summary's account of :func:`air_gain`: how far it moved the air light in front of the clouds."""
+def describe_air(work: WorkTarget, gain: np.ndarray | None) -> dict[str, object]:
+    """The summary's account of :func:`air_gain`: how far it moved the air light in front of the clouds
+    (``gain`` None: the renders have no air in front of the clouds)."""
+    if gain is None:
+        return {"source": "none: the renders have no air in front of the clouds (aerial_perspective off)"}
     return {
         "source": "the capture's clear pixels nearby (not those beside a cloud), smoothed; never above the fit",
         "sigma_deg": {"zenith": AIR_SIGMA_ZENITH_DEG, "azimuth": AIR_SIGMA_AZIMUTH_DEG},
