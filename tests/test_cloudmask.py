@@ -364,9 +364,52 @@ def test_half_the_circle_obstructed_is_masked_by_a_mask_image_and_the_rest_class
     assert result.summary(image)["masked_pixels"]["obstructed"] == image.mask_counts()["obstructed"]
     t = np.where(open_half, truth, MASKED)
     assert _cloud_sky_accuracy(result.labels, t) >= _cloud_sky_accuracy(plain, t) - 0.02
-    # without the mask, the wall is classified: it is not open sky, and it comes out as something
-    unmasked = classify_image(load_sky_image(str(frame)), classifier).labels
+    # with no file the dark wall on the horizon is found; with "none" it is classified as cloud or sky
+    found = load_sky_image(str(frame))
+    assert found.obstruction_source == "found" and image.obstruction_source == "file"
+    assert np.count_nonzero(found.masks["obstructed"] & sky_half) >= 0.95 * np.count_nonzero(sky_half)
+    assert not np.any(found.masks["obstructed"] & open_half)
+    unmasked = classify_image(load_sky_image(str(frame), obstruction="none"), classifier).labels
     assert np.count_nonzero(unmasked[sky_half] != MASKED) > 0.5 * np.count_nonzero(sky_half)
+
+
+def test_an_8bit_frames_skyline_and_camera_arm_are_found_without_a_file(tmp_path, classifier, runner):
+    """The camera simulator's skyline (blocks up to 12 deg high) and its arm across the circle: with no
+    obstruction option, 95 % of their pixels are masked as obstructed and no open-sky pixel is; with
+    ``none`` nothing is, and the summary says where the mask came from."""
+    pix, labels, proj = _latlong_sky(cloud_rows=slice(20, 34))
+    cam = Camera(obstruction_deg=12.0, arm=True, ghost=0.0)
+    path, truth = _frame(tmp_path, "skyline", pix, labels, proj, cam)
+    image = load_sky_image(str(path))
+    sky = (image.theta < np.pi / 2) & ~image.masks["outside"]
+    blocked, open_sky = sky & (truth == MASKED), sky & (truth != MASKED)
+    assert np.count_nonzero(blocked) > 2000  # (the draw has a skyline and an arm)
+    got = image.masks["obstructed"]
+    assert np.count_nonzero(got & blocked) >= 0.95 * np.count_nonzero(blocked)
+    assert np.count_nonzero(got & open_sky) <= 1e-3 * np.count_nonzero(open_sky)
+    result = classify_image(image, classifier)
+    assert result.summary(image)["obstruction"] == "found"
+    assert result.summary(image)["masked_pixels"]["obstructed"] == np.count_nonzero(got)
+    off = load_sky_image(str(path), obstruction="none")
+    assert "obstructed" not in off.masks and off.obstruction_source == "none"
+    for option, source in (("none", "none"), ("auto", "found")):
+        res = invoke(runner, ["classify", str(path), "-c", str(CLASSIFIER), "--obstruction", option])
+        assert res.exit_code == 0 and json.loads(res.output)["obstruction"] == source, res.output
+
+
+@pytest.mark.parametrize(("where", "level"), [("overhead", 0.05), ("horizon", 0.45)])
+def test_dark_cloud_overhead_or_grey_cloud_on_the_horizon_is_no_obstruction(tmp_path, where, level):
+    """A silhouette is both very dark and on the horizon: a patch as dark as a wall but overhead, and a
+    grey cloud bank on the horizon at 0.45 of the sky's level, are not masked."""
+    pix, labels, proj = _latlong_sky()
+    theta = np.broadcast_to(proj.angles()[0], labels.shape)
+    rows = theta < np.radians(20) if where == "overhead" else (theta > np.radians(80)) & (theta < np.pi / 2)
+    median = float(np.median((pix @ np.array([0.2126, 0.7152, 0.0722]))[labels != MASKED]))
+    pix[rows] = np.float32(level * median)
+    labels[rows] = CUMULUS
+    path, _ = _frame(tmp_path, "dark", pix, labels, proj, Camera(obstruction_deg=0.0, arm=False, ghost=0.0))
+    image = load_sky_image(str(path))
+    assert image.obstruction_source == "none" and "obstructed" not in image.masks
 
 
 def test_a_horizon_table_masks_below_its_skyline_round_the_circle(tmp_path, classifier):

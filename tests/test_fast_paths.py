@@ -32,6 +32,14 @@ def test_box3_is_scipys_3x3_uniform_filter(mode, shape):
     assert np.allclose(box3(v, mode=mode), ref, rtol=0, atol=2e-6)
 
 
+@pytest.mark.parametrize("share", [0.0, 0.001, 0.3, 0.9])
+def test_the_one_pixel_widening_of_obstructions_is_scipys_binary_dilation(share):
+    from skytool.photo.obstruction import _beside
+
+    mask = np.random.default_rng(2).random((57, 83)) < share
+    assert np.array_equal(_beside(mask), ndimage.binary_dilation(mask))
+
+
 def test_masked_mean3_averages_only_the_mask_and_keeps_the_rest():
     v = RNG.uniform(1.0, 2.0, (20, 30)).astype(np.float32)
     mask = RNG.random((20, 30)) > 0.3

@@ -67,6 +67,7 @@ class ClassifyResult:
             "cloud_fraction": round(1.0 - self.fractions["clear"], 6),
             "dominant": self.dominant,
             "masked_pixels": {**counts, "total": masked_total},
+            "obstruction": image.obstruction_source,
             "method": self.method,
             **({"method_choice": self.method_note} if self.method_note else {}),
             **({"cloud_sky_decision": self.decision.describe()} if self.decision is not None else {}),

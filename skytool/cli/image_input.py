@@ -96,7 +96,8 @@ def image_options(f: F) -> F:
                 "--obstruction",
                 type=click.Path(dir_okay=False),
                 help="What blocks the camera's view: a mask image of the frame's size (white = obstructed), or a "
-                "horizon table (.csv: azimuth_deg, elevation_deg). Those pixels are masked.",
+                "horizon table (.csv: azimuth_deg, elevation_deg). Those pixels are masked. Default 'auto': in an "
+                "8-bit frame, silhouettes far darker than the sky on the horizon are masked; 'none': nothing is.",
             ),
         ],
     )

@@ -21,6 +21,7 @@ from skytool.geometry.sun import SunPosition, sun_from_angles
 from skytool.io.exr import read_image
 from skytool.photo.box import block_mean, box3
 from skytool.photo.channels import channel_max, channel_min, channel_nanmax, channel_nanmin
+from skytool.photo.obstruction import AUTO, NONE, dark_obstruction, obstructed_pixels
 from skytool.photo.sun import detect_sun_position
 from skytool.photo.threads import one_blas_thread
 from skytool.sky.colour import LUMA
@@ -51,6 +52,9 @@ class SkyImage:
     metadata: dict[str, Any] = field(default_factory=dict)
     sun: SunPosition | None = None
     sun_source: str = "none"  # "metadata", "options", "detected", "none"
+    #: What the ``obstructed`` mask comes from: "file" (the option's), "found" (an 8-bit frame's dark
+    #: silhouettes on the horizon), or "none".
+    obstruction_source: str = "none"
     extra: dict[str, np.ndarray] = field(default_factory=dict)  # channels after RGB, by name
     #: :func:`grid_index` by working-grid size (read-only arrays; not carried by ``dataclasses.replace``).
     _grid: dict[int, tuple[np.ndarray, np.ndarray]] = field(default_factory=dict, init=False, repr=False, compare=False)
@@ -263,7 +267,9 @@ def load_sky_image(
     **projection_options: Any,
 ) -> SkyImage:
     """Read ``path`` and work out its projection, sun and masks (see the module docstring); pixels that
-    the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``."""
+    the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``:
+    without a file (or with ``"auto"``) those that an 8-bit frame's dark silhouettes on the horizon
+    block, and none with ``"none"``."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
     # (8/16-bit codes decode to finite values of 0 to 1: nothing to check or to mend in them.)
@@ -311,16 +317,22 @@ def load_sky_image(
         "nonfinite": ~finite & sky,
         "negative": negative & sky,
     }
-    if obstruction is not None:
-        from skytool.photo.obstruction import obstructed_pixels
-
-        blocked = obstructed_pixels(obstruction, theta, phi, (h, w)) & sky
+    obstruction_source = "none"
+    if obstruction not in (None, AUTO, NONE):
+        blocked = obstructed_pixels(str(obstruction), theta, phi, (h, w)) & sky
         if sky.any() and blocked.sum() == sky.sum():
             raise ArtefactError(
                 f"{obstruction}: the obstruction covers the whole sky of {path} (in a mask, white is obstructed)"
             )
         masks["obstructed"] = blocked & ~bad
         bad = bad | blocked
+        obstruction_source = "file"
+    elif obstruction != NONE and img.low_dynamic_range:
+        blocked = dark_obstruction(lum, sky & ~bad, theta, sky)
+        if blocked.any():
+            masks["obstructed"] = blocked
+            bad = bad | blocked
+            obstruction_source = "found"
     good = sky & ~bad
     masks["saturated"] = _saturated(rgb, good, img.low_dynamic_range, saturation)
     sun_source = "none"
@@ -345,6 +357,7 @@ def load_sky_image(
         metadata=img.metadata,
         sun=sun,
         sun_source=sun_source,
+        obstruction_source=obstruction_source,
         extra={n: arr[..., i] for i, n in enumerate(img.channels) if i >= 3},
     )
 

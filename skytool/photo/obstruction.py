@@ -10,6 +10,10 @@ Two forms, chosen by the file's suffix:
 
 A table describes the place and holds for any projection or size; a mask holds for one camera's frames.
 Obstructed pixels are masked (reason ``obstructed``): never cloud, never sky, counted apart.
+
+Without either, an 8-bit frame's obstructions are found (:func:`dark_obstruction`): a building, a tree
+or the camera's arm is a silhouette, far darker than any sky or cloud of the same exposure, standing on
+the horizon. ``--obstruction none`` turns that off.
 """
 
 from __future__ import annotations
@@ -20,8 +24,17 @@ import os
 from pathlib import Path
 
 import numpy as np
+from scipy import ndimage
 
 from skytool.errors import ArtefactError
+
+#: The ``obstruction`` values that are not files: find them in an 8-bit frame (the default), or not.
+AUTO, NONE = "auto", "none"
+#: A found obstruction holds pixels darker than DARK_SEED x the sky's upper-quartile luminance, and grows
+#: through its neighbours darker than DARK_GROW x (JPEG's ringing and the silhouette's soft edge) ...
+DARK_SEED, DARK_GROW = 0.12, 0.3
+#: ... where it reaches within this many degrees of the horizon.
+HORIZON_BAND_DEG = 3.0
 
 IMAGE_SUFFIXES = (".png", ".jpg", ".jpeg", ".tif", ".tiff", ".exr")
 TABLE_SUFFIXES = (".csv",)
@@ -90,3 +103,51 @@ def _image_mask(path: str, _mtime_ns: int) -> np.ndarray:
     mask = np.asarray(values.max(axis=2) >= 0.5 * top)
     mask.setflags(write=False)
     return mask
+
+
+def dark_obstruction(lum: np.ndarray, sky: np.ndarray, theta: np.ndarray, open_view: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the ``sky`` pixels of an 8-bit frame that ground objects block: connected regions
+    darker than ``DARK_GROW`` x the upper quartile of the sky's luminance ``lum`` that hold a pixel
+    darker than ``DARK_SEED`` x and reach within ``HORIZON_BAND_DEG`` of the horizon. ``open_view``:
+    the pixels within the lens circle and above the horizon (``sky`` less the unusable ones).
+
+    On the four CC0 captures through 8 simulated cameras each (32 frames), no sky pixel lies below 0.17
+    x its frame's upper quartile (0.1 % of them below 0.19), and half of the simulated skyline's pixels
+    lie below 0.11: clear sky, cloud and vignetting stay above the seed level, and a silhouette lies
+    below it. A cloud base as dark on the horizon would be masked too; ``--obstruction none`` keeps it."""
+    out = np.zeros(sky.shape, dtype=bool)
+    if not sky.any():
+        return out
+    # The sky's level: its upper quartile, which a building filling half the circle leaves on the
+    # open sky (every fifth pixel gives the same level at a fifth of the cost).
+    level = float(np.quantile(lum[sky][::5], 0.75))
+    if not level > 0:
+        return out
+    dark = sky & (lum < np.float32(DARK_GROW * level))
+    seeds = dark & (lum < np.float32(DARK_SEED * level))
+    if not seeds.any():
+        return out
+    # The pixels that the lens circle's edge cuts are dark where it does: they join an obstruction
+    # found beside them, and start none.
+    rim = open_view & _beside(~open_view)
+    inner = dark & ~rim
+    regions, n = ndimage.label(inner)
+    horizon = inner & (theta > np.radians(90.0 - HORIZON_BAND_DEG))
+    keep = np.zeros(n + 1, dtype=bool)
+    keep[np.intersect1d(np.unique(regions[seeds & ~rim]), np.unique(regions[horizon]))] = True
+    keep[0] = False
+    if not keep.any():
+        return out
+    found = keep[regions]
+    return found | (dark & rim & _beside(found))
+
+
+def _beside(mask: np.ndarray) -> np.ndarray:
+    """The pixels with a 4-neighbour in ``mask`` or in it (``ndimage.binary_dilation`` by one pixel, in
+    four shifted slices)."""
+    out = mask.copy()
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
