@@ -335,6 +335,30 @@ def test_cli_method_option_is_recorded_and_bad_values_exit_2(tmp_path, runner):
     assert bad.exit_code == 2 and "--method" in bad.output
 
 
+def test_the_lens_circles_edge_pixels_take_the_sky_inside_them(tmp_path, classifier, monkeypatch):
+    """JPEG keeps colour at half resolution in 8x8 blocks, and beside the circle's edge it mixes a deep
+    blue sky with the black and the flare glow beyond: ln(B/R) falls from 1.8 to 1.0 over the last four
+    pixels. Without the rule (switched off here) a quarter of the clear sky in the last three rings
+    reads cloud; with it under 2 %, and a cloud bank on the horizon stays cloud."""
+    import skytool.classify.cloudmask as cm
+
+    pix, labels, proj = _latlong_sky()
+    pix[..., 0] *= 0.4  # as blue as the real captures' clear sky (ln B/R about 1.8)
+    pix[54:64, :128], labels[54:64, :128] = 0.6, CUMULUS  # a bank in the last 7 deg, half way round
+    cam = Camera(surround=0.6, vignetting=0.0, obstruction_deg=0.0, ghost=0.0, jpeg_quality=70, mapping="equidistant")
+    path, truth = _frame(tmp_path, "glow", pix, labels, proj, cam)
+    image = load_sky_image(str(path))
+    view = (image.theta < np.pi / 2) & ~image.masks["outside"]
+    edge = np.logical_or.reduce(cm.edge_rings(view, 3))
+    bank, clear = edge & (truth == CUMULUS), edge & (truth == CLEAR)
+    assert np.count_nonzero(bank) > 100 and np.count_nonzero(clear) > 100
+    cloud, _, _ = cloud_mask(image, classifier.config.work_size, "adaptive")
+    assert np.mean(cloud[clear]) < 0.02 and np.mean(cloud[bank]) > 0.9
+    monkeypatch.setattr(cm, "EDGE_PX", 0)
+    before, _, _ = cloud_mask(image, classifier.config.work_size, "adaptive")
+    assert np.mean(before[clear]) > 0.15 and np.mean(before[bank]) > 0.9
+
+
 # -- obstructions ------------------------------------------------------------------------------------
 def test_half_the_circle_obstructed_is_masked_by_a_mask_image_and_the_rest_classified(tmp_path, classifier):
     """A building fills the eastern half of the frame. Given as a mask (white = obstructed), its pixels

@@ -34,10 +34,10 @@ def test_box3_is_scipys_3x3_uniform_filter(mode, shape):
 
 @pytest.mark.parametrize("share", [0.0, 0.001, 0.3, 0.9])
 def test_the_one_pixel_widening_of_obstructions_is_scipys_binary_dilation(share):
-    from skytool.photo.obstruction import _beside
+    from skytool.photo.box import beside
 
     mask = np.random.default_rng(2).random((57, 83)) < share
-    assert np.array_equal(_beside(mask), ndimage.binary_dilation(mask))
+    assert np.array_equal(beside(mask), ndimage.binary_dilation(mask))
 
 
 def test_masked_mean3_averages_only_the_mask_and_keeps_the_rest():

@@ -53,3 +53,19 @@ def block_mean(values: np.ndarray, k: int) -> np.ndarray:
         out += rows[:, j::k]
     out /= np.float32(k * k)
     return out
+
+
+def beside(mask: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels in ``mask`` or with a 4-neighbour in it (``ndimage.binary_dilation`` by
+    one pixel, in four shifted slices)."""
+    out = np.array(mask, dtype=bool)
+    out[1:] |= mask[:-1]
+    out[:-1] |= mask[1:]
+    out[:, 1:] |= mask[:, :-1]
+    out[:, :-1] |= mask[:, 1:]
+    return out
+
+
+def rim_of(view: np.ndarray) -> np.ndarray:
+    """(H, W) bool: the pixels of ``view`` beside one outside it (a lens circle's edge pixels)."""
+    return view & beside(~view)

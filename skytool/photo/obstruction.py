@@ -27,6 +27,7 @@ import numpy as np
 from scipy import ndimage
 
 from skytool.errors import ArtefactError
+from skytool.photo.box import beside, rim_of
 
 #: The ``obstruction`` values that are not files: find them in an 8-bit frame (the default), or not.
 AUTO, NONE = "auto", "none"
@@ -129,7 +130,7 @@ def dark_obstruction(lum: np.ndarray, sky: np.ndarray, theta: np.ndarray, open_v
         return out
     # The pixels that the lens circle's edge cuts are dark where it does: they join an obstruction
     # found beside them, and start none.
-    rim = open_view & _beside(~open_view)
+    rim = rim_of(open_view)
     inner = dark & ~rim
     regions, n = ndimage.label(inner)
     horizon = inner & (theta > np.radians(90.0 - HORIZON_BAND_DEG))
@@ -139,15 +140,4 @@ def dark_obstruction(lum: np.ndarray, sky: np.ndarray, theta: np.ndarray, open_v
     if not keep.any():
         return out
     found = keep[regions]
-    return found | (dark & rim & _beside(found))
-
-
-def _beside(mask: np.ndarray) -> np.ndarray:
-    """The pixels with a 4-neighbour in ``mask`` or in it (``ndimage.binary_dilation`` by one pixel, in
-    four shifted slices)."""
-    out = mask.copy()
-    out[1:] |= mask[:-1]
-    out[:-1] |= mask[1:]
-    out[:, 1:] |= mask[:, :-1]
-    out[:, :-1] |= mask[:, 1:]
-    return out
+    return found | (dark & rim & beside(found))
