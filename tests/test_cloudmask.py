@@ -359,6 +359,23 @@ def test_the_lens_circles_edge_pixels_take_the_sky_inside_them(tmp_path, classif
     assert np.mean(before[clear]) > 0.15 and np.mean(before[bank]) > 0.9
 
 
+def test_the_edge_rings_are_the_pixels_within_so_many_steps_of_the_circle_or_an_obstruction():
+    """Ring k holds the view's pixels k 4-connected steps from outside it, round the lens circle and
+    round an obstruction's edge alike (scipy's taxicab distance transform, independently)."""
+    from scipy import ndimage
+
+    from skytool.classify.cloudmask import edge_rings
+
+    yy, xx = np.mgrid[0:120, 0:130] + 0.5
+    view = np.hypot(xx - 65, yy - 60) < 55
+    view[80:, 20:50] = False  # a building on the circle's edge
+    rings = edge_rings(view, 5)
+    steps = ndimage.distance_transform_cdt(view, metric="taxicab")
+    for k, ring in enumerate(rings, start=1):
+        assert np.array_equal(ring, view & (steps == k))
+    assert np.all(rings[0][79, 20:50]) and not np.any(rings[0][40:75, 40:90])
+
+
 # -- obstructions ------------------------------------------------------------------------------------
 def test_half_the_circle_obstructed_is_masked_by_a_mask_image_and_the_rest_classified(tmp_path, classifier):
     """A building fills the eastern half of the frame. Given as a mask (white = obstructed), its pixels

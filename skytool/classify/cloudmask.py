@@ -233,7 +233,8 @@ def decide(
     return Decision(threshold.astype(np.float32), clear, cloud_level, populations, notes)
 
 
-#: The pixels nearest an 8-bit frame's lens circle whose colour its edge spoils, decided from the inside
+#: The pixels nearest an 8-bit frame's lens circle (or an obstruction) whose colour its edge spoils,
+#: decided from the inside
 #: (chosen among 1, 3, 5, 8 and 12 on the 32 camera frames of the CC0 captures: 89.99, 90.10, 90.17,
 #: 90.22 and 90.01 % cloud-vs-sky; the narrower of the two best).
 EDGE_PX = 5
@@ -267,8 +268,9 @@ def cloud_mask(
         clipped_in &= channel_min(image.pixels) >= np.float32(0.97 * level)
     # A light 3x3 mean (within the sky, less the pixels that the view's edge cuts: see
     # _rim_from_inside) against JPEG blocks and sensor noise.
-    # An 8-bit frame's lens circle: its edge spoils the colour next to it (see _rim_from_inside).
-    circle = ~image.masks["outside"]
+    # An 8-bit frame's lens circle and obstructions: their edges spoil the colour next to them (see
+    # _rim_from_inside).
+    circle = ~image.masks["outside"] & ~image.masks.get("obstructed", np.zeros(image.shape, dtype=bool))
     rings = edge_rings(circle, EDGE_PX) if image.low_dynamic_range and not circle.all() else []
     b_in = masked_mean3(log_blue_red(image.pixels), sky & ~_union(rings, sky.shape))
     if work is None:
@@ -316,11 +318,12 @@ def edge_rings(view: np.ndarray, n: int) -> list[np.ndarray]:
 
 
 def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
-    """``cloud`` with the pixels of an 8-bit frame's lens-circle ``rings`` (:func:`edge_rings`) decided
-    from the inside: ring by ring inwards-out, each pixel takes the majority decision of the ``sky``
-    pixels round it that are decided already. Beside the circle's edge the colour mixes the sky with
-    what lies beyond (black, or the barrel's white flare glow) over EDGE_PX pixels: JPEG keeps its
-    colour at half resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long
+    """``cloud`` with the pixels of an 8-bit frame's ``rings`` (:func:`edge_rings`) round its lens
+    circle and its obstructions decided from the inside: ring by ring inwards-out, each pixel takes the
+    majority decision of the ``sky`` pixels round it that are decided already. Beside the circle's edge
+    the colour mixes the sky with what lies beyond (black, or the barrel's white flare glow) over
+    EDGE_PX pixels, and beside an obstruction with its silhouette: JPEG keeps its colour at half
+    resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long
     image's horizon is no lens edge, and an HDR frame has no JPEG: neither is touched.)"""
     edge = _union(rings, sky.shape)
     ey, ex = np.nonzero(edge & sky)
