@@ -412,6 +412,15 @@ def test_half_the_circle_obstructed_is_masked_by_a_mask_image_and_the_rest_class
     assert not np.any(found.masks["obstructed"] & open_half)
     unmasked = classify_image(load_sky_image(str(frame), obstruction="none"), classifier).labels
     assert np.count_nonzero(unmasked[sky_half] != MASKED) > 0.5 * np.count_nonzero(sky_half)
+    # the same frame as HDR: searched only when asked ("auto"), so that no HDR result moves unasked
+    from skytool.io.exr import read_image, write_exr
+
+    hdr = tmp_path / "wall.exr"
+    write_exr(hdr, np.ascontiguousarray(read_image(str(frame)).pixels[..., :3]), {})
+    assert load_sky_image(str(hdr)).obstruction_source == "none"
+    asked = load_sky_image(str(hdr), obstruction="auto")
+    assert asked.obstruction_source == "found"
+    assert np.count_nonzero(asked.masks["obstructed"] & sky_half) >= 0.95 * np.count_nonzero(sky_half)
 
 
 def test_an_8bit_frames_skyline_and_camera_arm_are_found_without_a_file(tmp_path, classifier, runner):

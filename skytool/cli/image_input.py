@@ -96,8 +96,9 @@ def image_options(f: F) -> F:
                 "--obstruction",
                 type=click.Path(dir_okay=False),
                 help="What blocks the camera's view: a mask image of the frame's size (white = obstructed), or a "
-                "horizon table (.csv: azimuth_deg, elevation_deg). Those pixels are masked. Default 'auto': in an "
-                "8-bit frame, silhouettes far darker than the sky on the horizon are masked; 'none': nothing is.",
+                "horizon table (.csv: azimuth_deg, elevation_deg). Those pixels are masked. By default an 8-bit "
+                "frame's silhouettes far darker than the sky on the horizon are masked; 'auto' searches an HDR "
+                "image too; 'none': nothing is masked.",
             ),
         ],
     )

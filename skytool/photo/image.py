@@ -268,8 +268,8 @@ def load_sky_image(
 ) -> SkyImage:
     """Read ``path`` and work out its projection, sun and masks (see the module docstring); pixels that
     the ``obstruction`` file blocks (:mod:`skytool.photo.obstruction`) are masked as ``obstructed``:
-    without a file (or with ``"auto"``) those that an 8-bit frame's dark silhouettes on the horizon
-    block, and none with ``"none"``."""
+    without a file those that an 8-bit frame's dark silhouettes on the horizon block (``"auto"``
+    searches an HDR image too), and none with ``"none"``."""
     img = read_image(path, allow_nonfinite=True)
     arr = img.pixels
     # (8/16-bit codes decode to finite values of 0 to 1: nothing to check or to mend in them.)
@@ -327,7 +327,7 @@ def load_sky_image(
         masks["obstructed"] = blocked & ~bad
         bad = bad | blocked
         obstruction_source = "file"
-    elif obstruction != NONE and img.low_dynamic_range:
+    elif obstruction == AUTO or (obstruction is None and img.low_dynamic_range):
         blocked = dark_obstruction(lum, sky & ~bad, theta, sky)
         if blocked.any():
             masks["obstructed"] = blocked

@@ -13,7 +13,7 @@ Obstructed pixels are masked (reason ``obstructed``): never cloud, never sky, co
 
 Without either, an 8-bit frame's obstructions are found (:func:`dark_obstruction`): a building, a tree
 or the camera's arm is a silhouette, far darker than any sky or cloud of the same exposure, standing on
-the horizon. ``--obstruction none`` turns that off.
+the horizon. ``--obstruction auto`` searches an HDR image too; ``--obstruction none`` searches none.
 """
 
 from __future__ import annotations
@@ -29,7 +29,8 @@ from scipy import ndimage
 from skytool.errors import ArtefactError
 from skytool.photo.box import beside, rim_of
 
-#: The ``obstruction`` values that are not files: find them in an 8-bit frame (the default), or not.
+#: The ``obstruction`` values that are not files: find them (in an HDR image too; without an option
+#: an 8-bit frame's are found), or not.
 AUTO, NONE = "auto", "none"
 #: A found obstruction holds pixels darker than DARK_SEED x the sky's upper-quartile luminance, and grows
 #: through its neighbours darker than DARK_GROW x (JPEG's ringing and the silhouette's soft edge) ...
