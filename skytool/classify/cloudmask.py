@@ -234,9 +234,9 @@ def decide(
 
 
 #: The pixels nearest an 8-bit frame's lens circle (or an obstruction) whose colour its edge spoils,
-#: decided from the inside
-#: (chosen among 1, 3, 5, 8 and 12 on the 32 camera frames of the CC0 captures: 89.99, 90.10, 90.17,
-#: 90.22 and 90.01 % cloud-vs-sky; the narrower of the two best).
+#: decided from the inside: chosen among 1, 3, 5, 8 and 12 on the 32 camera frames of the CC0 captures
+#: (89.99, 90.10, 90.17, 90.22 and 90.01 % cloud-vs-sky, with the circle's edge alone), the narrower of
+#: the two best.
 EDGE_PX = 5
 #: The masks that the cloud/sky decision overrules: it labels clipped pixels and the sun's glare.
 DECIDED_MASKS = ("saturated", "glare")
@@ -266,10 +266,8 @@ def cloud_mask(
     if clipped_in.any():
         level = float(channel_max(image.pixels[clipped_in]).min())
         clipped_in &= channel_min(image.pixels) >= np.float32(0.97 * level)
-    # A light 3x3 mean (within the sky, less the pixels that the view's edge cuts: see
-    # _rim_from_inside) against JPEG blocks and sensor noise.
-    # An 8-bit frame's lens circle and obstructions: their edges spoil the colour next to them (see
-    # _rim_from_inside).
+    # A light 3x3 mean (within the sky) against JPEG blocks and sensor noise, less the rings next to an
+    # 8-bit frame's lens circle and obstructions, whose edges spoil the colour (see _rim_from_inside).
     circle = ~image.masks["outside"] & ~image.masks.get("obstructed", np.zeros(image.shape, dtype=bool))
     rings = edge_rings(circle, EDGE_PX) if image.low_dynamic_range and not circle.all() else []
     b_in = masked_mean3(log_blue_red(image.pixels), sky & ~_union(rings, sky.shape))
@@ -323,8 +321,8 @@ def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray]
     majority decision of the ``sky`` pixels round it that are decided already. Beside the circle's edge
     the colour mixes the sky with what lies beyond (black, or the barrel's white flare glow) over
     EDGE_PX pixels, and beside an obstruction with its silhouette: JPEG keeps its colour at half
-    resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long
-    image's horizon is no lens edge, and an HDR frame has no JPEG: neither is touched.)"""
+    resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long image's horizon is
+    no lens edge, and an HDR frame has no JPEG: neither is touched.)"""
     edge = _union(rings, sky.shape)
     ey, ex = np.nonzero(edge & sky)
     if not ey.size:
