@@ -108,7 +108,7 @@ def _image_mask(path: str, _mtime_ns: int) -> np.ndarray:
 
 
 def dark_obstruction(lum: np.ndarray, sky: np.ndarray, theta: np.ndarray, open_view: np.ndarray) -> np.ndarray:
-    """(H, W) bool: the ``sky`` pixels of an 8-bit frame that ground objects block: connected regions
+    """(H, W) bool: the ``sky`` pixels of a frame that ground objects block: connected regions
     darker than ``DARK_GROW`` x the upper quartile of the sky's luminance ``lum`` that hold a pixel
     darker than ``DARK_SEED`` x and reach within ``HORIZON_BAND_DEG`` of the horizon. ``open_view``:
     the pixels within the lens circle and above the horizon (``sky`` less the unusable ones).
