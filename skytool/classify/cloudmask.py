@@ -324,28 +324,34 @@ def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray]
     resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long image's horizon is
     no lens edge, and an HDR frame has no JPEG: neither is touched.)"""
     edge = _union(rings, sky.shape)
-    ey, ex = np.nonzero(edge & sky)
-    if not ey.size:
+    flat = np.flatnonzero(edge & sky)
+    if not flat.size:
         return cloud
-    ring_of = np.zeros(ey.size, dtype=np.int32)
-    for i, ring in enumerate(rings):
-        ring_of[ring[ey, ex]] = i
     h, w = cloud.shape
+    ey, ex = np.divmod(flat, w)
+    ring_of = np.zeros(flat.size, dtype=np.int32)
+    for i, ring in enumerate(rings):
+        ring_of[ring.reshape(-1)[flat]] = i
+    # The 8 neighbours of every edge pixel, as flat indices (and whether each lies in the frame).
+    steps = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
+    inside = np.empty((len(steps), flat.size), dtype=bool)
+    near = np.empty((len(steps), flat.size), dtype=np.int64)
+    for k, (dy, dx) in enumerate(steps):
+        inside[k] = (ey + dy >= 0) & (ey + dy < h) & (ex + dx >= 0) & (ex + dx < w)
+        near[k] = np.where(inside[k], flat + dy * w + dx, 0)
     out = cloud.copy()
-    decided = sky & ~edge
+    out_flat = out.reshape(-1)
+    decided = (sky & ~edge).reshape(-1)
     for i in reversed(range(len(rings))):
-        iy, ix = ey[ring_of == i], ex[ring_of == i]
-        votes = np.zeros(iy.size, dtype=np.int32)
-        count = np.zeros(iy.size, dtype=np.int32)
-        for dy in (-1, 0, 1):
-            for dx in (-1, 0, 1):
-                y, x = np.clip(iy + dy, 0, h - 1), np.clip(ix + dx, 0, w - 1)
-                near = decided[y, x] & (y == iy + dy) & (x == ix + dx)
-                count += near
-                votes += near & out[y, x]
+        pick = ring_of == i
+        nb = near[:, pick]
+        known = inside[:, pick] & decided[nb]
+        count = known.sum(axis=0)
+        votes = (known & out_flat[nb]).sum(axis=0)
         have = count > 0
-        out[iy[have], ix[have]] = 2 * votes[have] > count[have]
-        decided[iy, ix] = True
+        here = flat[pick]
+        out_flat[here[have]] = 2 * votes[have] > count[have]
+        decided[here] = True
     return out
 
 
