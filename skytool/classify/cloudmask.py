@@ -270,7 +270,8 @@ def cloud_mask(
     # 8-bit frame's lens circle and obstructions, whose edges spoil the colour (see _rim_from_inside).
     circle = ~image.masks["outside"] & ~image.masks.get("obstructed", np.zeros(image.shape, dtype=bool))
     rings = edge_rings(circle, EDGE_PX) if image.low_dynamic_range and not circle.all() else []
-    b_in = masked_mean3(log_blue_red(image.pixels), sky & ~_union(rings, sky.shape))
+    edge = _union(rings, sky.shape)
+    b_in = masked_mean3(log_blue_red(image.pixels), sky & ~edge)
     if work is None:
         work = to_work(image, work_size, use=DECIDED_MASKS)
     valid = work.valid
@@ -296,7 +297,7 @@ def cloud_mask(
     if clipped_in.any():
         # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
         cloud = _bloom(cloud | clipped_in, clipped_in, sky, image, halo=True)
-    cloud = _rim_from_inside(cloud, sky, rings)
+    cloud = _rim_from_inside(cloud, sky, rings, edge)
     timings["cloud_mask"] = time.perf_counter() - t0
     return cloud, dec, timings
 
@@ -315,15 +316,14 @@ def edge_rings(view: np.ndarray, n: int) -> list[np.ndarray]:
     return rings
 
 
-def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray]) -> np.ndarray:
+def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray], edge: np.ndarray) -> np.ndarray:
     """``cloud`` with the pixels of an 8-bit frame's ``rings`` (:func:`edge_rings`) round its lens
     circle and its obstructions decided from the inside: ring by ring inwards-out, each pixel takes the
     majority decision of the ``sky`` pixels round it that are decided already. Beside the circle's edge
     the colour mixes the sky with what lies beyond (black, or the barrel's white flare glow) over
     EDGE_PX pixels, and beside an obstruction with its silhouette: JPEG keeps its colour at half
     resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long image's horizon is
-    no lens edge, and an HDR frame has no JPEG: neither is touched.)"""
-    edge = _union(rings, sky.shape)
+    no lens edge, and an HDR frame has no JPEG: neither is touched.) ``edge``: the rings' union."""
     flat = np.flatnonzero(edge & sky)
     if not flat.size:
         return cloud

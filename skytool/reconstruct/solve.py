@@ -34,7 +34,8 @@ class Renderer:
         # The air in front of a cloud shines as the capture's clear sky nearby (never brighter than the
         # fit); without the air (``aerial`` off) there is nothing to give it to.
         self.air_gain = air_gain(work, self.fitted) if aerial else None
-        self.air = None if self.air_gain is None else self.clear * self.air_gain[..., None]
+        # (float32, as the renderer takes it: no copy at each of the solve's renders)
+        self.air = None if self.air_gain is None else (self.clear * self.air_gain[..., None]).astype(np.float32)
         self.table = sky_table(sky, sun, SKY_TABLE_WIDTH)
         self.dni = sky.sun_irradiance()
         self.only = traced_pixels(work)

@@ -203,8 +203,9 @@ def render_clouds(
             timings["trace"] = time.perf_counter() - t1
             if settings.aerial:
                 t_air, held = aerial_terms(centre[todo], di, sun_row, settings.camera_height)
-                lit = out[todo] if air is None else np.asarray(air, dtype=np.float32).reshape(-1, 3)[todo]
-                out[todo] = t_air * radiance + (1.0 - tr)[:, None] * held * lit + tr[:, None] * out[todo]
+                behind = out[todo]
+                lit = behind if air is None else np.asarray(air, dtype=np.float32).reshape(-1, 3)[todo]
+                out[todo] = t_air * radiance + (1.0 - tr)[:, None] * held * lit + tr[:, None] * behind
             else:
                 out[todo] = radiance + tr[:, None] * out[todo]
             trans[todo] = tr
