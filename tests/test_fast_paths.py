@@ -77,6 +77,23 @@ def test_fisheye_angles_match_the_plain_formula(mapping):
     assert np.array_equal(valid, np.hypot(dx, dy) / 39.0 <= 1.0)
 
 
+@pytest.mark.parametrize("mapping", ["equidistant", "equisolid"])
+def test_fisheye_solid_angle_densities_match_the_float64_formula(mapping):
+    """The densities (sin theta / theta in float32) against d(omega)/d(area) in float64, from the centre,
+    where sin theta / theta is 0 / 0, out past the rim, where they are 0."""
+    fe = Fisheye(97, 83, mapping=mapping, cx=50.3, cy=40.1, radius=39.0)
+    r = np.concatenate([[0.0, 1e-9, 0.3], np.linspace(0.5, 45.0, 2000)])
+    k = 2.0 * 39.0 / np.pi
+    t = r * np.pi / (2 * 39.0)
+    with np.errstate(invalid="ignore", divide="ignore"):
+        plain = np.where(t > 0, np.sin(t) / (k * k * t), 1.0 / (k * k)) if mapping == "equidistant" else 2 / 39.0**2
+    want = np.where(r <= 39.0, plain, 0.0)
+    got = fe._radial_density(r)
+    assert got.dtype == np.float64
+    np.testing.assert_allclose(got, want, rtol=1e-6, atol=0)
+    assert np.all(got[r > 39.0] == 0.0)
+
+
 def _camera_frame(tmp_path, size=256, sun=None):
     """An 8-bit fisheye frame of a lat-long sky with a white cloud band and a sun that clips."""
     proj = LatLong(256)

@@ -150,16 +150,16 @@ class Fisheye:
     def _radial_density(self, r: np.ndarray) -> np.ndarray:
         """d(omega)/d(area) [sr px-2] at ``r`` [px] from the centre (evaluated inside the circle only)."""
         radius = self.horizon_radius
-        density = np.zeros(r.shape)
         inside = r <= radius
         if self.mapping == "equisolid":
-            density[inside] = 2.0 / radius**2
-            return density
+            return np.where(inside, 2.0 / radius**2, 0.0)
         k = 2.0 * radius / np.pi
-        theta = r[inside] * (np.pi / (2.0 * radius))
+        # sin(theta) / theta in float32 (relative error under 1e-6; float64's sine costs eight times as
+        # much, and a megapixel frame's densities took 18 ms), over the whole array rather than gathered.
+        theta = (np.minimum(r, radius) * (np.pi / (2.0 * radius))).astype(np.float32)
         with np.errstate(invalid="ignore", divide="ignore"):
-            density[inside] = np.where(theta > 1e-12, np.sin(theta) / (k * k * theta), 1.0 / (k * k))
-        return density
+            sinc = np.where(theta > np.float32(1e-6), np.sin(theta) / theta, np.float32(1.0))
+        return np.where(inside, sinc.astype(np.float64) * (1.0 / (k * k)), 0.0)
 
     def solid_angles(self) -> np.ndarray:
         """Pixel solid angles [sr], integrated over 4x4 sub-positions so that rim pixels are partial."""
