@@ -590,6 +590,48 @@ def test_an_undetermined_turbidity_is_the_fallback_whatever_pixels_the_fit_draws
         assert {f.turbidity for f in fits} == {want}, [f.turbidity for f in fits]
 
 
+def test_the_reconstruction_fit_keeps_the_clear_pixels_irradiance():
+    """A clear sky with a brighter band half way up, which the model's smooth terms cannot follow: the median log
+    ratio sets the scale for the typical pixel, and the horizontal irradiance over the clear pixels
+    comes out off by several percent. With the irradiance weights the scale gives those pixels their
+    own irradiance (metrics' own integral over every clear pixel, not the fit's sample). A sky the
+    model follows keeps its scale, and so does one with a patch of bright veil among its clear pixels
+    (the sum runs over the pixels the fit keeps, not over its outliers)."""
+    from skytool.metrics import upper_weights
+    from skytool.sky.skyfit import fit_clear_sky
+
+    sun = sun_from_angles(40.0, 120.0)
+    proj = LatLong(256)
+    base = hosek_image(256, sun)
+    theta = np.broadcast_to(proj.angles()[0], base.shape[:2])
+    solid, cos_theta = upper_weights(proj)
+    clear = theta < np.radians(88.0)
+    veil = np.zeros(base.shape[:2], dtype=bool)
+    veil[40:60, 150:190] = True  # 800 of the 16 000 clear pixels, 40 % brighter
+
+    def irradiance(rgb):
+        return float(horizontal_irradiance(rgb, proj, clear) @ LUMA)
+
+    for case in ("model", "band", "veil"):
+        gain = np.exp(0.5 * np.sin(2.0 * theta) ** 2) if case == "band" else np.ones(theta.shape)
+        if case == "veil":
+            gain = np.where(veil, 1.4, 1.0)
+        observed = (0.02 * base * gain[..., None]).astype(np.float32)
+        image = sky_image(observed, sun)
+        plain = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun)
+        weighted = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, irradiance_weights=solid * cos_theta)
+        if case == "band":
+            want = irradiance(observed)
+            assert abs(irradiance(model_radiance(plain, sun, image.theta, image.phi)) / want - 1.0) > 0.03
+            assert irradiance(model_radiance(weighted, sun, image.theta, image.phi)) == pytest.approx(want, rel=0.005)
+            assert plain.irradiance_gain == 1.0
+            assert weighted.irradiance_gain == pytest.approx(weighted.scale / plain.scale)
+            assert weighted.describe()["irradiance_gain"] > 1.03
+        else:
+            assert plain.scale == pytest.approx(0.02, rel=0.002)
+            assert weighted.scale == pytest.approx(0.02, rel=0.002), case
+
+
 def test_labels_take_the_majority_and_a_cloud_share():
     sun = sun_from_angles(35.0, 100.0)
     image = sky_image(hosek_image(256, sun), sun)

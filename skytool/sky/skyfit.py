@@ -6,7 +6,9 @@ turbidity minimises the median absolute residual over a grid (where several fit 
 nearest the fallback turbidity: see :func:`pick_turbidity`). Per-channel gains then match the model's
 colour to the clear pixels': cameras and their processing do not share Hosek-Wilkie's linear sRGB
 (real captures here are up to 5x lower in red than the model's sky). When too few candidate pixels exist (an
-overcast sky) it falls back to a turbidity of 3 and the median of the whole sky, and says so.
+overcast sky) it falls back to a turbidity of 3 and the median of the whole sky, and says so. Given
+``irradiance_weights`` (the reconstruction's), the scale then gives the clear pixels that the smooth
+correction kept their own horizontal irradiance.
 """
 
 from __future__ import annotations
@@ -48,6 +50,9 @@ class ClearSkyFit:
     white_balance: tuple[float, float, float] = (1.0, 1.0, 1.0)  # per-channel gains on top of the scale
     #: Log coefficients of a smooth correction over the sky (see :func:`shape_basis`).
     shape: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
+    #: The factor on the scale that gave the kept clear pixels their own horizontal irradiance (1 where
+    #: the fit was not asked to: ``irradiance_weights``).
+    irradiance_gain: float = 1.0
 
     def describe(self) -> dict[str, Any]:
         return {
@@ -60,6 +65,7 @@ class ClearSkyFit:
             "sun_elevation_deg": self.sun_elevation_deg,
             "white_balance": list(self.white_balance),
             "shape_correction": list(self.shape),
+            "irradiance_gain": self.irradiance_gain,
             "note": self.note,
         }
 
@@ -137,6 +143,7 @@ def fit_clear_sky(
     *,
     valid: np.ndarray | None = None,
     seed: int = 0,
+    irradiance_weights: np.ndarray | None = None,
 ) -> ClearSkyFit:
     """Fit turbidity and scale to the ``clear`` pixels of ``rgb`` (see the module docstring)."""
     elevation = float(sun.elevation_deg) if sun is not None else 45.0
@@ -193,16 +200,36 @@ def fit_clear_sky(
         keep = np.abs(err - np.median(err)) < 2.5 * 1.4826 * mad
     coef = np.clip(coef, -MAX_SHAPE, MAX_SHAPE)
     log_scale = best[1] + float(np.median(resid - basis @ coef))
+    log_gain = 0.0
+    if irradiance_weights is not None:
+        # Over the pixels the smooth correction kept: cloud among the clear pixels (a veil of cirrus
+        # called clear) is brighter than the sky, and a plain sum would follow it.
+        log_gain = _irradiance_log_gain(
+            np.asarray(irradiance_weights, dtype=np.float64).ravel()[idx] * keep,
+            np.exp(obs) @ LUMA,
+            (_model_rgb(best[0], sun, at) * wb) @ LUMA * np.exp(basis @ coef + log_scale),
+        )
     return ClearSkyFit(
         best[0],
-        float(np.exp(log_scale)),
+        float(np.exp(log_scale + log_gain)),
         best[2],
         int(idx.size),
         False,
         elevation,
         white_balance=(float(wb[0]), float(wb[1]), float(wb[2])),
         shape=tuple(float(c) for c in coef),
+        irradiance_gain=float(np.exp(log_gain)),
     )
+
+
+def _irradiance_log_gain(weights: np.ndarray, observed: np.ndarray, fitted: np.ndarray) -> float:
+    """The log gain on the fitted luminances that gives the clear pixels' horizontal irradiance (each
+    pixel's L cos(theta) d(omega), ``weights`` = cos(theta) d(omega)) its observed value; 0 where either
+    sum is not positive. The median log ratio that sets the scale passes through the typical pixel; a fit
+    a little too bright on the sun's side, where the sky is brightest, then adds light that the
+    irradiance counts several times over."""
+    num, den = float(weights @ observed), float(weights @ fitted)
+    return float(np.log(num / den)) if num > 0 and den > 0 else 0.0
 
 
 class FittedSky:
