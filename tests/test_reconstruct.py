@@ -597,14 +597,12 @@ def test_the_reconstruction_fit_keeps_the_clear_pixels_irradiance():
     own irradiance (metrics' own integral over every clear pixel, not the fit's sample). A sky the
     model follows keeps its scale, and so does one with a patch of bright veil among its clear pixels
     (the sum runs over the pixels the fit keeps, not over its outliers)."""
-    from skytool.metrics import upper_weights
     from skytool.sky.skyfit import fit_clear_sky
 
     sun = sun_from_angles(40.0, 120.0)
     proj = LatLong(256)
     base = hosek_image(256, sun)
     theta = np.broadcast_to(proj.angles()[0], base.shape[:2])
-    solid, cos_theta = upper_weights(proj)
     clear = theta < np.radians(88.0)
     veil = np.zeros(base.shape[:2], dtype=bool)
     veil[40:60, 150:190] = True  # 800 of the 16 000 clear pixels, 40 % brighter
@@ -619,7 +617,7 @@ def test_the_reconstruction_fit_keeps_the_clear_pixels_irradiance():
         observed = (0.02 * base * gain[..., None]).astype(np.float32)
         image = sky_image(observed, sun)
         plain = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun)
-        weighted = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, irradiance_weights=solid * cos_theta)
+        weighted = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, solid_angles=proj.solid_angles())
         if case == "band":
             want = irradiance(observed)
             assert abs(irradiance(model_radiance(plain, sun, image.theta, image.phi)) / want - 1.0) > 0.03

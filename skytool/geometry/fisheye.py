@@ -148,7 +148,7 @@ class Fisheye:
         return self._radial_density(np.hypot(x, y))
 
     def _radial_density(self, r: np.ndarray) -> np.ndarray:
-        """d(omega)/d(area) [sr px-2] at ``r`` [px] from the centre (evaluated inside the circle only)."""
+        """d(omega)/d(area) [sr px-2] at ``r`` [px] from the centre; 0 beyond the horizon circle."""
         radius = self.horizon_radius
         inside = r <= radius
         if self.mapping == "equisolid":

@@ -14,14 +14,7 @@ from skytool.clouds.types import CLEAR, LABEL_NAMES, MASKED
 from skytool.clouds.volume import CloudVolume
 from skytool.errors import ParameterError
 from skytool.geometry.sun import SunPosition
-from skytool.metrics import (
-    COARSE_SIGMA_DEG,
-    horizontal_irradiance,
-    relative_rmse,
-    sigma_px_of,
-    smooth_within,
-    upper_weights,
-)
+from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of, smooth_within
 from skytool.photo.image import SkyImage
 from skytool.reconstruct.layout import Layout, build_layout, make_volume
 from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, Quality
@@ -148,9 +141,8 @@ def prepare(
         good = ~image.masked
         clear = good & (labels == CLEAR)
         # The clear sky's scale gives the clear pixels their own horizontal irradiance.
-        solid, cos_theta = upper_weights(image.projection)
         fit = fit_clear_sky(image.pixels, clear, image.theta, image.phi, sun, valid=good & (labels != MASKED),
-                            seed=seed, irradiance_weights=solid * cos_theta)  # fmt: skip
+                            seed=seed, solid_angles=image.projection.solid_angles())  # fmt: skip
     timings["sky_fit"] = time.perf_counter() - t0
     t0 = time.perf_counter()
     sky = FittedSky(fit, sun)

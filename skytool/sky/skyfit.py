@@ -7,8 +7,8 @@ nearest the fallback turbidity: see :func:`pick_turbidity`). Per-channel gains t
 colour to the clear pixels': cameras and their processing do not share Hosek-Wilkie's linear sRGB
 (real captures here are up to 5x lower in red than the model's sky). When too few candidate pixels exist (an
 overcast sky) it falls back to a turbidity of 3 and the median of the whole sky, and says so. Given
-``irradiance_weights`` (the reconstruction's), the scale then gives the clear pixels that the smooth
-correction kept their own horizontal irradiance.
+the pixels' ``solid_angles`` (the reconstruction does), the scale then gives the clear pixels that the
+smooth correction kept their own horizontal irradiance.
 """
 
 from __future__ import annotations
@@ -51,7 +51,7 @@ class ClearSkyFit:
     #: Log coefficients of a smooth correction over the sky (see :func:`shape_basis`).
     shape: tuple[float, ...] = (0.0, 0.0, 0.0, 0.0)
     #: The factor on the scale that gave the kept clear pixels their own horizontal irradiance (1 where
-    #: the fit was not asked to: ``irradiance_weights``).
+    #: the fit was not asked to: no ``solid_angles``).
     irradiance_gain: float = 1.0
 
     def describe(self) -> dict[str, Any]:
@@ -143,7 +143,7 @@ def fit_clear_sky(
     *,
     valid: np.ndarray | None = None,
     seed: int = 0,
-    irradiance_weights: np.ndarray | None = None,
+    solid_angles: np.ndarray | None = None,
 ) -> ClearSkyFit:
     """Fit turbidity and scale to the ``clear`` pixels of ``rgb`` (see the module docstring)."""
     elevation = float(sun.elevation_deg) if sun is not None else 45.0
@@ -181,7 +181,8 @@ def fit_clear_sky(
         tried.append((t, log_scale, float(np.median(np.abs(ratio - log_scale)))))
     best = pick_turbidity(tried)
     # The camera's colour balance: per-channel gains that make the fitted sky's colour the clear pixels'.
-    ratio = obs - np.log(_model_rgb(best[0], sun, at)) - best[1]
+    model = _model_rgb(best[0], sun, at)
+    ratio = obs - np.log(model) - best[1]
     wb = np.exp(np.clip(np.median(ratio, axis=0), -MAX_LOG_WHITE_BALANCE, MAX_LOG_WHITE_BALANCE))
     wb = wb / float(np.exp(np.mean(np.log(wb))))
     # Real clear skies differ from any analytic model smoothly (aerosol layers, lens fall-off,
@@ -201,13 +202,14 @@ def fit_clear_sky(
     coef = np.clip(coef, -MAX_SHAPE, MAX_SHAPE)
     log_scale = best[1] + float(np.median(resid - basis @ coef))
     log_gain = 0.0
-    if irradiance_weights is not None:
-        # Over the pixels the smooth correction kept: cloud among the clear pixels (a veil of cirrus
-        # called clear) is brighter than the sky, and a plain sum would follow it.
+    if solid_angles is not None:
+        # cos(theta) d(omega) at the fit's pixels, over those the smooth correction kept: cloud among the
+        # clear pixels (a veil of cirrus called clear) is brighter than the sky, and a plain sum would
+        # follow it.
+        omega = np.broadcast_to(solid_angles, theta.shape)[np.unravel_index(idx, theta.shape)]
+        weights = omega * np.cos(th) * (th < np.pi / 2) * keep
         log_gain = _irradiance_log_gain(
-            np.asarray(irradiance_weights, dtype=np.float64).ravel()[idx] * keep,
-            np.exp(obs) @ LUMA,
-            (_model_rgb(best[0], sun, at) * wb) @ LUMA * np.exp(basis @ coef + log_scale),
+            weights, np.exp(obs) @ LUMA, (model * wb) @ LUMA * np.exp(basis @ coef + log_scale)
         )
     return ClearSkyFit(
         best[0],
