@@ -283,6 +283,96 @@ def test_small_clouds_across_the_sky_cover_little_clear_sky_beside_them():
     assert float((solid * t)[work.cloud].sum()) < 0.01 * cloud_solid
 
 
+#: Two box cumuli north of the camera (azimuth 0), 2 km across, on the 1.2 km base and 1.2 km deep:
+#: from 8 to 10 km and from 14 to 17 km out. Seen 7-17 and 4-10 deg up, they make one run of pixels.
+BOX_HEAPS = ((8000.0, 10000.0), (14000.0, 17000.0))
+
+
+def _box_first_hit(theta: np.ndarray, phi: np.ndarray) -> np.ndarray:
+    """The horizontal distance [m] at which each direction's ray, from the camera 1 m up over a flat
+    Earth, first enters one of BOX_HEAPS (inf where it meets none)."""
+    from skytool.geometry.frames import direction_from_angles
+
+    d = direction_from_angles(theta, phi)
+    first = np.full(np.shape(theta), np.inf)
+    for near, far in BOX_HEAPS:
+        lo, hi = np.array([-1000.0, near, 1199.0]), np.array([1000.0, far, 2399.0])
+        with np.errstate(divide="ignore", invalid="ignore"):
+            t1, t2 = lo / d, hi / d
+        enter = np.nanmax(np.minimum(t1, t2), axis=-1)
+        leave = np.nanmin(np.maximum(t1, t2), axis=-1)
+        hit = (leave > np.maximum(enter, 0.0)) & (d[..., 2] > 0)
+        first = np.where(hit, np.minimum(first, enter * np.hypot(d[..., 0], d[..., 1])), first)
+    return first
+
+
+def _box_heaps_work(sun, width_px: int = 512):
+    image = sky_image(hosek_image(width_px, sun), sun)
+    labels = np.where(np.isfinite(_box_first_hit(image.theta, image.phi)), CUMULUS, CLEAR).astype(np.uint8)
+    labels[image.theta >= np.pi / 2] = MASKED
+    return to_work_grid(image, labels, width_px)
+
+
+def _nearest_voxel(layout, pixels: int) -> np.ndarray:
+    """Per volume cloud pixel, the horizontal distance of the nearest voxel it owns: where its cloud
+    begins along its view."""
+    nearest = np.full(pixels, np.inf)
+    for part in layout.parts:
+        x, y, _ = _voxel_centres(part)
+        np.minimum.at(nearest, part.voxel_pixel, np.hypot(x, y))
+    return nearest
+
+
+def test_distant_cumulus_with_their_faces_in_the_sun_stand_where_they_are():
+    """Two heaps 8-10 and 14-17 km out, one run of pixels 4-17 deg up. The hull (and the dome on its
+    footprint) lifts them to a wedge of base from 4 km out, its top along the view of the highest
+    pixel: each pixel's cloud begins 2.5 km nearer than the heap it shows. With the sun behind the
+    camera, the towers begin where the heaps do, within half a heap's width (1.2 km)."""
+    quality = Quality("q", work_width=512, columns=480, layers=24, iterations=0, spp=4, final_spp=4)
+    behind = sun_from_angles(40.0, 180.0)  # the sun in the south: the faces towards the camera are lit
+    work = _box_heaps_work(behind)
+    truth = _box_first_hit(work.theta, work.phi)[work.volume_cloud]
+    assert np.all(np.isfinite(truth))
+    hull, heaps, no_sun = (build_layout(work, quality, s, sun) for s, sun in
+                           (("hull", behind), ("heaps", behind), ("heaps", None)))  # fmt: skip
+    far = truth > 13000.0
+    for layout in (hull, no_sun):
+        miss = np.abs(_nearest_voxel(layout, truth.size) - truth)
+        assert np.median(miss) > 2000.0
+    miss = np.abs(_nearest_voxel(heaps, truth.size) - truth)
+    assert np.median(miss) < 300.0
+    assert np.quantile(miss, 0.9) < 1200.0
+    # The farther heap, seen below the nearer one, stands within the footprint, not beyond it.
+    assert np.median(miss[far]) < 1200.0
+    # Every pixel that owned a voxel of the hull owns one still.
+    assert _owners(heaps) == _owners(hull)
+    # A view through a tower crosses it about a heap's width: its density's slant factor is the
+    # heap's depth over its width, not the sine of the elevation (under 0.2 below 10 deg).
+    from skytool.reconstruct.layout import HEAP_ASPECT
+
+    assert np.all(hull.slant[far] < 0.2)
+    assert np.all(heaps.slant[far] == pytest.approx(HEAP_ASPECT))
+
+    # Stratocumulus is a layer whose cells join: seen low, its underside, and nothing is cut.
+    import dataclasses
+
+    def as_sc(labels):
+        return None if labels is None else np.where(labels == CUMULUS, STRATOCUMULUS, labels).astype(np.uint8)
+
+    sc = dataclasses.replace(work, labels=as_sc(work.labels), filled=as_sc(work.filled))
+    lit, plain = (build_layout(sc, quality, "heaps", sun) for sun in (behind, None))
+    assert lit.occupied_voxels == plain.occupied_voxels
+    assert np.array_equal(lit.slant, plain.slant)
+
+    # The sun beyond the heaps: their faces towards the camera are shaded, and nothing is cut; a sun
+    # at the zenith lights no vertical face.
+    beyond = sun_from_angles(40.0, 0.0)
+    work = _box_heaps_work(beyond)
+    plain = build_layout(work, quality, "heaps", None)
+    for sun in (beyond, sun_from_angles(90.0, 0.0)):
+        assert build_layout(work, quality, "heaps", sun).occupied_voxels == plain.occupied_voxels
+
+
 def test_an_unknown_shape_is_refused():
     work = _overhead_cumulus(600.0)
     with pytest.raises(ValueError, match="shape must be one of heaps, hull"):

@@ -47,7 +47,8 @@ from skytool.reconstruct.quality import QUALITIES, SHAPE_DEFAULT, SHAPES
     type=click.Choice(SHAPES),
     default=SHAPE_DEFAULT,
     show_default=True,
-    help="Shape prior: heaps (cumulus as flat-based domes half as deep as wide) or hull (all the view allows).",
+    help="Shape prior: heaps (cumulus as flat-based domes half as deep as wide; towers far off, away from the "
+    "sun) or hull (all the view allows).",
 )
 @click.option(
     "--aerial/--no-aerial",

@@ -17,8 +17,9 @@ The steps:
    stratocumulus, overcast) get water-droplet optics and ice (cirrus) its own (:mod:`skytool.clouds.types`).
    - *Shape prior* (``shape="heaps"``, :func:`heap_map`): the view does not say how deep a cloud runs
      along it. A cumulus column must be cumulus in the view from the flat base up, and each heap (a
-     connected patch of the base) is a dome ``HEAP_ASPECT`` times as deep as it is wide; ``"hull"``
-     keeps the whole view of the layer.
+     connected patch of the base) is a dome ``HEAP_ASPECT`` times as deep as it is wide, and on the
+     side away from the sun a long run of cumulus pixels down one azimuth stands as towers a heap wide
+     where the heaps' sunlit faces are (:func:`towers`); ``"hull"`` keeps the whole view of the layer.
    - *Parts.* Layers that lie close together share a box (:func:`layer_groups`); cirrus, 6.6 km above
      cumulus, gets its own, so that each box spends its ``Quality.layers`` voxels on its own clouds.
    - *Nested grids.* Seen from below, a cloud overhead is six times nearer than one at 10 deg
@@ -29,9 +30,10 @@ The steps:
      without blending.
 4. **Optimisation.** One log-density per cloud pixel scales the extinction of the voxels that project
    onto it (times sin(elevation), so that a slanting ray meets about the optical depth of a vertical
-   one). The volume is path-traced from the camera with skytool's renderer: multiple scattering,
-   sunlight of the strength and colour that reaches each point's height, the fitted sky as the light
-   of escaping paths, and so the light scattered between clouds.
+   one; at least ``HEAP_ASPECT`` through a tower). The volume is path-traced from the camera with
+   skytool's renderer: multiple scattering, sunlight of the strength and colour that reaches each
+   point's height, the fitted sky as the light of escaping paths, and so the light scattered between
+   clouds.
    - *Response.* The whole field is rendered at a few uniform log-densities (``Quality.levels``). Each
      pixel's luminance, smoothed over its cloud neighbours, against the log-density is its response
      curve, interpolated in log luminance (:func:`floor_curves`).

@@ -148,7 +148,7 @@ def prepare(
     sky = FittedSky(fit, sun)
     visible = sun_visible(image)
     work = to_work_grid(image, labels, quality.work_width, disc_visible=visible)
-    layout = build_layout(work, quality, shape)
+    layout = build_layout(work, quality, shape, sun)
     if visible:
         layout = clear_sun_ray(layout, sun)
     timings["lift"] = time.perf_counter() - t0
