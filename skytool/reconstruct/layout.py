@@ -9,18 +9,14 @@ from typing import Any
 
 import numpy as np
 
-from skytool.clouds.types import CUMULUS, LABEL_NAMES, STRATOCUMULUS, STRATUS, Optics, cloud_type
-from skytool.clouds.volume import EARTH_RADIUS_M, CloudVolume
-from skytool.clouds.volume import distance_to_height as _distance_to_height
+from skytool.clouds.types import LABEL_NAMES, STRATUS, Optics, cloud_type
+from skytool.clouds.volume import CloudVolume
 from skytool.geometry.frames import angles_from_direction
 from skytool.geometry.sun import SunPosition
-from skytool.reconstruct.quality import CAMERA_HEIGHT_M, CLOUD_LABELS, SHAPE_DEFAULT, SHAPES, SLANT_FLOOR, Quality
+from skytool.reconstruct.earth import camera_z, distance_to_height
+from skytool.reconstruct.heaps import HEAP_ASPECT, HEAP_LABELS, TOWER_LABELS, HeapMap, heap_map
+from skytool.reconstruct.quality import CLOUD_LABELS, SHAPE_DEFAULT, SHAPES, SLANT_FLOOR, Quality
 from skytool.reconstruct.target import WorkTarget
-
-
-def distance_to_height(elevation_rad: np.ndarray, height_m: float | np.ndarray, camera_m: float = CAMERA_HEIGHT_M):
-    """:func:`skytool.clouds.volume.distance_to_height` from the reconstruction's camera by default."""
-    return _distance_to_height(elevation_rad, height_m, camera_m)
 
 
 @dataclass
@@ -138,15 +134,9 @@ def build_layout(
                 heaps[lab] = heap_map(
                     work, vol_labels, lab, layers[lab][0] + 0.5 * dz, reach, finest, top=layers[lab][1], sun=towards
                 )
-                if towards is not None:
-                    theirs = pix_labels == lab
-                    e_low, e_high = run_elevations(vol_labels == lab)
-                    towered = tower_columns(
-                        e_low[cloud][theirs], e_high[cloud][theirs], work.phi[cloud][theirs],
-                        layers[lab][0] + 0.5 * dz, layers[lab][1], towards,
-                    )  # fmt: skip
-                    idx = np.flatnonzero(theirs)[towered]
-                    tower_pixel[idx] = True
+                towered = heaps[lab].towered
+                if towered is not None:
+                    tower_pixel |= towered[cloud]
         for x0, y0, nx, ny, dxy in nested_boxes(half, quality.columns, finest):
             origin = (x0, y0, h_lo)
             voxel = (dxy, dxy, dz)
@@ -166,12 +156,14 @@ def build_layout(
             keep = keep | (orphan & (k == lowest[owner]))
         if np.any(keep):
             parts.append(Part(origin, voxel, dims, types, labs, index[keep], owner[keep], kind[keep]))
+    # A ray through a tower crosses it about a heap's width: HEAP_ASPECT of the layer's depth.
+    slant = _slant(elev, tops - bases)
+    slant[tower_pixel] = np.maximum(slant[tower_pixel], HEAP_ASPECT)
     return Layout(
         parts=parts,
         labels=present,
         dropped_pixels=dropped,
-        # A ray through a tower crosses it about a heap's width: HEAP_ASPECT of the layer's depth.
-        slant=np.where(tower_pixel, np.maximum(_slant(elev, tops - bases), HEAP_ASPECT), _slant(elev, tops - bases)),
+        slant=slant,
         layers_m={LABEL_NAMES[lab]: layers[lab] for lab in present},
         shape=shape,
     )
@@ -215,12 +207,6 @@ def nested_boxes(half: float, columns: int, finest: float) -> list[tuple[float, 
         h = inner
 
 
-def camera_z(height: Any, r2: np.ndarray) -> np.ndarray:
-    """The vertical coordinate, from the camera, of points ``height`` above the curved Earth at the
-    squared horizontal distance ``r2`` from it."""
-    return np.sqrt(np.maximum((EARTH_RADIUS_M + height) ** 2 - r2, 0.0)) - EARTH_RADIUS_M - CAMERA_HEIGHT_M
-
-
 def _carve(
     work: WorkTarget,
     vol_labels: np.ndarray,
@@ -252,7 +238,7 @@ def _carve(
         # (a negative dome) keeps none.
         domes[heap_label] = np.where(dome < 0, -1.0, np.maximum(dome, voxel[2])).ravel()
         if m.hidden is not None:
-            hidden[heap_label] = m.at(gx, gy, m.hidden, np.inf).ravel()
+            hidden[heap_label] = m.hidden_at(gx, gy).ravel()
     standing: dict[int, np.ndarray] = {}
     voxel_index, voxel_pixel, voxel_type, voxel_keep = [], [], [], []
     for k in range(nz):
@@ -286,189 +272,6 @@ def _carve(
         return np.concatenate(parts).astype(dtype) if parts else np.zeros(0, dtype)
 
     return cat(voxel_index), cat(voxel_pixel), cat(voxel_type), cat(voxel_keep, bool)
-
-
-#: The heaps prior: a cumulus is as deep as this share of its width (WMO International Cloud Atlas:
-#: humilis "of only a slight vertical extent", mediocris "of moderate vertical extent"), under a dome.
-HEAP_ASPECT = 0.5
-#: The labels that the heaps prior shapes: cumulus, and stratocumulus (its cells, "rounded masses",
-#: within its 400-m layer).
-HEAP_LABELS = (CUMULUS, STRATOCUMULUS)
-#: The heaps that stand as :func:`towers` away from the sun: cumulus, "detached" (WMO). Stratocumulus is
-#: a layer ("grey or whitish patch, sheet or layer"), whose cells join: seen low, its underside. With
-#: its cells as towers too, the synthetic stratocumulus scene went 7.3 -> 8.8 % at 4 deg (3 seeds).
-TOWER_LABELS = (CUMULUS,)
-#: The heaps' map of a base has at most this many cells across.
-HEAP_MAP_CELLS = 2048
-
-
-@dataclass
-class HeapMap:
-    """The base of one heap type (HEAP_LABELS) as the camera sees it, on a square map centred on the
-    camera: per cell, the height above the base that the dome of its heap (a connected patch) reaches;
-    negative where the towers (:func:`towers`) leave the footprint empty."""
-
-    x0: float
-    cell: float
-    dome: np.ndarray  # (n, n) [m]
-    #: (n, n) [m above the ground]: in a cell between towers, the height above which the tower in front
-    #: hides the voxels from the camera (inf elsewhere).
-    hidden: np.ndarray | None = None
-
-    def at(self, x: np.ndarray, y: np.ndarray, of: np.ndarray | None = None, outside: float = 0.0) -> np.ndarray:
-        grid = self.dome if of is None else of
-        n = grid.shape[0]
-        i = np.floor((x - self.x0) / self.cell).astype(np.int64)
-        j = np.floor((y - self.x0) / self.cell).astype(np.int64)
-        inside = (i >= 0) & (i < n) & (j >= 0) & (j < n)
-        out = np.full(np.shape(x), outside)
-        out[inside] = grid[j[inside], i[inside]]
-        return out
-
-
-def heap_map(
-    work: WorkTarget,
-    vol_labels: np.ndarray,
-    label: int,
-    height: float,
-    half: float,
-    finest: float,
-    top: float | None = None,
-    sun: SunPosition | None = None,
-) -> HeapMap:
-    """The :class:`HeapMap` of the ``label`` pixels of ``vol_labels`` at ``height`` (the base's first
-    voxels), over [-half, half]^2: each heap is a dome 2 HEAP_ASPECT times as deep as its radius (the
-    farthest any of its cells lies from its edge), over the distance from the edge. With the layer's
-    ``top`` and the ``sun``, the footprint on the side away from the sun is cut to :func:`towers`,
-    which stand as tall as the layer."""
-    from scipy.ndimage import distance_transform_edt, maximum
-    from scipy.ndimage import label as connected
-
-    cell = max(finest, 2.0 * half / HEAP_MAP_CELLS)
-    n = max(1, math.ceil(2.0 * half / cell))
-    x0 = -0.5 * n * cell
-    xs = x0 + (np.arange(n) + 0.5) * cell
-    gx, gy = np.meshgrid(xs, xs, indexing="xy")
-    theta, phi = angles_from_direction(np.stack([gx, gy, camera_z(height, gx**2 + gy**2)], axis=-1))
-    px, py, _ = work.projection.pixel_of(theta, phi)
-    iy, ix = py.astype(np.int64), px.astype(np.int64)
-    footprint = (vol_labels[iy, ix] == label) & (theta < np.pi / 2)
-    cut = tall = np.zeros(footprint.shape, dtype=bool)
-    hidden = None
-    if top is not None and sun is not None:
-        keep, tall, hidden = towers(vol_labels == label, height, top, gx, gy, iy, ix, footprint, sun)
-        cut = footprint & ~keep
-        footprint &= keep
-    # Zero beyond the map's rim, so that a heap the map cuts is measured from its cut.
-    padded = np.pad(footprint, 1)
-    d = distance_transform_edt(padded)[1:-1, 1:-1] * cell
-    heaps, count = connected(footprint)
-    radius = np.zeros(count + 1)
-    if count:
-        radius[1:] = np.asarray(maximum(d, heaps, np.arange(1, count + 1)))
-    r = radius[heaps]
-    rel = np.clip(1.0 - d / np.maximum(r, 1e-9), 0.0, 1.0)
-    dome = np.where(footprint, 2.0 * HEAP_ASPECT * r * np.sqrt(1.0 - rel**2), 0.0)
-    dome = np.where(tall, float(top or 0.0) - height + cell, dome)
-    return HeapMap(x0, cell, np.where(cut, -1.0, dome), hidden)
-
-
-def towers(
-    mine: np.ndarray,
-    height: float,
-    top: float,
-    gx: np.ndarray,
-    gy: np.ndarray,
-    iy: np.ndarray,
-    ix: np.ndarray,
-    footprint: np.ndarray,
-    sun: SunPosition,
-) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Which cells of a heap type's ``footprint`` on its base keep their heap, and which of those stand
-    as tall as the layer (``height`` to ``top``); ``mine`` marks the type's pixels on the work grid, and
-    (``iy``, ``ix``) is each cell's pixel.
-
-    A run of the type's pixels down one column of the work grid (one azimuth) lifts to the stretch of
-    the base between the rays of its highest and its lowest pixel. Seen low, most of that stretch is
-    not cloud base: the camera sees the near faces of heaps farther out, above their bases. Where the
-    stretch is longer than a heap is wide (the layer's depth over HEAP_ASPECT) and the heaps' faces
-    towards the camera are in sunlight (the sun more than 90 deg of azimuth from the view, and not at
-    the zenith), the stretch keeps towers a heap wide: the nearest with its top edge on the ray of the
-    run's highest pixel, each farther one where the ray that passes under the one before's far edge
-    reaches the top, but no farther than a heap's width short of the run's far end. Between them the
-    base is empty; above the ray under a tower's far edge, which only ever sees that tower, its heap
-    goes on (the third array: per cell, the height above which it is kept; inf where nothing is).
-
-    A deck's underside, which the hull's footprint makes there, is in the shade of the deck and cannot
-    be as bright as a sunlit face at any density: on the synthetic cumulus scene, the brightest fifth
-    of the cloud pixels below 15 deg on the far side from the sun showed 23, and the deck's response
-    reached 13 at most. Looking towards the sun the camera sees shaded sides, which the deck renders
-    as dark as the capture, and towers with sunlit gaps between them do not (docs/how-it-works.md)."""
-    low_map, high_map = run_elevations(mine)
-    i, j = iy[footprint], ix[footprint]
-    e_low, e_high = low_map[i, j], high_map[i, j]
-    width = (top - height) / HEAP_ASPECT
-    x, y = gx[footprint], gy[footprint]
-    rc = np.hypot(x, y)
-    active = tower_columns(e_low, e_high, np.arctan2(x, y), height, top, sun)
-    far = _reach(e_low, height)
-    tall = active.copy()
-    keep = ~active
-    back = np.full(rc.shape, np.nan)  # the far base edge of the tower in front of each cell
-    front = _reach(e_high, top)
-    for _ in range(256):  # each tower lies at least a heap's width beyond the one before
-        keep |= active & (rc >= front) & (rc <= front + width)
-        active &= rc > front + width
-        if not active.any():
-            break
-        back = np.where(active, front + width, back)
-        e = np.arctan2(camera_z(height, back**2), back)
-        # ... but no farther than a heap's width short of the run's far end, where the lowest pixel's ray
-        # meets the base: a heap seen just below the last one stands within the footprint.
-        front = np.where(active, np.maximum(np.minimum(_reach(e, top), far - width), back), front)
-    # Behind each tower's face, above the ray that passes under its far base edge, the camera sees
-    # nothing: the heap may reach on there at height (every view there is of the tower).
-    e_under = np.arctan2(camera_z(height, back**2), back)
-    z = rc * np.tan(e_under) + CAMERA_HEIGHT_M + EARTH_RADIUS_M
-    hidden = np.where(tall & ~keep & np.isfinite(back), np.sqrt(rc**2 + z**2) - EARTH_RADIUS_M, np.inf)
-    keep_map = np.zeros(footprint.shape, dtype=bool)
-    tall_map = np.zeros(footprint.shape, dtype=bool)
-    hidden_map = np.full(footprint.shape, np.inf)
-    keep_map[footprint] = keep
-    tall_map[footprint] = keep & tall
-    hidden_map[footprint] = hidden
-    return keep_map, tall_map, hidden_map
-
-
-def _reach(elevation: np.ndarray, z: float) -> np.ndarray:
-    """The horizontal distance at which a ray at ``elevation`` reaches height ``z``."""
-    return distance_to_height(elevation, z) * np.cos(elevation)
-
-
-def run_elevations(mine: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-    """Per pixel of the work grid, the lowest and highest elevation [rad] of the run of ``mine`` pixels
-    down its column (one azimuth) that the pixel lies in: the lower edge of the run's last row and the
-    upper edge of its first, at least 1e-3."""
-    n_rows = mine.shape[0]
-    rows = np.arange(n_rows)[:, None]
-    # Per pixel: the first row below it that is not the type, and the last one above it.
-    below = np.minimum.accumulate(np.where(mine, n_rows, rows)[::-1], axis=0)[::-1]
-    above = np.maximum.accumulate(np.where(mine, -1, rows), axis=0)
-    e_low = np.clip(0.5 * np.pi - below / n_rows * np.pi, 1e-3, None)
-    e_high = np.clip(0.5 * np.pi - (above + 1) / n_rows * np.pi, 1e-3, None)
-    return e_low, e_high
-
-
-def tower_columns(
-    e_low: np.ndarray, e_high: np.ndarray, azimuth: np.ndarray, height: float, top: float, sun: SunPosition
-) -> np.ndarray:
-    """Whether each run (its lowest and highest elevation, at ``azimuth`` [rad]) of a heap type of layer
-    ``height``-``top`` stands as :func:`towers`: its stretch of base is longer than a heap is wide and
-    its faces towards the camera are sunlit (-cos(sun elevation) cos(azimuth to the sun) > 0)."""
-    width = (top - height) / HEAP_ASPECT
-    sun_az, sun_el = np.radians(sun.azimuth_deg), np.radians(sun.elevation_deg)
-    lit = -np.cos(sun_el) * np.cos(azimuth - sun_az) > 1e-6
-    return lit & (_reach(e_low, height) - _reach(e_high, height) > width)
 
 
 def path_length(elevation: Any, thickness: Any) -> np.ndarray:

@@ -11,7 +11,8 @@ import numpy as np
 from skytool.clouds.types import CIRRUS, LABEL_NAMES, cloud_type
 from skytool.geometry.sun import SunPosition
 from skytool.photo.image import GLARE_CORE_DEG, SkyImage, angle_to_sun
-from skytool.reconstruct.layout import Layout, camera_z, layer_heights, path_length
+from skytool.reconstruct.earth import camera_z
+from skytool.reconstruct.layout import Layout, layer_heights, path_length
 from skytool.reconstruct.target import WorkTarget
 from skytool.sky.colour import LUMA
 from skytool.sky.hosek_wilkie2012 import SOLAR_RADIUS_RAD
