@@ -328,6 +328,8 @@ def test_distant_cumulus_with_their_faces_in_the_sun_stand_where_they_are():
     footprint) lifts them to a wedge of base from 4 km out, its top along the view of the highest
     pixel: each pixel's cloud begins 2.5 km nearer than the heap it shows. With the sun behind the
     camera, the towers begin where the heaps do, within half a heap's width (1.2 km)."""
+    from skytool.reconstruct.heaps import heap_width
+
     quality = Quality("q", work_width=512, columns=480, layers=24, iterations=0, spp=4, final_spp=4)
     behind = sun_from_angles(40.0, 180.0)  # the sun in the south: the faces towards the camera are lit
     work = _box_heaps_work(behind)
@@ -339,11 +341,14 @@ def test_distant_cumulus_with_their_faces_in_the_sun_stand_where_they_are():
     for layout in (hull, no_sun):
         miss = np.abs(_nearest_voxel(layout, truth.size) - truth)
         assert np.median(miss) > 2000.0
+    # The towers' domes begin in front of the boxes' faces, by less than half a heap's width (the
+    # dome's crest stands where the box's top edge does: see the next test).
+    width = heap_width(*layer_heights(CUMULUS))
     miss = np.abs(_nearest_voxel(heaps, truth.size) - truth)
-    assert np.median(miss) < 300.0
-    assert np.quantile(miss, 0.9) < 1200.0
+    assert np.median(miss) < 0.5 * width
+    assert np.quantile(miss, 0.9) < 0.6 * width
     # The farther heap, seen below the nearer one, stands within the footprint, not beyond it.
-    assert np.median(miss[far]) < 1200.0
+    assert np.median(miss[far]) < 300.0
     # Every pixel that owned a voxel of the hull owns one still.
     assert _owners(heaps) == _owners(hull)
     # A view through a tower crosses it about a heap's width: its density's slant factor is the
@@ -371,6 +376,37 @@ def test_distant_cumulus_with_their_faces_in_the_sun_stand_where_they_are():
     plain = build_layout(work, quality, "heaps", None)
     for sun in (beyond, sun_from_angles(90.0, 0.0)):
         assert build_layout(work, quality, "heaps", sun).occupied_voxels == plain.occupied_voxels
+
+
+def test_the_towers_faces_towards_the_camera_are_domed():
+    """A tower's top rises from the base at its front to the layer's top half a heap's width behind
+    (the near side of a cumulus dome), and that crest lies on the view of the run's highest pixel: the
+    face the camera sees leans back towards a sun behind the camera, as a heap's dome does, where a
+    wall's face would stand upright at the crest's distance."""
+    from skytool.reconstruct.heaps import heap_width
+
+    quality = Quality("q", work_width=512, columns=480, layers=24, iterations=0, spp=4, final_spp=4)
+    behind = sun_from_angles(40.0, 180.0)
+    work = _box_heaps_work(behind)
+    layout = build_layout(work, quality, "heaps", behind)
+    base, top = layer_heights(CUMULUS)
+    x, y, z = (np.concatenate(c) for c in zip(*(_voxel_centres(p) for p in layout.parts), strict=True))
+    # The plane of the heaps (azimuth 0, north), the first tower (in front of the farther heap).
+    plane = (np.abs(x) < 150.0) & (y > 5000.0) & (y < 12000.0)
+    y, z = y[plane], z[plane]
+    front, width = y.min(), heap_width(base, top)
+    crest = y[z >= z.max() - 1.0].min()
+    assert z.max() > top - 100.0
+    assert crest - front == pytest.approx(0.5 * width, rel=0.2)
+    # An eighth of a heap's width behind its front, the dome is two thirds of the layer's depth up (a
+    # wall: all of it).
+    near = np.abs(y - (front + width / 8)) < 100.0
+    assert z[near].max() < base + 0.85 * (top - base)
+    assert z[near].max() > base + 0.4 * (top - base)
+    # The crest is where the highest pixel's view meets the layer's top: the run's upper edge.
+    run = work.volume_cloud & (np.abs((np.degrees(work.phi) + 180.0) % 360.0 - 180.0) < 2.0)
+    highest = 90.0 - np.degrees(work.theta[run].min()) + 90.0 / work.theta.shape[0]
+    assert math.degrees(math.atan2(z.max(), crest)) == pytest.approx(highest, abs=1.0)
 
 
 def test_an_unknown_shape_is_refused():

@@ -76,7 +76,7 @@ def heap_map(
     voxels), over [-half, half]^2: each heap is a dome 2 HEAP_ASPECT times as deep as its radius (the
     farthest any of its cells lies from its edge), over the distance from the edge. With the layer's
     ``top`` and the ``sun``, the footprint on the side away from the sun is cut to :func:`towers`,
-    which stand as tall as the layer."""
+    which stand as tall as the layer behind their domed near sides."""
     from scipy.ndimage import distance_transform_edt, maximum
     from scipy.ndimage import label as connected
 
@@ -89,9 +89,9 @@ def heap_map(
     px, py, _ = work.projection.pixel_of(theta, phi)
     iy, ix = py.astype(np.int64), px.astype(np.int64)
     footprint = (vol_labels[iy, ix] == label) & (theta < np.pi / 2)
-    cut = tall = np.zeros(footprint.shape, dtype=bool)
+    cut = np.zeros(footprint.shape, dtype=bool)
+    tall = np.full(footprint.shape, np.nan)
     hidden = towered = None
-    tower_height = 0.0
     if top is not None and sun is not None:
         mine = vol_labels == label
         runs = run_elevations(mine)
@@ -99,7 +99,6 @@ def heap_map(
         keep, tall, hidden = towers(runs, height, top, gx, gy, iy, ix, footprint, sun)
         cut = footprint & ~keep
         footprint &= keep
-        tower_height = top - height + cell
     # Zero beyond the map's rim, so that a heap the map cuts is measured from its cut.
     padded = np.pad(footprint, 1)
     d = distance_transform_edt(padded)[1:-1, 1:-1] * cell
@@ -110,7 +109,7 @@ def heap_map(
     r = radius[heaps]
     rel = np.clip(1.0 - d / np.maximum(r, 1e-9), 0.0, 1.0)
     dome = np.where(footprint, 2.0 * HEAP_ASPECT * r * np.sqrt(1.0 - rel**2), 0.0)
-    dome = np.where(tall, tower_height, dome)
+    dome = np.where(np.isfinite(tall), tall + cell, dome)
     return HeapMap(x0, cell, np.where(cut, -1.0, dome), hidden, towered)
 
 
@@ -125,26 +124,32 @@ def towers(
     footprint: np.ndarray,
     sun: SunPosition,
 ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-    """Which cells of a heap type's ``footprint`` on its base keep their heap, and which of those stand
-    as tall as the layer (``height`` to ``top``); ``runs`` are :func:`run_elevations` of the type's
-    pixels on the work grid, and (``iy``, ``ix``) is each cell's pixel.
+    """Which cells of a heap type's ``footprint`` on its base keep their heap, and the height above the
+    base of those that stand in towers up to the layer's ``top`` (NaN elsewhere); ``runs`` are
+    :func:`run_elevations` of the type's pixels on the work grid, and (``iy``, ``ix``) is each cell's
+    pixel.
 
     A run of the type's pixels down one column of the work grid (one azimuth) lifts to the stretch of
     the base between the rays of its highest and its lowest pixel. Seen low, most of that stretch is
     not cloud base: the camera sees the near faces of heaps farther out, above their bases. Where the
     stretch is longer than a heap is wide (the layer's depth over HEAP_ASPECT) and the heaps' faces
     towards the camera are in sunlight (the sun more than 90 deg of azimuth from the view, and not at
-    the zenith), the stretch keeps towers a heap wide: the nearest with its top edge on the ray of the
-    run's highest pixel, each farther one where the ray that passes under the one before's far edge
-    reaches the top, but no farther than a heap's width short of the run's far end. Between them the
-    base is empty; above the ray under a tower's far edge, which only ever sees that tower, its heap
-    goes on (the third array: per cell, the height above which it is kept; inf where nothing is).
+    the zenith), the stretch keeps towers a heap wide. Each tower's near side is a cumulus dome's: a
+    quarter ellipse from the base at its front up to the layer's top half a heap's width behind (its
+    crest), and the top stays flat behind the crest, where no view reaches it. The nearest tower has
+    its crest on the ray of the run's highest pixel, each farther one on the ray that passes under the
+    one before's far base edge, but no farther than a heap's width short of the run's far end. Between
+    them the base is empty; above the ray under a tower's far edge, which only ever sees that tower,
+    its heap goes on (the third array: per cell, the height above which it is kept; inf where nothing
+    is).
 
     A deck's underside, which the hull's footprint makes there, is in the shade of the deck and cannot
     be as bright as a sunlit face at any density: on the synthetic cumulus scene, the brightest fifth
     of the cloud pixels below 15 deg on the far side from the sun showed 23, and the deck's response
     reached 13 at most. Looking towards the sun the camera sees shaded sides, which the deck renders
-    as dark as the capture, and towers with sunlit gaps between them do not (docs/how-it-works.md)."""
+    as dark as the capture, and towers with sunlit gaps between them do not. A wall's upright face
+    takes the sun behind the camera at a slant; the dome's near side leans back into it, as the
+    heaps' own tops do (synthetic cumulus at 4 deg 13.3 -> 11.8 %, 3 seeds; docs/how-it-works.md)."""
     i, j = iy[footprint], ix[footprint]
     e_low, e_high = runs[0][i, j], runs[1][i, j]
     width = heap_width(height, top)
@@ -155,9 +160,12 @@ def towers(
     tall = active.copy()
     keep = ~active
     back = np.full(rc.shape, np.nan)  # the far base edge of the tower in front of each cell
-    front = reach(e_high, top)
+    start = np.full(rc.shape, np.nan)  # the front of each cell's tower
+    front = first_front(e_high, height, top)
     for _ in range(256):  # each tower lies at least a heap's width beyond the one before
-        keep |= active & (rc >= front) & (rc <= front + width)
+        band = active & (rc >= front) & (rc <= front + width)
+        start = np.where(band, front, start)
+        keep |= band
         active &= rc > front + width
         if not active.any():
             break
@@ -165,16 +173,19 @@ def towers(
         e = np.arctan2(camera_z(height, back**2), back)
         # ... but no farther than a heap's width short of the run's far end, where the lowest pixel's ray
         # meets the base: a heap seen just below the last one stands within the footprint.
-        front = np.where(active, np.maximum(np.minimum(reach(e, top), far - width), back), front)
+        front = np.where(active, np.maximum(np.minimum(reach(e, top) - 0.5 * width, far - width), back), front)
     # Behind each tower's face, above the ray that passes under its far base edge, the camera sees
     # nothing: the heap may reach on there at height (every view there is of the tower).
     e_under = np.arctan2(camera_z(height, back**2), back)
     hidden = np.where(tall & ~keep & np.isfinite(back), height_of(rc, rc * np.tan(e_under)), np.inf)
     keep_map = np.zeros(footprint.shape, dtype=bool)
-    tall_map = np.zeros(footprint.shape, dtype=bool)
     hidden_map = np.full(footprint.shape, np.inf)
     keep_map[footprint] = keep
-    tall_map[footprint] = keep & tall
+    # The near side a quarter ellipse from the front's base to the crest, the top flat behind it.
+    to_crest = np.clip((rc - start) / (0.5 * width), 0.0, 1.0)
+    profile = (top - height) * np.sqrt(1.0 - (1.0 - to_crest) ** 2)
+    tall_map = np.full(footprint.shape, np.nan)
+    tall_map[footprint] = np.where(keep & tall, profile, np.nan)
     hidden_map[footprint] = hidden
     return keep_map, tall_map, hidden_map
 
@@ -203,7 +214,19 @@ def tower_columns(
 ) -> np.ndarray:
     """Whether each run (its lowest and highest elevation, at ``azimuth`` [rad]) of a heap type of layer
     ``height``-``top`` stands as :func:`towers`: its stretch of base is longer than a heap is wide and
-    its faces towards the camera are sunlit (-cos(sun elevation) cos(azimuth to the sun) > 0)."""
+    its faces towards the camera are sunlit (-cos(sun elevation) cos(azimuth to the sun) > 0).
+
+    A run whose first tower (:func:`first_front`) would begin beyond its far end (its lower pixels
+    another type: some of Kloofendal's cumulus) has its base cut away with no tower on it. Keeping
+    its dome there gave Kloofendal 12.92 % at 4 deg against 13.38 %, but the synthetic cumulus scene
+    12.78 % against 12.11 %; moving its tower within the footprint, 13.19 % and 12.83 % (seed 0)."""
     sun_az, sun_el = np.radians(sun.azimuth_deg), np.radians(sun.elevation_deg)
     lit = -np.cos(sun_el) * np.cos(azimuth - sun_az) > 1e-6
     return lit & (reach(e_low, height) - reach(e_high, height) > heap_width(height, top))
+
+
+def first_front(e_high: np.ndarray, height: float, top: float) -> np.ndarray:
+    """The distance [m] of the front of a run's nearest tower (:func:`towers`), whose crest, half a
+    heap's width behind, lies on the ray of the run's highest pixel (elevation ``e_high`` [rad]), at the
+    layer's ``top``; no nearer than that ray meets the base (``height``)."""
+    return np.maximum(reach(e_high, top) - 0.5 * heap_width(height, top), reach(e_high, height))
