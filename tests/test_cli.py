@@ -21,6 +21,15 @@ def test_help_lists_the_commands(runner):
         assert name in res.output
 
 
+@pytest.mark.parametrize("command", ["fit-sky", "export-onnx", "reconstruct-clouds", "render-envmap", "export-clouds"])
+def test_help_describes_ranges_without_none(runner, command):
+    # An option that must only be finite has no range to state; click wrote "[x<=None]".
+    res = invoke(runner, [command, "--help"])
+    assert res.exit_code == 0
+    assert "None]" not in res.output and "x<=None" not in res.output.replace("\n", "")
+    assert "x>=" in res.output or "<=x" in res.output or command == "export-onnx"
+
+
 def test_info_prints_the_metadata_as_json(runner, tmp_path):
     path = tmp_path / "s.exr"
     res = invoke(runner, ["render-envmap", "--width", "32", "--sun-elevation", "10", "-o", str(path)])

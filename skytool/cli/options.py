@@ -41,6 +41,12 @@ class Finite(click.FloatRange):
             self.fail(f"{value!r} is not a finite number", param, ctx)
         return super().convert(rv, param, ctx)
 
+    def _describe_range(self) -> str:
+        # click describes a range with neither end as "x<=None" in the help.
+        if self.min is None and self.max is None:
+            return ""
+        return super()._describe_range()
+
 
 #: A finite float option, of any value.
 FINITE = Finite()
