@@ -17,11 +17,11 @@ from skytool.geometry import LatLong
 from skytool.geometry.sun import sun_from_angles
 from skytool.metrics import COARSE_SIGMA_DEG, horizontal_irradiance, relative_rmse, sigma_px_of
 from skytool.photo.image import SkyImage
+from skytool.reconstruct.earth import distance_to_height
 from skytool.reconstruct.layout import (
     NEST_FINEST,
     NEST_RATIO,
     build_layout,
-    distance_to_height,
     layer_groups,
     layer_heights,
     make_volume,

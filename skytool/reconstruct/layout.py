@@ -13,7 +13,7 @@ from skytool.clouds.types import LABEL_NAMES, STRATUS, Optics, cloud_type
 from skytool.clouds.volume import CloudVolume
 from skytool.geometry.frames import angles_from_direction
 from skytool.geometry.sun import SunPosition
-from skytool.reconstruct.earth import camera_z, distance_to_height
+from skytool.reconstruct.earth import camera_z, reach
 from skytool.reconstruct.heaps import HEAP_ASPECT, HEAP_LABELS, TOWER_LABELS, HeapMap, heap_map
 from skytool.reconstruct.quality import CLOUD_LABELS, SHAPE_DEFAULT, SHAPES, SLANT_FLOOR, Quality
 from skytool.reconstruct.target import WorkTarget
@@ -107,8 +107,7 @@ def build_layout(
     elev = np.pi / 2 - work.theta[cloud]
     tops = np.array([layers[int(lab)][1] for lab in pix_labels])
     bases = np.array([layers[int(lab)][0] for lab in pix_labels])
-    reach_top = distance_to_height(elev, tops) * np.cos(elev)
-    reach_base = distance_to_height(elev, bases) * np.cos(elev)
+    reach_top, reach_base = reach(elev, tops), reach(elev, bases)
     tower_pixel = np.zeros(pix_labels.size, dtype=bool)
     index_of_pixel = np.full(work.labels.shape, -1, dtype=np.int64)
     index_of_pixel[cloud] = np.arange(int(np.count_nonzero(cloud)))
@@ -129,10 +128,10 @@ def build_layout(
         heaps = {}
         if shape == "heaps":
             for lab in (lab for lab in HEAP_LABELS if lab in group):
-                reach = min(half, float(np.max(reach_base[pix_labels == lab])) * 1.02)
+                extent = min(half, float(np.max(reach_base[pix_labels == lab])) * 1.02)
                 towards = sun if lab in TOWER_LABELS else None
                 heaps[lab] = heap_map(
-                    work, vol_labels, lab, layers[lab][0] + 0.5 * dz, reach, finest, top=layers[lab][1], sun=towards
+                    work, vol_labels, lab, layers[lab][0] + 0.5 * dz, extent, finest, top=layers[lab][1], sun=towards
                 )
                 towered = heaps[lab].towered
                 if towered is not None:
