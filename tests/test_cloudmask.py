@@ -21,7 +21,7 @@ from skytool.classify.model import load_classifier
 from skytool.clouds.types import CIRRUS, CLEAR, CUMULUS, LABEL_NAMES, MASKED
 from skytool.datasets.camera import Camera, shoot
 from skytool.errors import SkytoolError
-from skytool.geometry import LatLong
+from skytool.geometry import Fisheye, LatLong
 from skytool.geometry.frames import cos_angle_to
 from skytool.geometry.sun import sun_from_angles
 from skytool.io.preview import write_png
@@ -184,12 +184,13 @@ def test_a_rotated_or_mirrored_camera_sees_the_same_cloud_fraction(tmp_path, cla
 
 
 # -- the lens circle -----------------------------------------------------------------------------------
-@pytest.mark.parametrize(("surround", "exposure"), [(0.0, 1.0), (0.25, 1.0), (0.2, 0.31), (0.25, 0.5)])
+@pytest.mark.parametrize(("surround", "exposure"), [(0.0, 1.0), (0.25, 1.0), (0.645, 0.31), (0.5, 0.5)])
 def test_circle_is_found_inside_a_lens_flare_glow(tmp_path, surround, exposure):
-    """A glow round the circle that fades to black along each ray. Exposed dark, the glow is nearly as
-    bright as the vignetted sky at the rim, and its dim far end had been taken for the lens edge
-    (rustig koppie through the bench's 15th camera: 37.6 px too large, the glow read as cloud; here
-    35-36 px)."""
+    """A glow round the circle that fades to black along each ray. Exposed dark with a strong glow
+    (the simulator's largest drawn glow, 0.2-0.25, before its glow was scaled by the exposure: so here
+    0.2 / 0.31 and 0.25 / 0.5), the glow is nearly as bright as the vignetted sky at the rim, and its
+    dim far end had been taken for the lens edge (rustig koppie through the bench's 15th camera: 37.6 px
+    too large, the glow read as cloud; here 35-36 px)."""
     pix, labels, proj = _latlong_sky()
     camera = Camera(
         radius=200.0, cx=236.0, cy=228.0, surround=surround, obstruction_deg=0.0, vignetting=0.23, exposure=exposure
@@ -253,6 +254,30 @@ def test_camera_is_deterministic_and_labels_the_outside_masked():
     outside = np.hypot(xx - cam.cx, yy - cam.cy) > cam.radius + 1
     assert np.all(la[outside] == MASKED)
     assert np.count_nonzero(la == 1) > 0
+
+
+def test_the_cameras_glow_and_ghost_are_the_scenes_light_scaled_by_the_exposure():
+    """Every light the sensor records scales with the exposure: the barrel's glow round the circle and
+    the sun's ghost keep their ratio to the sky at any exposure that clips nothing."""
+    pix, labels, proj = _latlong_sky()
+    pix *= np.float32(0.1)  # dim, so that nothing clips at twice the exposure
+    ratios = []
+    for exposure in (0.5, 1.0):
+        cam = Camera(exposure=exposure, surround=0.25, ghost=0.5, bloom=0.0, noise=0.0, vignetting=0.0,
+                     jpeg_quality=95, obstruction_deg=0.0, arm=False)  # fmt: skip
+        img, lab = shoot(pix, labels, proj, SUN, cam)
+        lin = (img.astype(np.float64) / 255.0) ** 2.2 @ np.array([0.2126, 0.7152, 0.0722])
+        yy, xx = np.mgrid[0 : cam.height, 0 : cam.width] + 0.5
+        rr = np.hypot(xx - cam.cx, yy - cam.cy) / cam.radius
+        sx, sy, _ = Fisheye(cam.width, cam.height, cx=cam.cx, cy=cam.cy, radius=cam.radius).pixel_of(
+            np.array(np.radians(90.0 - SUN.elevation_deg)), np.array(np.radians(SUN.azimuth_deg))
+        )
+        ghost = np.hypot(xx - (2 * cam.cx - float(sx)), yy - (2 * cam.cy - float(sy))) < 0.02 * cam.radius
+        sky = np.median(lin[(lab != MASKED) & ~ghost])
+        ratios.append((np.mean(lin[(rr > 1.02) & (rr < 1.05)]) / sky, np.mean(lin[ghost]) / sky))
+    assert ratios[0][0] == pytest.approx(ratios[1][0], rel=0.1)
+    assert ratios[0][1] == pytest.approx(ratios[1][1], rel=0.1)
+    assert ratios[1][0] > 0.1 and ratios[1][1] > 1.5  # the glow and the ghost are there to measure
 
 
 # -- the labelled captures ---------------------------------------------------------------------------

@@ -45,7 +45,7 @@ class Camera:
     mapping: str = "equisolid"
     rotation_deg: float = 0.0
     flip: bool = False
-    exposure: float = 1.0  # the median sky maps to this times 0.3 before clipping
+    exposure: float = 1.0  # the median sky maps to this times 0.3 before clipping (and so every light)
     wb_red: float = 1.0
     wb_blue: float = 1.0
     vignetting: float = 0.2
@@ -133,12 +133,14 @@ def shoot(
         gx, gy = 2 * camera.cx - float(sx), 2 * camera.cy - float(sy)
         d = np.hypot(xx - gx, yy - gy)
         ghost = camera.ghost * np.exp(-((d / (0.06 * camera.radius)) ** 2))
-        rgb += ghost[..., None] * np.array([0.3, 0.6, 0.25], dtype=np.float32)
+        rgb += ghost[..., None] * np.array([0.3, 0.6, 0.25], dtype=np.float32) * np.float32(camera.exposure)
     rgb *= (1.0 - camera.vignetting * np.minimum(rr, 1.0) ** 2)[..., None]
     rgb = np.where(inside[..., None], rgb, 0.0)
-    # The lens-flare glow around the circle: light scattered in the lens barrel.
+    # The lens-flare glow around the circle: light scattered in the lens barrel. Like the ghost and the
+    # veiling glare, it is the scene's light, so the exposure scales it.
     out = (rr >= 1.0) & (rr < 1.2)
-    rgb[out] += (camera.surround * 0.3 * (1.2 - rr[out]) / 0.2)[:, None] * np.array([1.0, 0.95, 0.9], np.float32)
+    glow = camera.surround * 0.3 * camera.exposure * (1.2 - rr[out]) / 0.2
+    rgb[out] += glow[:, None] * np.array([1.0, 0.95, 0.9], np.float32)
     rgb[..., 0] *= camera.wb_red
     rgb[..., 2] *= camera.wb_blue
     rgb += rng.normal(0.0, camera.noise, rgb.shape).astype(np.float32) * np.sqrt(np.maximum(rgb, 0.01))
