@@ -807,9 +807,9 @@ def test_the_white_halo_round_a_clipped_sun_in_a_clear_sky_is_sky(tmp_path, clas
 
 
 def test_a_veil_a_little_less_blue_and_a_little_darker_than_the_sky_is_cloud(tmp_path, classifier):
-    """The colour and luminance cues add: a patch 0.7 of the way to cloud in colour (ln B/R 0.14 below
-    the sky, against a contrast of 0.2) and 0.7 in darkness (ln L 0.21 below, against 0.3) is cloud;
-    a patch with only one of the two is sky."""
+    """The colour and darkness cues add: a patch 0.7 of the way to cloud in colour (ln B/R 0.14 below
+    the sky, against a contrast of 0.2) and 0.7 in darkness (ln B 0.28 below, against 0.4) is cloud;
+    a patch with only its colour (ln B 0.07 below) or only its darkness (0.21) is sky."""
     pix, labels, proj = _latlong_sky()
     colour = np.array([np.exp(0.07), 1.0, np.exp(-0.07)], dtype=np.float32)  # ln(B/R) down by 0.14
     both, tint, dim = (slice(30, 42), slice(20, 80)), (slice(30, 42), slice(100, 160)), (slice(30, 42), slice(180, 240))
@@ -821,9 +821,25 @@ def test_a_veil_a_little_less_blue_and_a_little_darker_than_the_sky_is_cloud(tmp
     _, result, _ = _adaptive_frame(tmp_path, "veil", pix, labels, proj, camera, classifier)
     cloud = result.labels != CLEAR
     _, marks = shoot(*_marked(pix, (both, tint, dim)), proj, SUN, camera, seed=1)
-    assert np.mean(cloud[marks == 1]) > 0.8  # measured 0.87; 0.0 with the cues apart
+    assert np.mean(cloud[marks == 1]) > 0.8  # measured 0.86; 0.0 with the cues apart
     assert np.mean(cloud[marks == 2]) < 0.1
     assert np.mean(cloud[marks == 3]) < 0.1
+
+
+def test_a_cloud_base_darker_in_blue_only_is_cloud_where_the_red_is_zero(tmp_path, classifier):
+    """Where the red channel is zero (evening road's colour conversion clipped it), ln(B/R) sits at its
+    ceiling on the clear sky and on pale cloud alike. A cloud base 40 % darker in blue and 15 % greener
+    than the sky, its luminance 5 % up, is found by the darker cue in ln B (in ln L it was missed)."""
+    pix, labels, proj = _latlong_sky()
+    pix[..., 0] = 0.0
+    base = (slice(30, 42), slice(40, 200))
+    pix[base] *= np.array([1.0, 1.15, 0.6], dtype=np.float32)
+    labels[base] = 2
+    camera = Camera(vignetting=0.1, obstruction_deg=0.0, ghost=0.0, bloom=0.0, wb_red=1.0, wb_blue=1.0)
+    _, result, truth = _adaptive_frame(tmp_path, "base", pix, labels, proj, camera, classifier)
+    cloud = result.labels != CLEAR
+    assert np.mean(cloud[truth == 2]) > 0.8
+    assert np.mean(cloud[truth == CLEAR]) < 0.02
 
 
 def test_a_sunlit_veil_a_little_less_blue_and_brighter_than_the_sky_is_cloud(tmp_path, classifier, monkeypatch):

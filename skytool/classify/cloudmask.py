@@ -15,9 +15,10 @@
     direction by ``CLOUD_CONTRAST`` or more (twice that in the haze band, ``HAZE_BAND_DEG`` above the
     horizon). A white balance or a colour cast shifts the surface and the
     cloud together, so the decision follows it where one global threshold cannot. In an 8-bit frame,
-    cloud is also what is ``DARK_CONTRAST`` darker (ln L) than a clear-sky luminance surface of the same
-    terms, fitted to the pixels the colour calls clear: grey cloud lit by the blue sky is nearly as blue
-    as the sky; such cloud is typed as water (thick). The two cues add: a pixel part of the way to
+    cloud is also what is ``DARK_CONTRAST`` darker in its blue channel (ln B) than a clear-sky surface of
+    the same terms, fitted to the pixels the colour calls clear: grey cloud lit by the blue sky is nearly
+    as blue as the sky, and it loses most of the light where the sky has most, in the blue; such cloud
+    is typed as water (thick). The two cues add: a pixel part of the way to
     cloud by each, the two parts making one, is cloud (a thin grey veil); brightness adds too, at a
     third of darkness's weight (``BRIGHT_CONTRAST``: a sunlit rim nearly as blue as the sky). A surface
     that is nowhere blue (and nearly one colour) was fitted to an overcast sky, and then the baseline's
@@ -31,11 +32,9 @@
     explains the sky that it calls clear (the spread of ln(B/R) observed over fitted at most
     ``AUTO_MAX_HOSEK_RESIDUAL``, or under ``AUTO_MIN_CLEAR_SHARE`` of the sky clear), else ``adaptive``:
     the classifier's features are ratios to that fitted sky, and they mislead it where the sky is not
-    one (a real capture's haze, colour processing or aureole). Measured (docs/results.md, ``skytool
-    bench classify --captures``): on the four CC0 captures through simulated 8-bit sky cameras, adaptive
-    86.8 % against the baseline's 74.3 % (32 frames, every frame above the baseline by more than a
-    point); on HDR the classifier keeps its held-out goals on skytool's renders (every one of the 50
-    stays ``kmeans``), and the four captures go to ``adaptive``.
+    one (a real capture's haze, colour processing or aureole). On HDR the classifier keeps its held-out
+    goals on skytool's renders (all 50 stay ``kmeans``), and the four CC0 captures go to ``adaptive``
+    (``skytool bench classify --captures``; figures in docs/results.md).
 
 Every method but ``kmeans`` decides each input pixel at the input's resolution and is invariant to the
 exposure (a ratio of channels); the k-means classifier then names the type of the cloud pixels.
@@ -86,17 +85,15 @@ CLOUD_CONTRAST = 0.2
 #: evening road 82.8 -> 82.6 %. Bands of 3 and 6 deg gave 89.77 and 89.84 %, 9 frames at 95 % each.
 HAZE_BAND_DEG = 4.0
 HAZE_CONTRAST_FACTOR = 2.0
-#: ... or darker (ln L) than a clear-sky luminance surface by at least this much (a quarter darker):
-#: chosen among 0.2 / 0.3 / 0.4 / 0.5 on the 36 frames of ``bench classify --captures`` (a prototype: mean
-#: cloud-vs-sky 89.3 / 89.1 / 88.7 / 88.5 %, 87.4 % without): the nearly clear capture's cameras lose
-#: least at 0.3 and more. Tuned on the frames it is measured on; docs/results.md says so.
-#: The two cues add, and the sun's halo keeps what the luminance cue finds: measured on the same 36
-#: frames, 93.42 -> 93.67 % cloud-vs-sky; evening road 91.70 -> 92.17, wasteland 90.14 -> 91.06,
-#: Kloofendal 94.84 -> 94.80, rustig koppie 97.01 -> 96.63 % (docs/results.md).
-DARK_CONTRAST = 0.3
+#: ... or darker in the blue channel (ln B) than a clear-sky surface by at least this much (a third
+#: darker): evening road's missed cloud bases were only 3 % darker in ln L than the clear sky, and
+#: greener. Chosen on cameras 0-3 of the four CC0 captures among ln L at 0.25 / 0.3 (before) / 0.4 and
+#: ln B at 0.3-0.6, measured on cameras 4-7 and 8-39, none of the choice (docs/results.md). The two cues
+#: add, and the sun's halo keeps what this cue finds.
+DARK_CONTRAST = 0.4
 #: ... and brighter: a pixel part of the way to cloud by its colour and brighter than the luminance
 #: surface counts its brightness (ln L over the surface) as a share of this towards cloud (a factor of
-#: e is a whole cue; the darker cue's 0.3 is a quarter darker). The sky is often brighter than a smooth
+#: e is a whole cue; the darker cue's 0.4 is a third darker). The sky is often brighter than a smooth
 #: surface (haze, the aureole), so brightness counts for less than darkness. Chosen on cameras 0-3 of
 #: the four CC0 captures among 0.15 / 0.3 / 0.6 / 1.0 / 1.5 (93.96 % without; 91.44 / 93.49 / 94.07 /
 #: 94.15 / 94.13 %), measured on cameras 4-7 (none of the choice): Kloofendal 95.17 -> 95.59 %,
@@ -306,7 +303,7 @@ def cloud_mask(
     rings = edge_rings(circle, EDGE_PX) if image.low_dynamic_range and not circle.all() else []
     edge = _union(rings, sky.shape)
     # An 8-bit frame's ln L: the guided filter's guide (floored at GUIDE_FLOOR) and the luminance cues.
-    ln_l = np.log(np.maximum(luminance(image.pixels), np.float32(1e-30))) if image.low_dynamic_range else None
+    ln_l = _ln(luminance(image.pixels)) if image.low_dynamic_range else None
     if ln_l is not None:
         guide = np.maximum(ln_l, np.log(np.float32(GUIDE_FLOOR)))
         b_in = guided_mean(log_blue_red(image.pixels), guide, sky & ~edge, GUIDE_RADIUS_PX, GUIDE_EPS)
@@ -329,12 +326,10 @@ def cloud_mask(
     thr = dec.threshold.ravel()[to_input]
     cloud = sky & (b_in < thr)
     if dec.populations != "cloud" and ln_l is not None:
-        # 8-bit frames only, for now. On the HDR captures the cue finds cloud too (wasteland 91.6 -> 93.9,
-        # evening road 82.8 -> 86.9 %), but the reconstruction cannot yet fit the dark cloud it adds:
-        # wasteland's at 4 deg 20.6 -> 32.7 %, its irradiance -3.0 -> +8.5 % (docs/results.md).
-        # (Not where a channel clipped: there the luminance is not the scene's.)
-        # How far each pixel is towards cloud by its colour: 0 at the clear-sky surface, 1 at the
-        # threshold.
+        # 8-bit frames only, for now: on the HDR captures the cues (ln L) find cloud too (evening road
+        # 92.2 -> 94.8 %), but the reconstruction cannot yet fit the dark cloud they add beside wasteland's
+        # low sun (at 4 deg 14.4 -> 18-31 %; docs/results.md). Not where a channel clipped. ``towards``:
+        # how far each pixel is towards cloud by its colour (0 at the clear-sky surface, 1 at the threshold).
         clear_in = dec.clear_level.ravel()[to_input]
         towards = np.maximum((clear_in - b_in) / np.maximum(clear_in - thr, np.float32(1e-6)), np.float32(0.0))
         dark, bright = _luminance_cues(image, work, cloud, sky, gamma, dec, to_input, towards, ln_l)
@@ -418,19 +413,16 @@ def _luminance_cues(
     towards: np.ndarray,
     ln_l: np.ndarray,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Two (H, W) bool masks, the darker cue's cloud and the brighter cue's. The first: pixels
-    ``DARK_CONTRAST`` or more darker (ln L, 3x3 mean) than a clear-sky luminance
-    surface: the same smooth terms as the colour surface, fitted by trimmed least squares to the working
-    pixels that the colour decision calls clear. Grey cloud lit by the blue sky is nearly as blue as the
-    sky, but darker than it. A ratio to the image's own sky: the exposure does not enter.
+    """Two (H, W) bool masks, the darker cue's cloud and the brighter cue's, from clear-sky surfaces of ln B
+    and ln L (the colour surface's smooth terms, fitted by trimmed least squares to the working pixels
+    that the colour calls clear; ratios to the image's own sky, so the exposure does not enter).
 
     ``ln_l`` (H, W): the input's ln L. ``towards`` (H, W): how far each pixel lies towards cloud by its
-    colour (0 at the clear-sky surface, 1 at the colour's threshold; 0 where bluer). The two cues add: a
-    darker pixel is cloud where its share of ``DARK_CONTRAST`` and its colour's share make 1 (a thin grey
-    veil, a little less blue and a little darker than the sky). The second: a pixel part of the way to cloud
-    by its colour and brighter than the surface is cloud where its colour's share and its brightness's share
-    of ``BRIGHT_CONTRAST`` make 1 (a sunlit rim or veil, nearly as blue as the sky and brighter); not where
-    ``cloud`` is already."""
+    colour (0 at the clear-sky surface, 1 at the colour's threshold). Darker: cloud where its ln B's
+    share of ``DARK_CONTRAST`` below the surface and its colour's share make 1 (grey cloud lit by the
+    sky, nearly as blue as it; a thin grey veil). Brighter: a pixel part of the way by colour and
+    brighter in ln L is cloud where the two shares (of ``BRIGHT_CONTRAST``) make 1 (a sunlit rim or
+    veil); not where ``cloud`` is already."""
     size = work.valid.shape[0]
     # The working pixels that input pixels land on and call clear (a grid finer than the input has
     # pixels that none lands on).
@@ -438,35 +430,52 @@ def _luminance_cues(
     if np.count_nonzero(clear) < 256:
         none = np.zeros(image.shape, dtype=bool)
         return none, none.copy()
-    lum = np.log(np.maximum(luminance(work.rgb), np.float32(1e-30)))
     design = basis(work.theta, gamma)
-    rows, values = design[clear], lum[clear]
-    coef = np.zeros(design.shape[1])
+    rows = design[clear]
+    rows_t = np.ascontiguousarray(rows.T, dtype=np.float64)
+
+    def surface_of(channel: np.ndarray) -> np.ndarray:
+        """The clear-sky surface of ``channel`` (ln, on the working grid) at every input pixel."""
+        fitted = (design @ _trimmed_fit(channel[clear], rows_t, rows)).astype(np.float32)
+        return np.clip(fitted, fitted[clear].min(), fitted[clear].max()).ravel()[to_input]
+
+    level = surface_of(_ln(luminance(work.rgb)))
+    lum_in = masked_mean3(ln_l, sky)
+    dec.brighter = sky & (lum_in > level)
+    # Darkness in blue, where the clear sky is brightest: grey cloud lit by the sky loses more of its blue
+    # than of its luminance (evening road's pale cloud bases: 3 % darker in ln L than the sky, greener).
+    blue_in = masked_mean3(_ln(image.pixels[..., 2]), sky)
+    darker = (surface_of(_ln(work.rgb[..., 2])) - blue_in) / np.float32(DARK_CONTRAST)
+    dark = sky & ((darker >= 1.0) | ((darker > 0.0) & (darker + towards >= 1.0)))
+    brightness = (lum_in - level) / np.float32(BRIGHT_CONTRAST)
+    bright = dec.brighter & (towards > 0.0) & (towards + brightness >= 1.0) & ~cloud
+    dec.notes.append(
+        f"darker than the clear sky by {DARK_CONTRAST} in ln B: {int(np.count_nonzero(dark & ~cloud))} more cloud "
+        f"pixels; less blue and brighter: {int(np.count_nonzero(bright))}"
+    )
+    return dark, bright
+
+
+def _ln(values: np.ndarray) -> np.ndarray:
+    return np.log(np.maximum(values, np.float32(1e-30)))
+
+
+def _trimmed_fit(values: np.ndarray, rows_t: np.ndarray, rows: np.ndarray) -> np.ndarray:
+    """Least squares of ``values`` (N,) on ``rows`` (N, K; ``rows_t``: float64, transposed), each round
+    dropping the rows over ``TRIM_SIGMAS`` robust sigmas off the median residual, either side."""
     keep = np.ones(values.size, dtype=bool)
-    rows_t, values64 = np.ascontiguousarray(rows.T, dtype=np.float64), values.astype(np.float64)
+    values64 = values.astype(np.float64)
+    coef = np.zeros(rows.shape[1])
     for _ in range(5):
         coef = least_squares(rows_t, values64, keep)
         resid = values - (rows @ coef).astype(np.float32)
         centre = float(np.median(resid[keep]))
         sigma = max(1.4826 * float(np.median(np.abs(resid[keep] - centre))), MIN_SIGMA)
         new = np.abs(resid - centre) < TRIM_SIGMAS * sigma
-        if np.array_equal(new, keep) or np.count_nonzero(new) < design.shape[1] * 4:
+        if np.array_equal(new, keep) or np.count_nonzero(new) < rows.shape[1] * 4:
             break
         keep = new
-    surface = (design @ coef).astype(np.float32)
-    surface = np.clip(surface, surface[clear].min(), surface[clear].max())
-    lum_in = masked_mean3(ln_l, sky)
-    level = surface.ravel()[to_input]
-    darker = (level - lum_in) / np.float32(DARK_CONTRAST)
-    dec.brighter = sky & (darker < 0.0)
-    dark = sky & ((darker >= 1.0) | ((darker > 0.0) & (darker + towards >= 1.0)))
-    brightness = (lum_in - level) / np.float32(BRIGHT_CONTRAST)
-    bright = dec.brighter & (towards > 0.0) & (towards + brightness >= 1.0) & ~cloud
-    dec.notes.append(
-        f"darker than the clear sky by {DARK_CONTRAST} in ln L: {int(np.count_nonzero(dark & ~cloud))} more cloud "
-        f"pixels; less blue and brighter: {int(np.count_nonzero(bright))}"
-    )
-    return dark, bright
+    return coef
 
 
 def grid_majority(back: np.ndarray, flags: np.ndarray, size: int) -> np.ndarray:
