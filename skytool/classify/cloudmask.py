@@ -19,8 +19,8 @@
     the same terms, fitted to the pixels the colour calls clear: grey cloud lit by the blue sky is nearly
     as blue as the sky, and it loses most of the light where the sky has most, in the blue; such cloud
     is typed as water (thick). The two cues add: a pixel part of the way to
-    cloud by each, the two parts making one, is cloud (a thin grey veil); brightness adds too, at a
-    third of darkness's weight (``BRIGHT_CONTRAST``: a sunlit rim nearly as blue as the sky). A surface
+    cloud by each, the two parts making one, is cloud (a thin grey veil); brightness in ln L adds too,
+    at less weight (``BRIGHT_CONTRAST``: a sunlit rim nearly as blue as the sky). A surface
     that is nowhere blue (and nearly one colour) was fitted to an overcast sky, and then the baseline's
     global threshold decides. Clipped white regions near the sun or holding it are its bloom (as in
     ``threshold``).
@@ -328,7 +328,7 @@ def cloud_mask(
     if dec.populations != "cloud" and ln_l is not None:
         # 8-bit frames only, for now: on the HDR captures the cues (ln L) find cloud too (evening road
         # 92.2 -> 94.8 %), but the reconstruction cannot yet fit the dark cloud they add beside wasteland's
-        # low sun (at 4 deg 14.4 -> 18-31 %; docs/results.md). Not where a channel clipped. ``towards``:
+        # low sun (at 4 deg 14.4 -> 18-34 %; docs/results.md). Not where a channel clipped. ``towards``:
         # how far each pixel is towards cloud by its colour (0 at the clear-sky surface, 1 at the threshold).
         clear_in = dec.clear_level.ravel()[to_input]
         towards = np.maximum((clear_in - b_in) / np.maximum(clear_in - thr, np.float32(1e-6)), np.float32(0.0))
