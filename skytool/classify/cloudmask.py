@@ -49,9 +49,10 @@ from typing import Any
 import numpy as np
 from scipy import ndimage
 
+from skytool.classify.rim import edge_rings, rim_from_inside, union
 from skytool.classify.sunzone import bloom, flare_ghost
 from skytool.errors import ParameterError
-from skytool.photo.box import masked_mean3, rim_of
+from skytool.photo.box import masked_mean3
 from skytool.photo.channels import channel_max, channel_min
 from skytool.photo.guided import guided_mean
 from skytool.photo.image import SkyImage, angle_to_sun, luminance
@@ -297,11 +298,11 @@ def cloud_mask(
         level = float(channel_max(image.pixels[clipped_in]).min())
         clipped_in &= channel_min(image.pixels) >= np.float32(0.97 * level)
     # A light 3x3 mean (within the sky) against sensor noise, less the rings next to an 8-bit frame's
-    # lens circle and obstructions, whose edges spoil the colour (see _rim_from_inside). An 8-bit
+    # lens circle and obstructions, whose edges spoil the colour (see skytool.classify.rim). An 8-bit
     # frame's colour is smoothed by a guided filter instead (GUIDE_RADIUS_PX).
     circle = ~image.masks["outside"] & ~image.masks.get("obstructed", np.zeros(image.shape, dtype=bool))
     rings = edge_rings(circle, EDGE_PX) if image.low_dynamic_range and not circle.all() else []
-    edge = _union(rings, sky.shape)
+    edge = union(rings, sky.shape)
     # An 8-bit frame's ln L: the guided filter's guide (floored at GUIDE_FLOOR) and the luminance cues.
     ln_l = _ln(luminance(image.pixels)) if image.low_dynamic_range else None
     if ln_l is not None:
@@ -344,62 +345,9 @@ def cloud_mask(
             cloud |= dec.dark & ~clipped_in
     # The lens's flare ghost of the sun: a glow that reads as cloud by its colour.
     cloud = flare_ghost(cloud, image, dec.brighter)
-    cloud = _rim_from_inside(cloud, sky, rings, edge)
+    cloud = rim_from_inside(cloud, sky, rings, edge)
     timings["cloud_mask"] = time.perf_counter() - t0
     return cloud, dec, timings
-
-
-def _union(masks: list[np.ndarray], shape: tuple[int, ...]) -> np.ndarray:
-    return np.logical_or.reduce(masks) if masks else np.zeros(shape, dtype=bool)
-
-
-def edge_rings(view: np.ndarray, n: int) -> list[np.ndarray]:
-    """The ``n`` rings of ``view`` pixels nearest its edge (4-connected steps), the outermost first."""
-    rings, rest = [], view
-    for _ in range(n):
-        ring = rim_of(rest)
-        rings.append(ring)
-        rest = rest & ~ring
-    return rings
-
-
-def _rim_from_inside(cloud: np.ndarray, sky: np.ndarray, rings: list[np.ndarray], edge: np.ndarray) -> np.ndarray:
-    """``cloud`` with the pixels of an 8-bit frame's ``rings`` (:func:`edge_rings`) round its lens
-    circle and its obstructions decided from the inside: ring by ring inwards-out, each pixel takes the
-    majority decision of the ``sky`` pixels round it that are decided already. Beside the circle's edge
-    the colour mixes the sky with what lies beyond (black, or the barrel's white flare glow) over
-    EDGE_PX pixels, and beside an obstruction with its silhouette: JPEG keeps its colour at half
-    resolution in 8x8 blocks. There the frames read as a ring of cloud. (A lat-long image's horizon is
-    no lens edge, and an HDR frame has no JPEG: neither is touched.) ``edge``: the rings' union."""
-    flat = np.flatnonzero(edge & sky)
-    if not flat.size:
-        return cloud
-    h, w = cloud.shape
-    ey, ex = np.divmod(flat, w)
-    ring_of = np.zeros(flat.size, dtype=np.int32)
-    for i, ring in enumerate(rings):
-        ring_of[ring.reshape(-1)[flat]] = i
-    # The 8 neighbours of every edge pixel, as flat indices (and whether each lies in the frame).
-    steps = [(dy, dx) for dy in (-1, 0, 1) for dx in (-1, 0, 1) if dy or dx]
-    inside = np.empty((len(steps), flat.size), dtype=bool)
-    near = np.empty((len(steps), flat.size), dtype=np.int64)
-    for k, (dy, dx) in enumerate(steps):
-        inside[k] = (ey + dy >= 0) & (ey + dy < h) & (ex + dx >= 0) & (ex + dx < w)
-        near[k] = np.where(inside[k], flat + dy * w + dx, 0)
-    out = cloud.copy()
-    out_flat = out.reshape(-1)
-    decided = (sky & ~edge).reshape(-1)
-    for i in reversed(range(len(rings))):
-        pick = ring_of == i
-        nb = near[:, pick]
-        known = inside[:, pick] & decided[nb]
-        count = known.sum(axis=0)
-        votes = (known & out_flat[nb]).sum(axis=0)
-        have = count > 0
-        here = flat[pick]
-        out_flat[here[have]] = 2 * votes[have] > count[have]
-        decided[here] = True
-    return out
 
 
 def _luminance_cues(
