@@ -842,6 +842,34 @@ def test_a_cloud_base_darker_in_blue_only_is_cloud_where_the_red_is_zero(tmp_pat
     assert np.mean(cloud[truth == CLEAR]) < 0.02
 
 
+def test_a_lone_speck_that_only_darkness_finds_is_sky(tmp_path, classifier, monkeypatch):
+    """A patch only the darker cue finds (a third darker, the sky's colour), smaller than a thousandth of
+    the sky and touching no other cloud, is sky; the same patch beside a white cloud, and a large one,
+    stay cloud. With the rule switched off the lone speck reads cloud."""
+    import skytool.classify.cloudmask as cm
+
+    pix, labels, proj = _latlong_sky()
+    lone, beside, large = (
+        (slice(20, 23), slice(30, 33)),
+        (slice(20, 23), slice(120, 123)),
+        (slice(40, 50), slice(180, 230)),
+    )
+    for patch in (lone, beside, large):
+        pix[patch] *= np.float32(0.55)
+    pix[20:23, 123:130], labels[20:23, 123:130] = 0.6, 1  # white cloud beside the second patch
+    labels[beside], labels[large] = 1, 1
+    camera = Camera(vignetting=0.1, obstruction_deg=0.0, ghost=0.0, bloom=0.0, noise=0.001)
+    _, marks = shoot(*_marked(pix, (lone, beside, large)), proj, SUN, camera, seed=1)
+    sky = np.count_nonzero(marks != MASKED)
+    assert 0 < np.count_nonzero(marks == 1) < cm.DARK_SPECK_SHARE * sky
+    for share, lone_cloud in ((cm.DARK_SPECK_SHARE, False), (0.0, True)):
+        monkeypatch.setattr(cm, "DARK_SPECK_SHARE", share)
+        _, result, _ = _adaptive_frame(tmp_path, "specks", pix, labels, proj, camera, classifier)
+        cloud = result.labels != CLEAR
+        assert (np.mean(cloud[marks == 1]) > 0.5) == lone_cloud
+        assert np.mean(cloud[marks == 2]) > 0.7 and np.mean(cloud[marks == 3]) > 0.9
+
+
 def test_a_sunlit_veil_a_little_less_blue_and_brighter_than_the_sky_is_cloud(tmp_path, classifier, monkeypatch):
     """Brightness adds too, at a third of darkness's weight: a patch 0.7 of the way to cloud in colour
     (ln B/R 0.14 below the sky) and 0.6 brighter in ln L (0.6 of ``BRIGHT_CONTRAST``) is cloud, and

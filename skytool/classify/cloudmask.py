@@ -92,6 +92,11 @@ HAZE_CONTRAST_FACTOR = 2.0
 #: ln B at 0.3-0.6, measured on cameras 4-7 and 8-39, none of the choice (docs/results.md). The two cues
 #: add, and the sun's halo keeps what this cue finds.
 DARK_CONTRAST = 0.4
+#: ... but a patch that only the darker cue finds, smaller than this share of the sky and touching no
+#: other cloud, is sky: a clear sky's brightness has structure that a smooth surface does not follow,
+#: and there the cue finds specks. Chosen on cameras 0-3 among 0.0005 / 0.001 / 0.002 (94.40 % each,
+#: 94.29 % without), measured on cameras 4-7 and 8-39 (docs/results.md).
+DARK_SPECK_SHARE = 0.001
 #: ... and brighter: a pixel part of the way to cloud by its colour and brighter than the luminance
 #: surface counts its brightness (ln L over the surface) as a share of this towards cloud (a factor of
 #: e is a whole cue; the darker cue's 0.4 is a third darker). The sky is often brighter than a smooth
@@ -334,7 +339,7 @@ def cloud_mask(
         clear_in = dec.clear_level.ravel()[to_input]
         towards = np.maximum((clear_in - b_in) / np.maximum(clear_in - thr, np.float32(1e-6)), np.float32(0.0))
         dark, bright = _luminance_cues(image, work, cloud, sky, gamma, dec, to_input, towards, ln_l)
-        dec.dark = dark & ~saturated & ~cloud
+        dec.dark = _without_lone_specks(dark & ~saturated & ~cloud, cloud | bright, sky)
         cloud |= dec.dark | (bright & ~saturated)
     if clipped_in.any():
         # White clipped pixels carry no colour: cloud, unless they are the sun's bloom.
@@ -402,6 +407,18 @@ def _luminance_cues(
         f"pixels; less blue and brighter: {int(np.count_nonzero(bright))}"
     )
     return dark, bright
+
+
+def _without_lone_specks(dark: np.ndarray, other: np.ndarray, sky: np.ndarray) -> np.ndarray:
+    """``dark`` less its 8-connected patches under ``DARK_SPECK_SHARE`` of the ``sky`` that touch no
+    ``other`` cloud pixel."""
+    patches, n = ndimage.label(dark, structure=np.ones((3, 3), dtype=bool))
+    if n == 0:
+        return dark
+    small = np.bincount(patches.ravel(), minlength=n + 1) < DARK_SPECK_SHARE * np.count_nonzero(sky)
+    small[np.unique(patches[ndimage.binary_dilation(other, structure=np.ones((3, 3), dtype=bool)) & dark])] = False
+    small[0] = False
+    return dark & ~small[patches]
 
 
 def _ln(values: np.ndarray) -> np.ndarray:
