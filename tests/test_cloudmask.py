@@ -843,7 +843,7 @@ def test_a_cloud_base_darker_in_blue_only_is_cloud_where_the_red_is_zero(tmp_pat
 
 
 def test_a_lone_speck_that_only_darkness_finds_is_sky(tmp_path, classifier, monkeypatch):
-    """A patch only the darker cue finds (a third darker, the sky's colour), smaller than a thousandth of
+    """A patch only the darker cue finds (the sky's colour at 0.55 of its light), under a thousandth of
     the sky and touching no other cloud, is sky; the same patch beside a white cloud, and a large one,
     stay cloud. With the rule switched off the lone speck reads cloud."""
     import skytool.classify.cloudmask as cm
@@ -871,7 +871,7 @@ def test_a_lone_speck_that_only_darkness_finds_is_sky(tmp_path, classifier, monk
 
 
 def test_a_sunlit_veil_a_little_less_blue_and_brighter_than_the_sky_is_cloud(tmp_path, classifier, monkeypatch):
-    """Brightness adds too, at a third of darkness's weight: a patch 0.7 of the way to cloud in colour
+    """Brightness adds too, at less weight than darkness: a patch 0.7 of the way to cloud in colour
     (ln B/R 0.14 below the sky) and 0.6 brighter in ln L (0.6 of ``BRIGHT_CONTRAST``) is cloud, and
     without the brightness cue it is not; the colour alone, or the brightness alone with the sky's
     colour (a bright patch of haze), is sky."""
