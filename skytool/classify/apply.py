@@ -189,7 +189,7 @@ def _classify_two_stage(
     work = feats.work
     types = _work_predictions(feats, s, clf.predict_cloud_type)
     if decision is not None and decision.dark is not None and decision.dark.any():
-        # Cloud a quarter darker than the clear sky is thick: water, not a thin ice veil (which adds
+        # Cloud darker than the clear sky (the darker cue) is thick: water, not a thin ice veil (which adds
         # light to the sky behind it). Wasteland's grey block by the low sun read as cirrus, and its
         # reconstruction as a thin layer at 9 km could not make it dark.
         dark_work = grid_majority(work.back_index, decision.dark, s) & work.valid

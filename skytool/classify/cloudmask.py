@@ -412,12 +412,13 @@ def _luminance_cues(
 def _without_lone_specks(dark: np.ndarray, other: np.ndarray, sky: np.ndarray) -> np.ndarray:
     """``dark`` less its 8-connected patches under ``DARK_SPECK_SHARE`` of the ``sky`` that touch no
     ``other`` cloud pixel."""
-    patches, n = ndimage.label(dark, structure=np.ones((3, 3), dtype=bool))
-    if n == 0:
-        return dark
+    square = np.ones((3, 3), dtype=bool)
+    patches, n = ndimage.label(dark, structure=square)
     small = np.bincount(patches.ravel(), minlength=n + 1) < DARK_SPECK_SHARE * np.count_nonzero(sky)
-    small[np.unique(patches[ndimage.binary_dilation(other, structure=np.ones((3, 3), dtype=bool)) & dark])] = False
     small[0] = False
+    if not small.any():  # (no dilation to pay for)
+        return dark
+    small[np.unique(patches[ndimage.binary_dilation(other, structure=square) & dark])] = False
     return dark & ~small[patches]
 
 
