@@ -42,68 +42,31 @@ from skytool.photo.image import angle_to_sun, load_sky_image, luminance
 ROOT = Path(__file__).resolve().parents[2]
 CAPTURES = ROOT.parent / "shared" / "datasets" / "hdr_skies"
 LABELS = ROOT / "tests" / "data" / "labels" / "hdr_skies"
+CUES = ("towards", "darker", "brighter", "rule")
+CONTEXT = ("ln_b_over_r", "ln_l_std5", "towards7", "towards21", "darker7", "saturated")
+WHERE = ("elevation", "to_sun", "to_rim")
 FEATURE_SETS = {
-    "cues": ("towards", "darker", "brighter", "rule"),
-    "cues + local context": (
-        "towards",
-        "darker",
-        "brighter",
-        "rule",
-        "ln_b_over_r",
-        "ln_l_std5",
-        "towards7",
-        "towards21",
-        "darker7",
-        "saturated",
-    ),
-    "+ direction and rim": (
-        "towards",
-        "darker",
-        "brighter",
-        "rule",
-        "ln_b_over_r",
-        "ln_l_std5",
-        "towards7",
-        "towards21",
-        "darker7",
-        "saturated",
-        "elevation",
-        "to_sun",
-        "to_rim",
-    ),
+    "cues": CUES,
+    "cues + local context": CUES + CONTEXT,
+    "+ direction and rim": CUES + CONTEXT + WHERE,
 }
 
 _seen: dict[str, np.ndarray] = {}
-_cues = cm._luminance_cues
+_cues, _contrasts = cm._luminance_cues, cm.cue_contrasts
 
 
-def _hooked_cues(
-    image: Any,
-    work: Any,
-    cloud: np.ndarray,
-    sky: np.ndarray,
-    gamma: Any,
-    dec: Any,
-    to_input: np.ndarray,
-    towards: np.ndarray,
-    ln_l: np.ndarray,
-) -> tuple[np.ndarray, np.ndarray]:
-    """The shipped cues, keeping their continuous values (the same surfaces as cloudmask fits)."""
-    size = work.valid.shape[0]
-    clear = work.valid & cm.grid_majority(work.back_index, sky & ~cloud, size)
-    design = cm.basis(work.theta, gamma)
-    rows = design[clear]
-    rows_t = np.ascontiguousarray(rows.T, dtype=np.float64)
+def _keep_towards(*args: Any) -> tuple[np.ndarray, np.ndarray]:
+    """The shipped cues, keeping ``towards`` (how far each pixel is towards cloud by its colour)."""
+    _seen["towards"] = args[7]
+    return _cues(*args)
 
-    def surface_of(channel: np.ndarray) -> np.ndarray:
-        fitted = (design @ cm._trimmed_fit(channel[clear], rows_t, rows)).astype(np.float32)
-        return np.clip(fitted, fitted[clear].min(), fitted[clear].max()).ravel()[to_input]
 
-    _seen["towards"] = towards
-    _seen["brighter"] = cm.masked_mean3(ln_l, sky) - surface_of(cm._ln(luminance(work.rgb)))
-    blue = cm.masked_mean3(cm._ln(image.pixels[..., 2]), sky)
-    _seen["darker"] = surface_of(cm._ln(work.rgb[..., 2])) - blue
-    return _cues(image, work, cloud, sky, gamma, dec, to_input, towards, ln_l)
+def _keep_contrasts(*args: Any) -> tuple[np.ndarray, np.ndarray] | None:
+    """The shipped cues' contrasts (brighter in ln L, darker in ln B), kept."""
+    out = _contrasts(*args)
+    if out is not None:
+        _seen["brighter"], _seen["darker"] = out
+    return out
 
 
 def frame_features(path: Path, truth: np.ndarray, clf: Any, stride: int) -> dict[str, np.ndarray] | None:
@@ -111,7 +74,7 @@ def frame_features(path: Path, truth: np.ndarray, clf: Any, stride: int) -> dict
     _seen.clear()
     image = load_sky_image(str(path))
     labels = classify_image(image, clf).labels
-    if "towards" not in _seen:  # (an overcast frame: the global threshold decided, no cues)
+    if "darker" not in _seen:  # (overcast, or too little clear sky: no cues)
         return None
     sky = truth != 255
     towards = np.where(sky, _seen["towards"], 0).astype(np.float32)
@@ -153,7 +116,7 @@ def main() -> None:
     ap.add_argument("--test-cameras", type=int, default=32)
     ap.add_argument("--stride", type=int, default=2, help="take every N-th sky pixel of a frame")
     args = ap.parse_args()
-    cm._luminance_cues = _hooked_cues
+    cm._luminance_cues, cm.cue_contrasts = _keep_towards, _keep_contrasts
     clf = load_classifier(str(ROOT / "data_samples" / "classifier.npz"))
     rows: dict[str, list[dict[str, np.ndarray]]] = {}
     with tempfile.TemporaryDirectory() as tmp:

@@ -376,13 +376,40 @@ def _luminance_cues(
     sky, nearly as blue as it; a thin grey veil). Brighter: a pixel part of the way by colour and
     brighter in ln L is cloud where the two shares (of ``BRIGHT_CONTRAST``) make 1 (a sunlit rim or
     veil); not where ``cloud`` is already."""
-    size = work.valid.shape[0]
-    # The working pixels that input pixels land on and call clear (a grid finer than the input has
-    # pixels that none lands on).
-    clear = work.valid & grid_majority(work.back_index, sky & ~cloud, size)
-    if np.count_nonzero(clear) < 256:
+    contrasts = cue_contrasts(image, work, cloud, sky, gamma, to_input, ln_l)
+    if contrasts is None:
         none = np.zeros(image.shape, dtype=bool)
         return none, none.copy()
+    brighter, darker_in_blue = contrasts
+    dec.brighter = sky & (brighter > 0.0)
+    darker = darker_in_blue / np.float32(DARK_CONTRAST)
+    dark = sky & ((darker >= 1.0) | ((darker > 0.0) & (darker + towards >= 1.0)))
+    brightness = brighter / np.float32(BRIGHT_CONTRAST)
+    bright = dec.brighter & (towards > 0.0) & (towards + brightness >= 1.0) & ~cloud
+    dec.notes.append(
+        f"darker than the clear sky by {DARK_CONTRAST} in ln B: {int(np.count_nonzero(dark & ~cloud))} more cloud "
+        f"pixels; less blue and brighter: {int(np.count_nonzero(bright))}"
+    )
+    return dark, bright
+
+
+def cue_contrasts(
+    image: SkyImage,
+    work: Any,
+    cloud: np.ndarray,
+    sky: np.ndarray,
+    gamma: np.ndarray | None,
+    to_input: np.ndarray,
+    ln_l: np.ndarray,
+) -> tuple[np.ndarray, np.ndarray] | None:
+    """(H, W) float32 twice: how much brighter each input pixel is in ln L (``ln_l``, 3x3 mean) than a
+    clear-sky surface of ln L, and how much darker in ln B than one of ln B. The surfaces take the
+    colour surface's smooth terms, fitted by trimmed least squares to the working pixels that input
+    pixels land on and that ``cloud`` leaves clear. None where fewer than 256 are clear."""
+    # (A grid finer than the input has pixels that no input pixel lands on.)
+    clear = work.valid & grid_majority(work.back_index, sky & ~cloud, work.valid.shape[0])
+    if np.count_nonzero(clear) < 256:
+        return None
     design = basis(work.theta, gamma)
     rows = design[clear]
     rows_t = np.ascontiguousarray(rows.T, dtype=np.float64)
@@ -392,21 +419,11 @@ def _luminance_cues(
         fitted = (design @ _trimmed_fit(channel[clear], rows_t, rows)).astype(np.float32)
         return np.clip(fitted, fitted[clear].min(), fitted[clear].max()).ravel()[to_input]
 
-    level = surface_of(_ln(luminance(work.rgb)))
-    lum_in = masked_mean3(ln_l, sky)
-    dec.brighter = sky & (lum_in > level)
+    brighter = masked_mean3(ln_l, sky) - surface_of(_ln(luminance(work.rgb)))
     # Darkness in blue, where the clear sky is brightest: grey cloud lit by the sky loses more of its blue
     # than of its luminance (evening road's pale cloud bases: 3 % darker in ln L than the sky, greener).
-    blue_in = masked_mean3(_ln(image.pixels[..., 2]), sky)
-    darker = (surface_of(_ln(work.rgb[..., 2])) - blue_in) / np.float32(DARK_CONTRAST)
-    dark = sky & ((darker >= 1.0) | ((darker > 0.0) & (darker + towards >= 1.0)))
-    brightness = (lum_in - level) / np.float32(BRIGHT_CONTRAST)
-    bright = dec.brighter & (towards > 0.0) & (towards + brightness >= 1.0) & ~cloud
-    dec.notes.append(
-        f"darker than the clear sky by {DARK_CONTRAST} in ln B: {int(np.count_nonzero(dark & ~cloud))} more cloud "
-        f"pixels; less blue and brighter: {int(np.count_nonzero(bright))}"
-    )
-    return dark, bright
+    darker = surface_of(_ln(work.rgb[..., 2])) - masked_mean3(_ln(image.pixels[..., 2]), sky)
+    return brighter, darker
 
 
 def _without_lone_specks(dark: np.ndarray, other: np.ndarray, sky: np.ndarray) -> np.ndarray:
